@@ -65,6 +65,19 @@ pub struct Frame {
     pub camera: Camera,
 }
 
+impl Frame {
+    /// The frame number written in the file name (`seq-01/frame-000400.color.png` -> 400): the
+    /// digits after the last `frame-` of the name, or `None` when there are none. Frame numbers are
+    /// what papers and the 7-Scenes README speak of ("frames 0-399"); they differ from the index in
+    /// [`Dataset::frames`] when a copy holds only some frames (e.g. every second one).
+    pub fn number(&self) -> Option<usize> {
+        let file = self.name.rsplit('/').next().unwrap_or(&self.name);
+        let rest = &file[file.rfind("frame-")? + "frame-".len()..];
+        let digits: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
+        digits.parse().ok()
+    }
+}
+
 /// A loaded dataset: frames sorted by sequence then frame number, the colour and depth cameras, and
 /// the depth-from-colour transform used to register depth to colour.
 #[derive(Clone, Debug)]
@@ -301,5 +314,24 @@ mod tests {
         assert_eq!(nearest_pixel(&Vector2::new(-0.51, 0.0), 4, 3), None);
         assert_eq!(nearest_pixel(&Vector2::new(3.49, 2.2), 4, 3), Some((3, 2)));
         assert_eq!(nearest_pixel(&Vector2::new(3.5, 2.2), 4, 3), None);
+    }
+
+    #[test]
+    fn frame_number_is_read_from_the_name() {
+        let mut f = Frame {
+            name: "seq-01/frame-000400.color.png".into(),
+            sequence: "seq-01".into(),
+            colour_path: PathBuf::from("x"),
+            depth_path: None,
+            pose: WorldFromCam::identity(),
+            camera: Camera::pinhole(1, 1, 1.0, 1.0, 0.0, 0.0).unwrap(),
+        };
+        assert_eq!(f.number(), Some(400));
+        f.name = "frame-000007.color.jpg".into();
+        assert_eq!(f.number(), Some(7));
+        f.name = "seq-01/image.png".into();
+        assert_eq!(f.number(), None);
+        f.name = "seq-01/frame-.png".into();
+        assert_eq!(f.number(), None);
     }
 }

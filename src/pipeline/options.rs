@@ -29,7 +29,9 @@ pub enum TrainSelection {
     Fraction { percent: f64 },
     /// Frame names listed in a file.
     List(PathBuf),
-    /// Frames with an index in `[start, end)` of the whole dataset, uniformly subsampled at `percent`.
+    /// Frames whose frame number (see [`crate::dataset::Frame::number`]) lies in `[start, end)` and
+    /// is a multiple of `round(100 / percent)` after `start`: "2% of frames 0-399" selects frames
+    /// 0, 50, ..., 350 whether the copy holds every frame or only every second one.
     RangeFraction {
         start: usize,
         end: usize,
@@ -44,7 +46,7 @@ pub enum TestSelection {
     TestSplit { every: usize },
     /// Frame names listed in a file.
     List(PathBuf),
-    /// Frames with index in `[start, end)`, every `every`-th.
+    /// Frames whose frame number lies in `[start, end)`, every `every`-th of those present.
     Range {
         start: usize,
         end: usize,

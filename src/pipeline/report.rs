@@ -314,6 +314,7 @@ fn matches_panel(out: &Path) -> Result<bool> {
     let kept = TrainingSet::read(&out.join("synthetic").join("kept"))?;
     let real = TrainingSet::read(&out.join("labels_real"))?;
     let refs = std::fs::read_to_string(out.join("synthetic").join("views.csv"))?;
+    let (ds, width, height) = run_dataset(out)?;
     let mut panel =
         Panel::new("Rendered views (left) and reference frames (right): transferred labels")
             .columns(2);
@@ -340,8 +341,8 @@ fn matches_panel(out: &Path) -> Result<bool> {
                 .join("views")
                 .join(format!("{}.color.png", img.name)),
         )?;
-        // reference image: re-project its keypoints only (the colour image is in the dataset)
-        let ref_png = reference_image(out, ref_name)?;
+        // the reference frame as the dataset holds it, at the run's size
+        let ref_png = reference_image(&ds, ref_name, width, height)?;
         // pairs: synthetic keypoints whose label equals a reference keypoint's label
         let mut pairs = Vec::new();
         for (k, p) in img.keypoints.iter().zip(&img.points3d) {
@@ -374,28 +375,40 @@ fn matches_panel(out: &Path) -> Result<bool> {
     Ok(true)
 }
 
-fn reference_image(out: &Path, name: &str) -> Result<image::RgbImage> {
+/// The run's dataset (the generated room or the real scene of `options.json`) and the size the
+/// run works at, opened once for all panels.
+fn run_dataset(out: &Path) -> Result<(crate::dataset::Dataset, u32, u32)> {
     let opts: PipelineOptions =
         serde_json::from_str(&std::fs::read_to_string(out.join("options.json"))?)?;
-    let root = match &opts.source {
-        super::options::DataSource::Synthetic { .. } => out.join("scene"),
-        super::options::DataSource::SevenScenes { root }
-        | super::options::DataSource::TwelveScenes { root } => root.clone(),
-    };
     let ds = match &opts.source {
-        super::options::DataSource::TwelveScenes { .. } => {
-            crate::dataset::twelvescenes::open_12scenes(&root)?
+        super::options::DataSource::Synthetic { .. } => {
+            crate::dataset::sevenscenes::open_7scenes(&out.join("scene"), &Default::default())?
         }
-        _ => crate::dataset::sevenscenes::open_7scenes(&root, &Default::default())?,
+        super::options::DataSource::SevenScenes { root } => {
+            crate::dataset::sevenscenes::open_7scenes(root, &Default::default())?
+        }
+        super::options::DataSource::TwelveScenes { root } => {
+            crate::dataset::twelvescenes::open_12scenes(root)?
+        }
     };
+    Ok((ds, opts.width as u32, opts.height as u32))
+}
+
+/// The colour image of frame `name`, resized to the run's size.
+fn reference_image(
+    ds: &crate::dataset::Dataset,
+    name: &str,
+    width: u32,
+    height: u32,
+) -> Result<image::RgbImage> {
     let i = ds
         .index_of(name)
         .with_context(|| format!("reference {name} not in the dataset"))?;
     let img = ds.load_colour(i)?;
     Ok(image::imageops::resize(
         &img,
-        opts.width as u32,
-        opts.height as u32,
+        width,
+        height,
         image::imageops::FilterType::Triangle,
     ))
 }

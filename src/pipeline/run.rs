@@ -276,6 +276,19 @@ fn select_frames(ds: &Dataset, o: &PipelineOptions) -> Result<(Vec<usize>, Vec<u
             })
             .collect()
     };
+    // (index, frame number) of the frames numbered in [start, end), in dataset order.
+    let numbered_in = |start: usize, end: usize| -> anyhow::Result<Vec<(usize, usize)>> {
+        let mut out = Vec::new();
+        for (i, f) in ds.frames.iter().enumerate() {
+            let n = f.number().with_context(|| {
+                format!("frame {} has no frame number for a range selection", f.name)
+            })?;
+            if (start..end).contains(&n) {
+                out.push((i, n));
+            }
+        }
+        Ok(out)
+    };
     let train = match &o.train {
         TrainSelection::TrainSplit => in_seqs(&train_seqs),
         TrainSelection::Fraction { percent } => {
@@ -303,7 +316,11 @@ fn select_frames(ds: &Dataset, o: &PipelineOptions) -> Result<(Vec<usize>, Vec<u
             percent,
         } => {
             let step = crate::dataset::subsample::subsample_step(*percent)?;
-            (*start..(*end).min(ds.len())).step_by(step).collect()
+            numbered_in(*start, *end)?
+                .into_iter()
+                .filter(|&(_, n)| (n - start).is_multiple_of(step))
+                .map(|(i, _)| i)
+                .collect()
         }
     };
     let test = match &o.test {
@@ -312,8 +329,10 @@ fn select_frames(ds: &Dataset, o: &PipelineOptions) -> Result<(Vec<usize>, Vec<u
             .step_by((*every).max(1))
             .collect(),
         TestSelection::List(p) => by_names(&read_list(p)?)?,
-        TestSelection::Range { start, end, every } => (*start..(*end).min(ds.len()))
+        TestSelection::Range { start, end, every } => numbered_in(*start, *end)?
+            .into_iter()
             .step_by((*every).max(1))
+            .map(|(i, _)| i)
             .collect(),
     };
     if train.len() < 2 {
