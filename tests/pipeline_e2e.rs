@@ -81,6 +81,18 @@ fn every_stage_runs_and_its_outputs_are_sane() {
         .as_f64()
         .unwrap();
     assert!(syn_med < 5.0, "synthetic label median error {syn_med} cm");
+    // the other rule (rendered depth of the point splatter) is scored too, and both labellings of
+    // the same keypoints lie close together on this exact scene
+    let syn = stage("synthetic");
+    assert_eq!(syn["label_from"], "reference");
+    assert_eq!(syn["other_label_from"], "nerf-depth");
+    let other_med = syn["other_label_accuracy"]["median_cm"].as_f64().unwrap();
+    assert!(other_med < 5.0, "depth-label median error {other_med} cm");
+    let diff = &syn["label_difference"];
+    assert!(diff["count"].as_u64().unwrap() > 100, "{diff}");
+    assert!(diff["median_cm"].as_f64().unwrap() < 5.0, "{diff}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## 3D labels"), "{md}");
     // both models produce a pose for every test frame
     for m in [&rep.baseline, &rep.synthesis] {
         let m = m.as_ref().expect("model result");

@@ -288,6 +288,7 @@ pub fn write_all(
         c.synthetic_labelled_keypoints,
         c.test_frames
     );
+    md += &labels_section(rep);
     md += "## Localisation (Table II)\n\n";
     md += &rep.table();
     md += "\n## Stages\n\n| stage | seconds | summary |\n|---|---|---|\n";
@@ -305,6 +306,63 @@ pub fn write_all(
     }
     crate::util::atomic::write_atomic(&out.join("report.md"), md.as_bytes())?;
     Ok(())
+}
+
+/// The label comparison of report.md: the accuracy of the trained labels and of the other rule
+/// (`--label-from reference|nerf-depth`) against the room's exact geometry where it is known, and
+/// how far the two rules' labels of the same keypoints lie apart (from the `labels_real` and
+/// `synthetic` stage summaries; empty for runs made before these were recorded).
+fn labels_section(rep: &RunReport) -> String {
+    let acc = |v: &serde_json::Value| -> Option<String> {
+        let a: LabelAccuracy = serde_json::from_value(v.clone()).ok()?;
+        Some(format!(
+            "{} | {} | {} | {}",
+            a.count,
+            a.median_cm.map_or("-".into(), |x| format!("{x:.2}")),
+            a.p90_cm.map_or("-".into(), |x| format!("{x:.2}")),
+            a.within_5cm
+                .map_or("-".into(), |x| format!("{:.1}%", 100.0 * x))
+        ))
+    };
+    let mut rows = Vec::new();
+    if let Some(r) = rep
+        .stage("labels_real")
+        .and_then(|s| acc(&s.summary["label_accuracy"]))
+    {
+        rows.push(format!("| real frames (depth) vs exact geometry | {r} |"));
+    }
+    if let Some(s) = rep.stage("synthetic") {
+        let name = |k: &str| s.summary[k].as_str().unwrap_or("?").to_string();
+        if let Some(r) = acc(&s.summary["label_accuracy"]) {
+            rows.push(format!(
+                "| synthetic, trained labels ({}) vs exact geometry | {r} |",
+                name("label_from")
+            ));
+        }
+        if let Some(r) = acc(&s.summary["other_label_accuracy"]) {
+            rows.push(format!(
+                "| synthetic, other rule ({}) vs exact geometry | {r} |",
+                name("other_label_from")
+            ));
+        }
+        if let Some(r) = acc(&s.summary["label_difference"]) {
+            rows.push(format!(
+                "| synthetic, {} vs {} labels of the same keypoints | {r} |",
+                name("label_from"),
+                name("other_label_from")
+            ));
+        }
+    }
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut md = String::from("## 3D labels\n\n| labels | keypoints | median (cm) | 90th percentile (cm) | within 5 cm |\n|---|---|---|---|---|\n");
+    for r in rows {
+        md += &r;
+        md.push('\n');
+    }
+    md.push('\n');
+    md
 }
 
 /// Figs. 4 and 5: a few kept rendered views beside their reference frames with the transferred

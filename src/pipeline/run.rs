@@ -573,6 +573,8 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
         let mut kept = Vec::new();
         let mut counts = Vec::new();
         let mut view_rows = String::from("name,ref_i,ref_j,matches_i,matches_j,kept,labelled\n");
+        let mut label_difference_cm = Vec::new();
+        let mut other_errors_cm = Vec::new();
         for (vi, s) in synth.iter().enumerate() {
             let name = format!("synth_{vi:06}");
             let RenderedView { color, depth } = renderer.render(&camera, &s.pose);
@@ -603,26 +605,44 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
             let mut labelled = 0;
             if outcome.is_kept() {
                 let kps = keypoint_list(&k);
-                let mut cands = Vec::new();
+                // both labellings of the matched keypoints: the paper's rule (the reference
+                // keypoint's label) and the rendered depth; `--label-from` picks the trained one,
+                // the other is kept for the comparison in the report
+                let mut from_reference = Vec::new();
+                let mut from_depth = Vec::new();
                 for m in &outcome.kept {
                     let r = if m.reference == 0 { s.ref_i } else { s.ref_j };
                     for (a, (&vk, &rk)) in
                         m.view_indices.iter().zip(&m.reference_indices).enumerate()
                     {
-                        let label = match o.label_from {
-                            LabelFrom::Reference => real_set.images[r].points3d[rk],
-                            LabelFrom::NerfDepth => {
-                                label_from_depth(kps[vk], &dmap, &camera, &s.pose)
-                            }
-                        };
-                        cands.push(MatchCandidate {
+                        let score = m.scores[a] as f64;
+                        from_reference.push(MatchCandidate {
                             view_index: vk,
-                            label,
-                            score: m.scores[a] as f64,
+                            label: real_set.images[r].points3d[rk],
+                            score,
+                        });
+                        from_depth.push(MatchCandidate {
+                            view_index: vk,
+                            label: label_from_depth(kps[vk], &dmap, &camera, &s.pose),
+                            score,
                         });
                     }
                 }
-                let labels = transfer_labels(kps.len(), &cands);
+                let by_reference = transfer_labels(kps.len(), &from_reference);
+                let by_depth = transfer_labels(kps.len(), &from_depth);
+                let (labels, other) = match o.label_from {
+                    LabelFrom::Reference => (by_reference, by_depth),
+                    LabelFrom::NerfDepth => (by_depth, by_reference),
+                };
+                for (a, b) in labels.iter().zip(&other) {
+                    if a[0].is_finite() && b[0].is_finite() {
+                        let d = Vector3::new(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+                        label_difference_cm.push(d.norm() * 100.0);
+                    }
+                }
+                if let Some(r) = &room {
+                    other_errors_cm.extend(label_errors_cm(r, &camera, &s.pose, &kps, &other));
+                }
                 let img = TrainingImage::from_labels(
                     &name,
                     kps,
@@ -663,6 +683,16 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
                 "labelled_keypoints": labelled,
                 "match_counts": counts,
                 "label_accuracy": acc,
+                "label_from": match o.label_from {
+                    LabelFrom::Reference => "reference",
+                    LabelFrom::NerfDepth => "nerf-depth",
+                },
+                "other_label_from": match o.label_from {
+                    LabelFrom::Reference => "nerf-depth",
+                    LabelFrom::NerfDepth => "reference",
+                },
+                "other_label_accuracy": room.as_ref().map(|_| LabelAccuracy::of(&other_errors_cm)),
+                "label_difference": LabelAccuracy::of(&label_difference_cm),
             }),
         )?;
         set.images
@@ -930,20 +960,40 @@ fn label_accuracy(room: &Room, images: &[TrainingImage]) -> LabelAccuracy {
         let Ok(cam) = Camera::pinhole(c[4] as usize, c[5] as usize, c[0], c[1], c[2], c[3]) else {
             continue;
         };
-        for (k, p) in img.keypoints.iter().zip(&img.points3d) {
-            if !p[0].is_finite() {
-                continue;
-            }
-            let Ok((o, d)) = cam.ray(&img.pose, &Vector2::new(k[0], k[1])) else {
-                continue;
-            };
-            if let Some(hit) = room.intersect(&o, &d) {
-                let truth = o + d * hit.t;
-                errs.push((truth - Vector3::new(p[0], p[1], p[2])).norm() * 100.0);
-            }
-        }
+        errs.extend(label_errors_cm(
+            room,
+            &cam,
+            &img.pose,
+            &img.keypoints,
+            &img.points3d,
+        ));
     }
     LabelAccuracy::of(&errs)
+}
+
+/// Distances (cm) between the labels of `keypoints` and the room's exact surface point behind each
+/// keypoint; unlabelled keypoints and rays that miss the room are left out.
+fn label_errors_cm(
+    room: &Room,
+    camera: &Camera,
+    pose: &CamFromWorld<f64>,
+    keypoints: &[[f64; 2]],
+    labels: &[[f64; 3]],
+) -> Vec<f64> {
+    let mut errs = Vec::new();
+    for (k, p) in keypoints.iter().zip(labels) {
+        if !p[0].is_finite() {
+            continue;
+        }
+        let Ok((o, d)) = camera.ray(pose, &Vector2::new(k[0], k[1])) else {
+            continue;
+        };
+        if let Some(hit) = room.intersect(&o, &d) {
+            let truth = o + d * hit.t;
+            errs.push((truth - Vector3::new(p[0], p[1], p[2])).norm() * 100.0);
+        }
+    }
+    errs
 }
 
 /// The output directory default of `descsynth demo`.
