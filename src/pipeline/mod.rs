@@ -6,9 +6,12 @@
 //! synthetic data (III-E), and localisation of the test frames by PnP-RANSAC. Each stage is a
 //! [`stage::Stage`] with a fingerprinted marker, so an interrupted run resumes where it stopped.
 
+pub mod error;
 pub mod labels;
 pub mod options;
 pub mod renderer;
 pub mod report;
 pub mod run;
 pub mod stage;
+
+pub use error::PipelineError;

@@ -2,6 +2,7 @@
 //! shape) and the figures (camera positions, rendered views with matches, match-count box plot,
 //! cumulative error curves).
 
+use super::error::{Context, Result};
 use super::options::PipelineOptions;
 use super::stage::Stage;
 use crate::geometry::pose::CamFromWorld;
@@ -9,7 +10,6 @@ use crate::geometry::synthesis::SynthPose;
 use crate::report::canvas::Color;
 use crate::report::panel::Panel;
 use crate::report::plot::{cumulative_curve, BoxPlot, LinePlot, ScatterPlot};
-use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

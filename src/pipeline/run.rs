@@ -1,6 +1,7 @@
 //! The stages of a run, in order (paper Fig. 2 a-e), each resumable through [`super::stage::Stage`].
 //! What each stage writes is documented in docs/OUTPUTS.md.
 
+use super::error::{invalid, Context, Result};
 use super::labels::{label_from_depth, labels_from_depth, transfer_labels, MatchCandidate};
 use super::options::*;
 use super::renderer::{PointSplatRenderer, RenderedView, SourceView, ViewRenderer};
@@ -26,7 +27,6 @@ use crate::pnp::metrics::{write_reports, QueryError};
 use crate::pnp::{estimate_absolute_pose_reliable, RansacOptions};
 use crate::scene::room::Room;
 use crate::util::progress;
-use anyhow::{bail, Context, Result};
 use image::RgbImage;
 use nalgebra::{Vector2, Vector3};
 use ndarray::Array2;
@@ -277,7 +277,7 @@ fn select_frames(ds: &Dataset, o: &PipelineOptions) -> Result<(Vec<usize>, Vec<u
             .collect()
     };
     // (index, frame number) of the frames numbered in [start, end), in dataset order.
-    let numbered_in = |start: usize, end: usize| -> anyhow::Result<Vec<(usize, usize)>> {
+    let numbered_in = |start: usize, end: usize| -> Result<Vec<(usize, usize)>> {
         let mut out = Vec::new();
         for (i, f) in ds.frames.iter().enumerate() {
             let n = f.number().with_context(|| {
@@ -336,13 +336,13 @@ fn select_frames(ds: &Dataset, o: &PipelineOptions) -> Result<(Vec<usize>, Vec<u
             .collect(),
     };
     if train.len() < 2 {
-        bail!(
+        invalid!(
             "the training selection has {} frames; pose synthesis needs at least 2",
             train.len()
         );
     }
     if test.is_empty() {
-        bail!("the test selection is empty");
+        invalid!("the test selection is empty");
     }
     Ok((train, test))
 }
@@ -849,7 +849,7 @@ fn localize_one(
     o: &PipelineOptions,
 ) -> Result<(CamFromWorld<f64>, usize, f64, bool)> {
     if k.is_empty() {
-        bail!("no keypoints");
+        invalid!("no keypoints");
     }
     let desc_dn = k.descriptors.t().to_owned();
     let pred = model.predict(&desc_dn)?;

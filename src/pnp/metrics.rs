@@ -6,13 +6,14 @@
 //! (`geometry::pose::{center_error, rotation_error}`). A query of the ground truth without an
 //! estimate counts as failed: infinite errors (it is in every denominator, below no threshold).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
 use crate::geometry::pose::{center_error, rotation_error, CamFromWorld};
 use crate::io::poselist::PoseEntry;
 use crate::report::plot::{cumulative_curve, LinePlot};
+use crate::report::ReportError;
 
 /// Thresholds of the summary shares, in cm and in degrees.
 pub const THRESHOLDS: [f64; 5] = [1.0, 2.0, 3.0, 5.0, 10.0];
@@ -190,18 +191,14 @@ pub fn errors_csv(errors: &[QueryError]) -> String {
 }
 
 /// Writes `errors.csv`, `summary.json` and `cdf.png` into `dir` (atomically each).
-pub fn write_reports(dir: &Path, errors: &[QueryError]) -> anyhow::Result<Summary> {
-    use anyhow::Context;
+pub fn write_reports(dir: &Path, errors: &[QueryError]) -> Result<Summary, ReportError> {
+    let io = |path: PathBuf| move |source| ReportError::Io { path, source };
     let summary = summarize(errors);
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    crate::util::atomic::write_atomic(&dir.join("errors.csv"), errors_csv(errors).as_bytes())
-        .with_context(|| format!("writing {}", dir.join("errors.csv").display()))?;
-    let json = serde_json::to_string_pretty(&summary)?;
-    crate::util::atomic::write_atomic(&dir.join("summary.json"), json.as_bytes())
-        .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
-    cdf_plot(errors)
-        .save_png(&dir.join("cdf.png"))
-        .with_context(|| format!("writing {}", dir.join("cdf.png").display()))?;
+    std::fs::create_dir_all(dir).map_err(io(dir.to_path_buf()))?;
+    let csv = dir.join("errors.csv");
+    crate::util::atomic::write_atomic(&csv, errors_csv(errors).as_bytes()).map_err(io(csv))?;
+    crate::report::write_json(&dir.join("summary.json"), &summary)?;
+    cdf_plot(errors).save_png(&dir.join("cdf.png"))?;
     Ok(summary)
 }
 
@@ -220,8 +217,8 @@ pub fn cdf_plot(errors: &[QueryError]) -> LinePlot {
 }
 
 /// PNG bytes of [`cdf_plot`].
-pub fn cdf_png(errors: &[QueryError]) -> anyhow::Result<Vec<u8>> {
-    Ok(cdf_plot(errors).render().to_png_bytes()?)
+pub fn cdf_png(errors: &[QueryError]) -> Result<Vec<u8>, ReportError> {
+    cdf_plot(errors).render().to_png_bytes()
 }
 
 #[cfg(test)]
