@@ -4,14 +4,15 @@
 //! format round-trips, that resume is bit-identical, and that results do not depend on the thread
 //! count.
 
-use descsynth::d2s::train::{image_at, train_step, TrainState};
+use descsynth::d2s::train::{image_at, initial_model, label_mean, lr_at, train_step, TrainState};
 use descsynth::d2s::{
-    median_coordinate_error, train, train_until, D2s, D2sConfig, Preset, TrainConfig,
-    TrainingImage, TrainingSet,
+    median_coordinate_error, train, train_until, D2s, D2sConfig, MappingInit, OutputInit, Preset,
+    TrainConfig, TrainingImage, TrainingSet,
 };
 use descsynth::geometry::pose::CamFromWorld;
 use descsynth::geometry::quaternion::Quat;
 use descsynth::nn::optim::Adam;
+use descsynth::nn::optim::StepLr;
 use descsynth::util::rng::Rng;
 use nalgebra::Vector3;
 use ndarray::Array2;
@@ -83,14 +84,103 @@ fn synthetic_set(seed: u64, num_points: usize, num_images: usize, per_image: usi
     TrainingSet::new(images).unwrap()
 }
 
+/// Upstream's initialisation and schedule at a small budget (the figures of these tests were
+/// measured with it; the room tests in `d2s_room.rs` cover the CPU-budget recipe).
 fn small_config(iterations: u64) -> TrainConfig {
     TrainConfig {
         iterations,
         checkpoint_every: 10,
         num_layers: 1,
         seed: 5,
+        lr_halvings: 7,
+        lr_hold: 0.0,
+        output_init: OutputInit::Torch,
+        mapping_init: MappingInit::Torch,
         ..Preset::Ci.config()
     }
+}
+
+#[test]
+fn recipe_initialisation_and_schedule() {
+    let set = synthetic_set(6, 30, 4, 10);
+    let mc = D2sConfig {
+        descriptor_dim: D,
+        num_layers: 1,
+        num_heads: 4,
+    };
+    let cfg = Preset::Ci.config();
+    assert_eq!(
+        (cfg.output_init, cfg.mapping_init, cfg.lr_halvings),
+        (OutputInit::LabelMean, MappingInit::HeNormal, 3)
+    );
+    let paper = Preset::Paper.config();
+    assert_eq!(
+        (
+            paper.output_init,
+            paper.mapping_init,
+            paper.lr_halvings,
+            paper.lr_hold
+        ),
+        (OutputInit::Torch, MappingInit::Torch, 7, 0.0)
+    );
+    let m = initial_model::<f64>(&cfg, mc, &set).unwrap();
+    let again = initial_model::<f64>(&cfg, mc, &set).unwrap();
+    assert_eq!(m.params, again.params, "deterministic for a seed");
+    let torch = D2s::<f64>::new_random(mc, cfg.seed).unwrap();
+    let mean = label_mean(&set).unwrap();
+    for (id, name) in m.params.names().iter().enumerate() {
+        let (v, t) = (m.params.value(id), torch.params.value(id));
+        if !name.starts_with("mapping.") {
+            assert_eq!(v, t, "{name}: the GNN keeps torch's initialisation");
+        } else if name.ends_with(".weight") {
+            let fan_in = v.shape()[1] as f64;
+            let var = v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64;
+            let rel = (var * fan_in / 2.0 - 1.0).abs();
+            assert!(rel < 0.2, "{name}: variance {var} vs 2/fan_in (rel {rel})");
+        } else if name == "mapping.8.bias" {
+            for k in 0..3 {
+                assert!((v[[k]] - mean[k]).abs() < 1e-12, "{name}[{k}]");
+            }
+            assert_eq!(v[[3]], 0.0);
+        } else {
+            assert!(v.iter().all(|&x| x == 0.0), "{name}: zero biases");
+        }
+    }
+    // the mean is over labelled keypoints only
+    let n: usize = set.images.iter().map(|i| i.num_labelled()).sum();
+    let mut sum = [0.0; 3];
+    for img in &set.images {
+        for (p, &v) in img.points3d.iter().zip(&img.valid) {
+            if v {
+                (0..3).for_each(|k| sum[k] += p[k]);
+            }
+        }
+    }
+    assert!((0..3).all(|k| (sum[k] / n as f64 - mean[k]).abs() < 1e-12));
+    // schedule: hold 0 is upstream's StepLr::evenly; hold 0.5 keeps the base rate for half
+    let up = TrainConfig {
+        lr_hold: 0.0,
+        lr_halvings: 7,
+        iterations: 700,
+        ..cfg
+    };
+    let step = StepLr::evenly(up.lr, 0.5, 7, 700);
+    assert!((0..700).all(|it| lr_at(&up, it) == step.lr(it)));
+    let rec = TrainConfig {
+        iterations: 300,
+        ..cfg
+    };
+    assert_eq!(lr_at(&rec, 0), 5e-4);
+    assert_eq!(lr_at(&rec, 149), 5e-4);
+    assert_eq!(lr_at(&rec, 150), 5e-4);
+    assert_eq!(lr_at(&rec, 200), 2.5e-4);
+    assert_eq!(lr_at(&rec, 299), 1.25e-4);
+    // bad hold fraction: a typed error, no panic
+    let bad = TrainConfig {
+        lr_hold: 1.5,
+        ..small_config(2)
+    };
+    assert!(train::<f32>(&set, &tmpdir("badhold"), &bad, false).is_err());
 }
 
 fn tmpdir(tag: &str) -> std::path::PathBuf {

@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Subcommand;
 use descsynth::d2s::localize::{localize, MIN_RELIABILITY};
-use descsynth::d2s::{train, D2s, Preset, TrainingSet};
+use descsynth::d2s::{train, D2s, MappingInit, OutputInit, Preset, TrainingSet};
 use descsynth::io::poselist::write_pose_list;
 use descsynth::pnp::metrics::write_reports;
 use descsynth::pnp::RansacOptions;
@@ -48,6 +48,18 @@ pub struct TrainArgs {
     /// GNN layers (upstream 5).
     #[arg(long)]
     pub layers: Option<usize>,
+    /// Number of learning-rate halvings (upstream 7).
+    #[arg(long)]
+    pub lr_halvings: Option<u64>,
+    /// Fraction of the run at the base learning rate before the halvings start (upstream 0).
+    #[arg(long)]
+    pub lr_hold: Option<f64>,
+    /// Initial xyz bias of the last layer: torch (upstream) or label-mean.
+    #[arg(long, value_enum)]
+    pub output_init: Option<OutputInit>,
+    /// Initialisation of the regression MLP: torch (upstream) or he-normal.
+    #[arg(long, value_enum)]
+    pub mapping_init: Option<MappingInit>,
     /// Disable the reprojection term.
     #[arg(long)]
     pub no_reprojection: bool,
@@ -104,6 +116,18 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     }
     if let Some(l) = a.layers {
         cfg.num_layers = l;
+    }
+    if let Some(h) = a.lr_halvings {
+        cfg.lr_halvings = h;
+    }
+    if let Some(h) = a.lr_hold {
+        cfg.lr_hold = h;
+    }
+    if let Some(i) = a.output_init {
+        cfg.output_init = i;
+    }
+    if let Some(i) = a.mapping_init {
+        cfg.mapping_init = i;
     }
     if a.no_reprojection {
         cfg.reprojection.apply = false;

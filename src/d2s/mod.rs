@@ -16,7 +16,10 @@ pub mod train;
 pub use data::{TrainingImage, TrainingSet};
 pub use loss::{d2s_loss, Labels, LossVars, ReprojectionConfig, ReprojectionTarget};
 pub use model::{D2s, D2sConfig, Prediction};
-pub use train::{median_coordinate_error, train, train_until, Preset, TrainConfig, TrainReport};
+pub use train::{
+    median_coordinate_error, train, train_until, MappingInit, OutputInit, Preset, TrainConfig,
+    TrainReport,
+};
 
 /// Errors of D2S data, training and inference.
 #[derive(Debug, thiserror::Error)]

@@ -23,11 +23,11 @@ use std::path::Path;
     Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
 )]
 pub enum Preset {
-    /// 300 iterations (a CI smoke run that still lowers the loss).
+    /// 300 iterations with the CPU-budget recipe (a CI run that lowers the loss).
     Ci,
-    /// 20 000 iterations (hours on a 2-core laptop at 2048 keypoints; minutes on small sets).
+    /// 20 000 iterations with the CPU-budget recipe (hours on a 2-core laptop at 2048 keypoints).
     Laptop,
-    /// 1 000 000 iterations (upstream `cfgs/7scenes.yaml`).
+    /// 1 000 000 iterations, upstream's initialisation and schedule (`cfgs/7scenes.yaml`).
     Paper,
 }
 
@@ -46,20 +46,98 @@ pub struct TrainConfig {
     pub num_heads: usize,
     pub reprojection: ReprojectionConfig,
     pub adam: AdamConfig,
+    /// How the xyz bias of the last layer (`mapping.8.bias[0..3]`) starts (absent in configs
+    /// written before this field: [`OutputInit::Torch`], upstream).
+    #[serde(default)]
+    pub output_init: OutputInit,
+    /// How the regression MLP's (`mapping.*`) weights start (absent: [`MappingInit::Torch`]).
+    #[serde(default)]
+    pub mapping_init: MappingInit,
+    /// Fraction of the run trained at the base learning rate before the `lr_halvings` halvings
+    /// start (spread evenly over the rest); 0 is upstream's schedule.
+    #[serde(default)]
+    pub lr_hold: f64,
+}
+
+/// Initialisation of the regression MLP `mapping.{0,2,4,6,8}` (the GNN keeps torch's).
+///
+/// torch's default `Conv1d` initialisation (weights of variance `1/(3 fan_in)`, biases uniform in
+/// `+-1/sqrt(fan_in)`) shrinks the per-keypoint part of the signal at each ReLU layer while the
+/// biases stay: at initialisation the xyz outputs of one room image vary by ~1.3 mm across its
+/// keypoints, three orders of magnitude below the ~1 m spread of the labels, and Adam needs many
+/// thousands of steps to grow it (docs/components/d2s.md). He initialisation keeps the variance
+/// through ReLU layers (~10 cm at initialisation).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+pub enum MappingInit {
+    /// torch's default (upstream).
+    #[default]
+    Torch,
+    /// He / kaiming-normal for ReLU (`N(0, 2 / fan_in)`, torch `kaiming_normal_(nonlinearity =
+    /// "relu")`) weights and zero biases, drawn from `Rng::new(seed).fork(MAPPING_INIT_STREAM)` in
+    /// state-dict order.
+    HeNormal,
+}
+
+/// RNG stream of [`MappingInit::HeNormal`] (independent of the torch-order draws).
+pub const MAPPING_INIT_STREAM: u64 = 0x6d61_7070;
+
+/// Initial value of the xyz bias of D2S's last layer.
+///
+/// D2S regresses world coordinates without normalisation (upstream `models/d2s.py`), and a
+/// torch-initialised network outputs points within centimetres of the origin. Adam moves a bias by
+/// about `lr` per step, so with lr 5e-4 the output needs thousands of steps to reach a scene that
+/// lies metres from its origin (measured on the room: docs/components/d2s.md). ACE and DSAC* add
+/// the scene's mean coordinate to the head's output for this reason; [`OutputInit::LabelMean`]
+/// does the same at initialisation only, so the architecture, the forward pass and the checkpoint
+/// format stay upstream's.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+pub enum OutputInit {
+    /// torch's default uniform bias (upstream).
+    #[default]
+    Torch,
+    /// `mapping.8.bias[k] = mean of the labelled training points' coordinate k` (k = x, y, z);
+    /// the uncertainty bias keeps torch's value.
+    LabelMean,
 }
 
 impl Preset {
     /// The configuration of this preset (upstream hyper-parameters, preset iteration budget).
+    ///
+    /// `ci` and `laptop` use the CPU-budget recipe (docs/components/d2s.md): He-initialised
+    /// regression MLP ([`MappingInit::HeNormal`]), xyz bias at the label mean
+    /// ([`OutputInit::LabelMean`]), the base learning rate held for the first half of the run and
+    /// then halved 3 times evenly. `paper` is upstream's configuration exactly.
     pub fn config(self) -> TrainConfig {
         let (iterations, checkpoint_every) = match self {
             Preset::Ci => (300, 100),
             Preset::Laptop => (20_000, 1_000),
             Preset::Paper => (1_000_000, 10_000),
         };
+        let short = self != Preset::Paper;
         TrainConfig {
             iterations,
             lr: 5e-4,
-            lr_halvings: 7,
+            lr_halvings: if short { 3 } else { 7 },
             checkpoint_every,
             seed: 0,
             num_layers: 5,
@@ -69,6 +147,17 @@ impl Preset {
                 lr: 5e-4,
                 ..AdamConfig::default()
             },
+            output_init: if short {
+                OutputInit::LabelMean
+            } else {
+                OutputInit::Torch
+            },
+            mapping_init: if short {
+                MappingInit::HeNormal
+            } else {
+                MappingInit::Torch
+            },
+            lr_hold: if short { 0.5 } else { 0.0 },
         }
     }
 }
@@ -103,6 +192,84 @@ pub struct TrainState<T: Real> {
     pub adam: Adam<T>,
     /// Iterations completed.
     pub iteration: u64,
+}
+
+/// Mean of the labelled training points (summed in image and keypoint order in f64, so it does
+/// not depend on the thread count); `None` when no keypoint is labelled.
+pub fn label_mean(set: &TrainingSet) -> Option<[f64; 3]> {
+    let mut sum = [0.0f64; 3];
+    let mut n = 0usize;
+    for img in &set.images {
+        for (p, &v) in img.points3d.iter().zip(&img.valid) {
+            if v {
+                for (acc, x) in sum.iter_mut().zip(p) {
+                    *acc += x;
+                }
+                n += 1;
+            }
+        }
+    }
+    (n > 0).then(|| sum.map(|s| s / n as f64))
+}
+
+/// The model a run starts from: torch's initialisation from `cfg.seed`
+/// ([`D2s::new_random`]), then the regression MLP re-drawn as `cfg.mapping_init` says and the
+/// last layer's xyz bias set as `cfg.output_init` says.
+pub fn initial_model<T: Real>(
+    cfg: &TrainConfig,
+    model_config: D2sConfig,
+    set: &TrainingSet,
+) -> Result<D2s<T>, D2sError> {
+    let mut model = D2s::<T>::new_random(model_config, cfg.seed)?;
+    if cfg.mapping_init == MappingInit::HeNormal {
+        let mut rng = Rng::new(cfg.seed).fork(MAPPING_INIT_STREAM);
+        for i in 0..=super::model::MAPPING_HIDDEN.len() {
+            for (name, weight) in [
+                (format!("mapping.{}.weight", 2 * i), true),
+                (format!("mapping.{}.bias", 2 * i), false),
+            ] {
+                let id = model
+                    .params
+                    .id(&name)
+                    .ok_or_else(|| D2sError::Invalid(format!("D2s has no parameter {name}")))?;
+                let p = model.params.value_mut(id);
+                if weight {
+                    let fan_in: usize = p.shape()[1..].iter().product();
+                    let std = (2.0 / fan_in as f64).sqrt();
+                    p.iter_mut().for_each(|v| *v = T::of(std * rng.normal()));
+                } else {
+                    p.fill(T::zero());
+                }
+            }
+        }
+    }
+    if cfg.output_init == OutputInit::LabelMean {
+        let mean = label_mean(set).ok_or_else(|| {
+            D2sError::Invalid("output_init label-mean needs at least one labelled keypoint".into())
+        })?;
+        let name = format!("mapping.{}.bias", 2 * super::model::MAPPING_HIDDEN.len());
+        let id = model
+            .params
+            .id(&name)
+            .ok_or_else(|| D2sError::Invalid(format!("D2s has no parameter {name}")))?;
+        let b = model.params.value_mut(id);
+        for (k, m) in mean.iter().enumerate() {
+            b[[k]] = T::of(*m);
+        }
+    }
+    Ok(model)
+}
+
+/// The learning rate of iteration `it`: `cfg.lr` for the first `floor(lr_hold T)` iterations,
+/// then halved `lr_halvings` times evenly over the remaining ones ([`StepLr::evenly`]); with
+/// `lr_hold = 0` this is upstream's schedule exactly.
+pub fn lr_at(cfg: &TrainConfig, it: u64) -> f64 {
+    let hold = ((cfg.lr_hold.clamp(0.0, 1.0) * cfg.iterations as f64).floor() as u64)
+        .min(cfg.iterations.saturating_sub(1));
+    if it < hold {
+        return cfg.lr;
+    }
+    StepLr::evenly(cfg.lr, 0.5, cfg.lr_halvings, cfg.iterations - hold).lr(it - hold)
 }
 
 /// The image index visited at iteration `it` (see module docs).
@@ -294,6 +461,12 @@ pub fn train_until<T: Real>(
             "training needs at least one iteration and one image".into(),
         ));
     }
+    if !(0.0..1.0).contains(&cfg.lr_hold) {
+        return Err(D2sError::Invalid(format!(
+            "lr_hold must lie in [0, 1), got {}",
+            cfg.lr_hold
+        )));
+    }
     let model_config = D2sConfig {
         descriptor_dim: set.descriptor_dim,
         num_layers: cfg.num_layers,
@@ -303,7 +476,7 @@ pub fn train_until<T: Real>(
     let mut state = if resume && ckpt.exists() {
         load_checkpoint::<T>(&ckpt, cfg, model_config)?
     } else {
-        let model = D2s::<T>::new_random(model_config, cfg.seed)?;
+        let model = initial_model::<T>(cfg, model_config, set)?;
         let adam = Adam::new(&model.params, cfg.adam);
         TrainState {
             model,
@@ -311,7 +484,6 @@ pub fn train_until<T: Real>(
             iteration: 0,
         }
     };
-    let schedule = StepLr::evenly(cfg.lr, 0.5, cfg.lr_halvings, cfg.iterations);
     let start = state.iteration;
     let window = (cfg.iterations / 100).max(1);
     let mut curve = Vec::new();
@@ -323,7 +495,7 @@ pub fn train_until<T: Real>(
     while state.iteration < stop_at {
         let it = state.iteration;
         let img = &set.images[image_at(cfg.seed, set.images.len(), it)];
-        let l = train_step(&mut state, img, cfg, schedule.lr(it)).map_err(|e| match e {
+        let l = train_step(&mut state, img, cfg, lr_at(cfg, it)).map_err(|e| match e {
             crate::nn::NnError::Input(msg) => {
                 D2sError::Invalid(format!("image {}: {msg}", img.name))
             }
@@ -357,7 +529,7 @@ pub fn train_until<T: Real>(
             l.coord,
             l.reliability,
             l.reprojection,
-            schedule.lr(it)
+            lr_at(cfg, it)
         ));
         if state.iteration % cfg.checkpoint_every.max(1) == 0 || state.iteration == stop_at {
             save_checkpoint(&state, cfg, &ckpt)?;

@@ -1,0 +1,296 @@
+//! D2S on the synthetic room (issue 6): train on the room's training frames with labels from its
+//! exact depth (XFeat keypoints, shipped weights), localise its test frames with PnP-RANSAC and
+//! assert the median pose error.
+//!
+//! The frames are ray-traced in memory (`scene::Room::render`, exact depth, no PNG quantisation);
+//! keypoints and descriptors come from XFeat (`fixtures/weights/xfeat.npz`, D = 64) and labels
+//! from `pipeline::labels::labels_from_depth`, as the pipeline's `labels_real` stage builds them.
+//! Test frames use the same format; their pose is the ground truth of the metrics.
+
+use descsynth::d2s::localize::{localize, MIN_RELIABILITY};
+use descsynth::d2s::{
+    median_coordinate_error, train, D2s, MappingInit, OutputInit, Preset, TrainConfig,
+    TrainingImage, TrainingSet,
+};
+use descsynth::features::xfeat::{XFeat, XFeatConfig};
+use descsynth::features::{Extractor, XFEAT_WEIGHTS};
+use descsynth::io::image::DepthMap;
+use descsynth::pipeline::labels::labels_from_depth;
+use descsynth::pnp::RansacOptions;
+use descsynth::scene::{scene_camera, test_path, training_path, Room};
+use std::path::{Path, PathBuf};
+
+/// The room's training and test sets at `width x height` with at most `max_keypoints` XFeat
+/// keypoints per frame.
+fn room_sets(
+    seed: u64,
+    train_frames: usize,
+    test_frames: usize,
+    width: usize,
+    height: usize,
+    max_keypoints: usize,
+) -> (TrainingSet, TrainingSet) {
+    let room = Room::new(seed);
+    let camera = scene_camera(width, height).unwrap();
+    let xfeat = XFeat::<f32>::load(
+        Path::new(XFEAT_WEIGHTS),
+        XFeatConfig {
+            top_k: max_keypoints,
+            ..XFeatConfig::default()
+        },
+    )
+    .unwrap();
+    let (fx, fy, cx, cy) = camera.linear_params();
+    let cam = [fx, fy, cx, cy, width as f64, height as f64];
+    let build = |poses: Vec<descsynth::geometry::pose::CamFromWorld<f64>>, tag: &str| {
+        let images = poses
+            .iter()
+            .enumerate()
+            .map(|(i, pose)| {
+                let (rgb, depth) = room.render(&camera, pose);
+                let depth = DepthMap::new(width, height, depth).unwrap();
+                let k = xfeat.extract(&rgb).unwrap();
+                let kps: Vec<[f64; 2]> = k
+                    .keypoints
+                    .rows()
+                    .into_iter()
+                    .map(|r| [r[0] as f64, r[1] as f64])
+                    .collect();
+                let labels = labels_from_depth(&kps, &depth, &camera, pose);
+                TrainingImage::from_labels(
+                    &format!("{tag}-{i:03}"),
+                    kps,
+                    k.descriptors.clone(),
+                    labels,
+                    cam,
+                    *pose,
+                )
+                .unwrap()
+            })
+            .collect();
+        TrainingSet::new(images).unwrap()
+    };
+    (
+        build(training_path(&room, train_frames), "train"),
+        build(test_path(&room, test_frames, train_frames), "test"),
+    )
+}
+
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// Writes the room sets for experiments with the CLI:
+/// `D2S_ROOM_DIR=/tmp/room D2S_ROOM_W=320 D2S_ROOM_H=240 D2S_ROOM_K=512 D2S_ROOM_TRAIN=30
+/// D2S_ROOM_TEST=10 cargo test --release --test d2s_room -- --ignored write_room_sets`
+/// (then `descsynth d2s train --data /tmp/room/train ...` and `d2s localize --data /tmp/room/test`).
+#[test]
+#[ignore]
+fn write_room_sets() {
+    let dir = PathBuf::from(std::env::var("D2S_ROOM_DIR").unwrap_or("/tmp/d2s-room".into()));
+    let (tr, te) = room_sets(
+        env_or("D2S_ROOM_SEED", 0),
+        env_or("D2S_ROOM_TRAIN", 30),
+        env_or("D2S_ROOM_TEST", 10),
+        env_or("D2S_ROOM_W", 320),
+        env_or("D2S_ROOM_H", 240),
+        env_or("D2S_ROOM_K", 512),
+    );
+    tr.write(&dir.join("train")).unwrap();
+    te.write(&dir.join("test")).unwrap();
+    let lab: usize = tr.images.iter().map(|i| i.num_labelled()).sum();
+    let kp: usize = tr.images.iter().map(|i| i.len()).sum();
+    eprintln!(
+        "wrote {} training images ({kp} keypoints, {lab} labelled), {} test images",
+        tr.images.len(),
+        te.images.len()
+    );
+}
+
+/// Median centre (cm) and rotation (deg) errors and the mean fraction of keypoints with
+/// `r >= 0.6` of `model` on `queries` (failed queries count as infinite errors).
+fn localisation_medians(model: &D2s<f32>, queries: &TrainingSet, min_r: f64) -> (f64, f64, f64) {
+    let res = localize(model, queries, &RansacOptions::default(), min_r).unwrap();
+    let med = |mut v: Vec<f64>| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    let frac = res
+        .iter()
+        .zip(&queries.images)
+        .map(|(r, q)| r.num_reliable as f64 / q.len() as f64)
+        .sum::<f64>()
+        / res.len() as f64;
+    (
+        med(res.iter().map(|r| r.error.center_cm).collect()),
+        med(res.iter().map(|r| r.error.rotation_deg).collect()),
+        frac,
+    )
+}
+
+/// One training run on sets written by [`write_room_sets`], configured from the environment
+/// (`D2S_X_ITERS`, `_LR`, `_LAYERS`, `_INIT` torch|mean, `_HOLD`, `_HALVINGS`, `_SEED`, `_PRESET`);
+/// prints one line of figures. For measuring recipes:
+/// `D2S_ROOM_DIR=/tmp/room D2S_X_ITERS=300 cargo test --release --test d2s_room -- --ignored
+/// experiment --nocapture`.
+#[test]
+#[ignore]
+fn experiment() {
+    let dir = PathBuf::from(std::env::var("D2S_ROOM_DIR").unwrap_or("/tmp/d2s-room".into()));
+    let tr = TrainingSet::read(&dir.join("train")).unwrap();
+    let te = TrainingSet::read(&dir.join("test")).unwrap();
+    let preset = match std::env::var("D2S_X_PRESET").as_deref() {
+        Ok("laptop") => Preset::Laptop,
+        Ok("paper") => Preset::Paper,
+        _ => Preset::Ci,
+    };
+    let base = preset.config();
+    let lr = env_or("D2S_X_LR", base.lr);
+    let cfg = TrainConfig {
+        iterations: env_or("D2S_X_ITERS", base.iterations),
+        lr,
+        adam: descsynth::nn::optim::AdamConfig { lr, ..base.adam },
+        num_layers: env_or("D2S_X_LAYERS", base.num_layers),
+        seed: env_or("D2S_X_SEED", base.seed),
+        lr_hold: env_or("D2S_X_HOLD", base.lr_hold),
+        lr_halvings: env_or("D2S_X_HALVINGS", base.lr_halvings),
+        output_init: match std::env::var("D2S_X_INIT").as_deref() {
+            Ok("mean") => OutputInit::LabelMean,
+            Ok("torch") => OutputInit::Torch,
+            _ => base.output_init,
+        },
+        mapping_init: match std::env::var("D2S_X_MAPINIT").as_deref() {
+            Ok("he") => MappingInit::HeNormal,
+            Ok("torch") => MappingInit::Torch,
+            _ => base.mapping_init,
+        },
+        checkpoint_every: 1_000_000,
+        ..base
+    };
+    let out = std::env::temp_dir().join(format!("d2s-room-exp-{}", std::process::id()));
+    std::fs::create_dir_all(&out).unwrap();
+    let (model, rep) = train::<f32>(&tr, &out, &cfg, false).unwrap();
+    let e_tr = median_coordinate_error(&model, &tr).unwrap();
+    let e_te = median_coordinate_error(&model, &te).unwrap();
+    let (c, r, f) = localisation_medians(&model, &te, MIN_RELIABILITY);
+    let (c0, r0, _) = localisation_medians(&model, &te, 0.0);
+    let n = rep.loss_curve.len();
+    let curve: Vec<String> = (0..10)
+        .map(|i| {
+            format!(
+                "{:.3}",
+                rep.loss_curve[(i * n / 10).min(n - 1)].coord / tr.images[0].len() as f64
+            )
+        })
+        .collect();
+    eprintln!(
+        "EXP {cfg:?}\nRESULT iters {} time {:.1}s train_med {:.4} m test_med {:.4} m loc(r>=0.6) {c:.2} cm {r:.3} deg reliable {f:.3} loc(all) {c0:.2} cm {r0:.3} deg; coord/kp curve {}",
+        cfg.iterations,
+        rep.seconds,
+        e_tr,
+        e_te,
+        curve.join(" ")
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+fn tmpdir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("descsynth-d2s-room-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Trains `cfg` on the room's training frames and returns the median centre (cm) and rotation
+/// (deg) errors on its test frames (r >= 0.6, PnP-RANSAC 12 px), and the median test-keypoint
+/// coordinate error (m).
+fn room_run(
+    cfg: &TrainConfig,
+    frames: (usize, usize),
+    size: (usize, usize),
+    max_keypoints: usize,
+) -> (f64, f64, f64) {
+    let (tr, te) = room_sets(0, frames.0, frames.1, size.0, size.1, max_keypoints);
+    let out = tmpdir("run");
+    let (model, rep) = train::<f32>(&tr, &out, cfg, false).unwrap();
+    let e = median_coordinate_error(&model, &te).unwrap();
+    let (c, r, f) = localisation_medians(&model, &te, MIN_RELIABILITY);
+    eprintln!(
+        "room {frames:?} {size:?} k={max_keypoints} {} it in {:.0} s: test coordinate median {e:.3} m, \
+         pose median {c:.2} cm {r:.3} deg, reliable fraction {f:.2}",
+        cfg.iterations, rep.seconds
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+    (c, r, e)
+}
+
+/// Median distance of the test frames' labels to the training labels' mean: the error of a model
+/// that predicts the scene mean (where upstream's initialisation is after a few hundred steps).
+fn mean_predictor_error(tr: &TrainingSet, te: &TrainingSet) -> f64 {
+    let m = descsynth::d2s::train::label_mean(tr).unwrap();
+    let mut d: Vec<f64> = te
+        .images
+        .iter()
+        .flat_map(|i| i.points3d.iter().zip(&i.valid))
+        .filter(|(_, &v)| v)
+        .map(|(p, _)| (0..3).map(|k| (p[k] - m[k]).powi(2)).sum::<f64>().sqrt())
+        .collect();
+    d.sort_by(|a, b| a.total_cmp(b));
+    d[d.len() / 2]
+}
+
+/// In the suite: the `ci` recipe on a small room (12 training / 6 test frames at 320x240, 256
+/// XFeat keypoints, L = 2, 150 iterations) learns more than the scene mean: the test keypoints'
+/// median coordinate error falls clearly below the mean predictor's. Measured figures and the
+/// margin are in docs/components/d2s.md.
+#[test]
+fn room_ci_recipe_learns_beyond_the_scene_mean() {
+    let (tr, te) = room_sets(0, 12, 6, 320, 240, 256);
+    let spread = mean_predictor_error(&tr, &te);
+    let cfg = TrainConfig {
+        iterations: 150,
+        checkpoint_every: 150,
+        num_layers: 2,
+        ..Preset::Ci.config()
+    };
+    let out = tmpdir("ci");
+    let (model, rep) = train::<f32>(&tr, &out, &cfg, false).unwrap();
+    let e_te = median_coordinate_error(&model, &te).unwrap();
+    let e_tr = median_coordinate_error(&model, &tr).unwrap();
+    eprintln!(
+        "room ci: {:.0} s, mean predictor {spread:.3} m, train median {e_tr:.3} m, test median {e_te:.3} m",
+        rep.seconds
+    );
+    assert!(
+        spread > 1.0,
+        "the room's labels spread over metres: {spread}"
+    );
+    assert!(e_tr < ROOM_CI_FACTOR * spread, "train {e_tr} vs {spread}");
+    assert!(e_te < ROOM_CI_FACTOR * spread, "test {e_te} vs {spread}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// Bound of [`room_ci_recipe_learns_beyond_the_scene_mean`] (see its docs).
+const ROOM_CI_FACTOR: f64 = 0.9;
+
+/// The CPU-budget recipe localises the room's test frames (30 training / 10 test frames at
+/// 320x240, 512 keypoints, L = 2, 300 iterations; ~15 min on 2 loaded cores, so ignored):
+/// measured median 56 cm / 23 deg (upstream's initialisation and schedule at the same budget:
+/// all 10 queries failed with r >= 0.6). Run:
+/// `cargo test --release --test d2s_room -- --ignored room_recipe_localises --nocapture`.
+#[test]
+#[ignore]
+fn room_recipe_localises_test_frames() {
+    let cfg = TrainConfig {
+        iterations: 300,
+        checkpoint_every: 300,
+        num_layers: 2,
+        ..Preset::Ci.config()
+    };
+    let (c, r, e) = room_run(&cfg, (30, 10), (320, 240), 512);
+    assert!(e < 1.0, "test coordinate median {e} m");
+    assert!(c < 85.0 && r < 35.0, "pose median {c} cm {r} deg");
+}
