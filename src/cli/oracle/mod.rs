@@ -9,6 +9,7 @@ pub mod export;
 pub mod hashgrid;
 pub mod lightglue;
 pub mod pnp;
+pub mod poses;
 pub mod render;
 pub mod superpoint;
 pub mod xfeat;
@@ -36,8 +37,10 @@ pub enum Cmd {
     Hashgrid(hashgrid::Args),
     /// Volume rendering forward and backward.
     Render(render::Args),
+    /// Pose synthesis between neighbouring training poses (slerp).
+    Poses(poses::Args),
     /// Golden files for seeded random weights and inputs.
-    Export(export::Args),
+    Export(Box<export::Args>),
     /// Compare two npz files array by array.
     Compare(compare::Args),
 }
@@ -52,7 +55,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Cmd::D2s(a) => d2s::run(a),
         Cmd::Hashgrid(a) => hashgrid::run(a),
         Cmd::Render(a) => render::run(a),
-        Cmd::Export(a) => export::run(a),
+        Cmd::Poses(a) => poses::run(a),
+        Cmd::Export(a) => export::run(*a),
         Cmd::Compare(a) => compare::run(a),
     }
 }

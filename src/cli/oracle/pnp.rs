@@ -6,6 +6,11 @@
 //! `{"problem": i, "R": [[..],[..],[..]], "t": [..], "num_inliers": n, "iterations": k, "ms": t}`
 //! with `x_cam = R X_world + t`. A problem without a pose has `"R": null, "t": null`,
 //! `"num_inliers": 0` and an `"error"` string saying why.
+//!
+//! With an `--output` ending in `.npz` it writes arrays instead (no timing, so the file is
+//! reproducible): `p{i}_R` (3x3), `p{i}_t` (3), `p{i}_num_inliers`, `p{i}_iterations` (0-d int64)
+//! and `p{i}_inliers` (N bool); a problem without a pose has NaN `R` and `t`, zero counts and no
+//! inliers.
 
 use std::path::PathBuf;
 
@@ -14,7 +19,7 @@ use nalgebra::{Vector2, Vector3};
 use serde_json::json;
 
 use descsynth::geometry::camera::Camera;
-use descsynth::io::npz::Npz;
+use descsynth::io::npz::{NdArray, Npz};
 use descsynth::pnp::{estimate_absolute_pose, RansacOptions};
 
 /// Arguments of `descsynth oracle pnp`.
@@ -23,7 +28,7 @@ pub struct Args {
     /// npz with p{i}_points2D (Nx2) and p{i}_points3D (Nx3), i = 0, 1, ...
     #[arg(long)]
     pub input: PathBuf,
-    /// Output JSON list.
+    /// Output JSON list (or npz arrays when the name ends in `.npz`).
     #[arg(long)]
     pub output: PathBuf,
     /// SIMPLE_PINHOLE intrinsics "f,cx,cy" in pixels.
@@ -72,6 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..RansacOptions::default()
     };
     let mut out = Vec::new();
+    let mut arrays = Npz::new();
     let mut i = 0usize;
     while npz.get(&format!("p{i}_points2D")).is_ok() {
         let (p2, s2) = npz.get_f64(&format!("p{i}_points2D"), &[None, Some(2)])?;
@@ -85,7 +91,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|c| Vector3::new(c[0], c[1], c[2]))
             .collect();
         let start = std::time::Instant::now();
-        let entry = match estimate_absolute_pose(&p2, &p3, &camera, &options) {
+        let result = estimate_absolute_pose(&p2, &p3, &camera, &options);
+        let (rot, tr, ni, it, inl) = match &result {
+            Ok(r) => (
+                (0..9).map(|k| r.pose.rotation[(k / 3, k % 3)]).collect(),
+                r.pose.translation.iter().copied().collect(),
+                r.num_inliers as i64,
+                r.iterations as i64,
+                r.inliers.clone(),
+            ),
+            Err(_) => (
+                vec![f64::NAN; 9],
+                vec![f64::NAN; 3],
+                0,
+                0,
+                vec![false; s2[0]],
+            ),
+        };
+        arrays.insert(&format!("p{i}_R"), NdArray::f64(&[3, 3], rot));
+        arrays.insert(&format!("p{i}_t"), NdArray::f64(&[3], tr));
+        arrays.insert(&format!("p{i}_num_inliers"), NdArray::i64(&[], vec![ni]));
+        arrays.insert(&format!("p{i}_iterations"), NdArray::i64(&[], vec![it]));
+        arrays.insert(&format!("p{i}_inliers"), NdArray::bool(&[inl.len()], inl));
+        let entry = match result {
             Ok(r) => {
                 let rm = r.pose.rotation;
                 json!({
@@ -113,9 +141,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if i == 0 {
         bail!("{}: no problem p0_points2D found", args.input.display());
     }
-    let text = serde_json::to_string_pretty(&out)?;
-    descsynth::util::atomic::write_atomic(&args.output, text.as_bytes())
-        .with_context(|| format!("writing {}", args.output.display()))?;
+    if args.output.extension().is_some_and(|e| e == "npz") {
+        arrays.write(&args.output)?;
+    } else {
+        let text = serde_json::to_string_pretty(&out)?;
+        descsynth::util::atomic::write_atomic(&args.output, text.as_bytes())
+            .with_context(|| format!("writing {}", args.output.display()))?;
+    }
     descsynth::util::progress::status(&format!(
         "oracle pnp: {i} problems -> {}",
         args.output.display()
