@@ -193,7 +193,14 @@ fn golden_files_round_trip_through_the_entry_points() {
         .fold((1.0f64, 0.0f64), |(l, h), v| (l.min(*v), h.max(*v)));
     assert!(lo < 0.5 && hi > 0.9, "accumulation range {lo}..{hi}");
     let poses = Npz::read(&out.join("poses/output.npz")).unwrap();
-    assert_eq!(poses.get("delta").unwrap().len(), 6 * 2 * 3);
+    let delta = poses.get("delta").unwrap().to_f64_vec();
+    assert_eq!(delta.len(), 6 * 2 * 3);
+    assert!(
+        delta.chunks(3).all(|c| c == [0.25, 0.5, 0.75]),
+        "delta = n / (N + 1): {delta:?}"
+    );
+    let ri = poses.get("ref_i").unwrap().to_i64_vec().unwrap();
+    assert!((0..6).all(|i| ri[6 * i..6 * i + 6].iter().all(|&r| r == i as i64)));
     let d2s = Npz::read(&out.join("d2s/output.npz")).unwrap();
     let g = d2s.get("grad_descriptors").unwrap().to_f64_vec();
     assert!(g.iter().any(|v| *v != 0.0) && g.iter().all(|v| v.is_finite()));

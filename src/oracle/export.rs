@@ -641,8 +641,8 @@ pub struct PinholeSpec {
 /// random camera-from-world pose (uniform rotation, `t ~ N(0, 1)`), N pixels uniform in the
 /// `2 cx x 2 cy` image at depths `U(1, 6)`, back-projected to the world; pixels get `N(0, noise^2)`
 /// noise and a share `outlier_ratio` of them is replaced by uniform random pixels. Also returns the
-/// true poses (`p{i}_R_true`, `p{i}_t_true` are not in the archive: the entry point reads every
-/// `p{i}_*` name, so they are kept out; they go to the manifest instead).
+/// true poses, which stay out of the archive (the entry point reads every `p{i}_` problem) and go
+/// to the manifest instead.
 pub fn pnp_input(
     seed: u64,
     problems: usize,

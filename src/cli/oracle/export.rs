@@ -310,7 +310,7 @@ fn export_one(c: Component, a: &Args, dir: &Path) -> anyhow::Result<Written> {
                 stats: json!({"keypoints": k}),
                 notes: vec![
                     "Random He-normal weights; convPb scaled by logit_gain so that the 65-way softmax has distinct local maxima.".into(),
-                    "float32 runs can pick a different keypoint where two NMS candidates have scores within float32 rounding; the shipped seeds do not.".into(),
+                    "float32 runs can pick a different keypoint where two NMS candidates have scores within float32 rounding (not seen on seeds 0, 1, 3, 7 with the defaults).".into(),
                 ],
             })
         }
