@@ -288,9 +288,13 @@ pub fn xfeat_input(seed: u64, w: usize, h: usize) -> ExportResult<Npz> {
 /// `--descriptor-dim`, `--layers`, `--heads`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub struct GlueShape {
+    /// Input descriptor dimension D.
     pub input_dim: usize,
+    /// Transformer width E.
     pub descriptor_dim: usize,
+    /// Transformer layers L.
     pub layers: usize,
+    /// Attention heads (E / heads must be even).
     pub heads: usize,
 }
 
@@ -632,8 +636,11 @@ fn random_quat(rng: &mut Rng) -> Quat<f64> {
 /// A SIMPLE_PINHOLE camera for [`pnp_input`]: focal length and principal point in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
 pub struct PinholeSpec {
+    /// Focal length in pixels.
     pub f: f64,
+    /// Principal point x (the image is `2 cx` wide).
     pub cx: f64,
+    /// Principal point y (the image is `2 cy` high).
     pub cy: f64,
 }
 
