@@ -8,7 +8,10 @@ use descsynth::dataset::Dataset;
 use descsynth::geometry::camera::Camera;
 use descsynth::io::image::{write_depth_npy, write_depth_png_mm, write_rgb, DepthMap};
 use descsynth::io::poselist::read_pose_list;
-use descsynth::nerf::{train_with_report, NerfModel, Preset, TrainOptions, TrainingView};
+use descsynth::nerf::{
+    train_with_eval, NerfModel, Preset, TrainOptions, TrainReport, TrainingView,
+};
+use descsynth::report::{LegendPos, LinePlot, Marker};
 use descsynth::util::progress;
 use std::path::{Path, PathBuf};
 
@@ -58,6 +61,16 @@ pub struct TrainArgs {
     /// Continue from out/checkpoint.npz when present.
     #[arg(long)]
     pub resume: bool,
+    /// Held-out frames (one name per line): their PSNR is logged during training (every
+    /// --eval-every seconds) and plotted in psnr_vs_time.png.
+    #[arg(long)]
+    pub heldout: Option<PathBuf>,
+    /// Seconds of training between held-out evaluations.
+    #[arg(long, default_value_t = 30.0)]
+    pub eval_every: f64,
+    /// Stop after this many seconds of training (wall time, evaluations excluded).
+    #[arg(long)]
+    pub time_budget: Option<f64>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -208,10 +221,25 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         a.preset,
         opts.iterations
     ));
-    let (model, report) = train_with_report::<f32>(&views, &opts)?;
+    let heldout = match &a.heldout {
+        Some(p) => {
+            let size = Some((views[0].camera.width, views[0].camera.height));
+            load_views(&ds, &read_frame_names(p)?, size, false)?
+        }
+        None => Vec::new(),
+    };
+    if !heldout.is_empty() {
+        if !(a.eval_every.is_finite() && a.eval_every > 0.0) {
+            bail!("--eval-every must be positive, got {}", a.eval_every);
+        }
+        opts.eval_every_s = Some(a.eval_every);
+    }
+    opts.time_budget_s = a.time_budget;
+    let (model, report) = train_with_eval::<f32>(&views, &heldout, &opts)?;
     model.save(&a.out)?;
     let json = serde_json::to_vec_pretty(&report)?;
     descsynth::util::atomic::write_atomic(&a.out.join("train_report.json"), &json)?;
+    psnr_plot(&report, &a.out.join("psnr_vs_time.png"))?;
     progress::status(&format!(
         "nerf train: {:.0} s, {:.0} rays/s, final training PSNR {:.2} dB -> {}",
         report.seconds,
@@ -220,6 +248,32 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         a.out.display()
     ));
     Ok(())
+}
+
+/// Writes the PSNR-against-wall-time plot of a training report: the training batches' PSNR and,
+/// when the run evaluated held-out views, their mean PSNR.
+pub fn psnr_plot(report: &TrainReport, path: &Path) -> anyhow::Result<()> {
+    let train: Vec<(f64, f64)> = report.history.iter().map(|h| (h.seconds, h.psnr)).collect();
+    let held: Vec<(f64, f64)> = report
+        .history
+        .iter()
+        .filter_map(|h| h.heldout_psnr.map(|p| (h.seconds, p)))
+        .collect();
+    let mut plot = LinePlot::new("NeRF: PSNR against training wall time")
+        .x_label("training wall time (s)")
+        .y_label("PSNR (dB)")
+        .legend(LegendPos::BottomRight)
+        .series("training batch", &train);
+    if !held.is_empty() {
+        plot = plot.series_styled(
+            "held-out views",
+            &held,
+            descsynth::report::colors::series(1),
+            Some(Marker::Disc),
+        );
+    }
+    plot.save_png(path)
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 fn model_camera(model: &NerfModel<f32>, size: Option<&str>) -> anyhow::Result<Camera> {

@@ -183,16 +183,13 @@ impl<T: Real> NerfField<T> {
         }
     }
 
-    fn encode(&self, pos: &[T], cache: &mut FieldCache<T>) {
+    /// Hash-encodes `n` normalised positions into `cache.enc` (`n x L F`, levels outermost: see
+    /// [`HashGrid::forward_batch`]).
+    pub fn encode(&self, pos: &[T], cache: &mut FieldCache<T>) {
         let n = pos.len() / 3;
         let dim = self.grid.config.out_dim();
         cache.enc.resize(n * dim, T::zero());
-        for i in 0..n {
-            self.grid.forward_point(
-                &[pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]],
-                &mut cache.enc[i * dim..(i + 1) * dim],
-            );
-        }
+        self.grid.forward_batch(pos, &mut cache.enc);
     }
 
     /// Forward over one chunk of `n` samples: normalised positions (`n x 3`, in [0,1]), unit
@@ -207,8 +204,23 @@ impl<T: Real> NerfField<T> {
         density: &mut [T],
         rgb: &mut [T],
     ) {
-        let n = pos.len() / 3;
         self.encode(pos, cache);
+        self.forward_encoded(dirs, images, cache, density, rgb);
+    }
+
+    /// [`NerfField::forward`] from an encoding already in `cache.enc` (`n x L F`, one row per
+    /// direction in `dirs`): the density MLP, SH and the colour MLP. Used where the encoding was
+    /// computed by a density-only pass (early ray termination) and only a subset of rows is kept.
+    pub fn forward_encoded(
+        &self,
+        dirs: &[T],
+        images: Option<&[u32]>,
+        cache: &mut FieldCache<T>,
+        density: &mut [T],
+        rgb: &mut [T],
+    ) {
+        let n = dirs.len() / 3;
+        debug_assert_eq!(cache.enc.len(), n * self.grid.config.out_dim());
         self.density_mlp
             .forward(&cache.enc, n, &mut cache.density_acts);
         let dout = self.density_mlp.out_dim();

@@ -113,6 +113,54 @@ pub struct HashGrid<T: Real> {
 
 const PRIMES: [u64; 3] = [1, 2_654_435_761, 805_459_861];
 
+/// `fma(a, b, c)` rounded once, as CUDA's `fmaf` (and `f64::mul_add`), without the slow library
+/// call the baseline x86-64 target makes of `mul_add` (no FMA instruction may be assumed).
+///
+/// For `f32`: the product of two `f32` is exact in `f64`, so `s = a b + c` in `f64` is the exact
+/// value `v` rounded once. Every `f32` rounding boundary (a midpoint between neighbouring `f32`
+/// values) is an `f64` number, and `f64` rounding is monotonic, so unless `s` is itself such a
+/// midpoint, `s` and `v` lie on the same side of every boundary and round to the same `f32`. When
+/// `s` is a midpoint (its 29 bits below `f32` precision are `1000...0`), or in the `f32` subnormal
+/// range where that bit count does not apply, the exact library `mul_add` is used. For `f64` this
+/// is `mul_add`. (Proof-carrying; tested against `mul_add` in `fma_and_floor_are_exact`.)
+#[inline(always)]
+pub fn fma_exact<T: Real>(a: T, b: T, c: T) -> T {
+    if T::NAME == "f32" {
+        let s = a.to_f64_lossless() * b.to_f64_lossless() + c.to_f64_lossless();
+        if s.to_bits() & 0x1FFF_FFFF != 0x1000_0000 && s.abs() >= 1e-37 && s.is_finite() {
+            return T::of(s);
+        }
+    }
+    a.mul_add(b, c)
+}
+
+/// `floor(p)` exactly (also for `-0.0` and non-finite values), without the library call the
+/// baseline x86-64 target (no SSE4.1 `roundss`) makes of `floor`: below `2^22` in magnitude the
+/// integer part is exact through an `i64` conversion (truncation toward zero, then one step down
+/// for negative non-integers).
+#[inline(always)]
+pub fn floor_exact<T: Real>(p: T) -> T {
+    let v = p.to_f64_lossless();
+    if v.abs() < 4_194_304.0 && v != 0.0 {
+        let t = v as i64 as f64;
+        return T::of(if t > v { t - 1.0 } else { t });
+    }
+    p.floor()
+}
+
+/// `ceil(p) = -floor(-p)`, exactly (see [`floor_exact`]).
+#[inline(always)]
+pub fn ceil_exact<T: Real>(p: T) -> T {
+    let v = p.to_f64_lossless();
+    if v.abs() < 4_194_304.0 && v != 0.0 {
+        let t = v as i64 as f64;
+        let c = if t < v { t + 1.0 } else { t };
+        // ceil of a value in (-1, 0) is -0.0
+        return T::of(if c == 0.0 && v < 0.0 { -0.0 } else { c });
+    }
+    p.ceil()
+}
+
 /// tiny-cuda-nn `next_multiple(v, 8)`.
 fn next_multiple_8(v: u64) -> u64 {
     v.div_ceil(8) * 8
@@ -292,8 +340,8 @@ impl<T: Real> HashGrid<T> {
                 let mut frac = [T::zero(); 3];
                 let mut grid = [0u32; 3];
                 for d in 0..3 {
-                    let p = scale.mul_add(x[d], half);
-                    let fl = p.floor();
+                    let p = fma_exact(scale, x[d], half);
+                    let fl = floor_exact(p);
                     frac[d] = p - fl;
                     // (uint32_t)(int)tmp: negative corners wrap as in CUDA.
                     grid[d] = fl.to_f64_lossless() as i64 as i32 as u32;
@@ -346,11 +394,11 @@ impl<T: Real> HashGrid<T> {
                 let mut ce = [0i64; 3];
                 for d in 0..3 {
                     let s = x[d] * scale;
-                    let f = s.floor();
+                    let f = floor_exact(s);
                     off[d] = s - f;
                     // .type(torch.int32)
                     fl[d] = f.to_f64_lossless() as i32 as i64;
-                    ce[d] = s.ceil().to_f64_lossless() as i32 as i64;
+                    ce[d] = ceil_exact(s).to_f64_lossless() as i32 as i64;
                 }
                 let size = lv.size as i64;
                 for idx in 0..8 {
@@ -392,6 +440,119 @@ impl<T: Real> HashGrid<T> {
         c
     }
 
+    /// Corner rows and trilinear weights of point `x` at level `l`, without the weight derivatives
+    /// (what the forward pass and the table backward need). Same rows and bit-identical weights as
+    /// [`HashGrid::corners`]: `w = (fac_x fac_y) fac_z`, the product order of `corners`.
+    #[inline]
+    pub fn corner_weights(&self, l: usize, x: &[T; 3]) -> ([u32; 8], [T; 8]) {
+        let lv = &self.levels[l];
+        match self.config.variant {
+            HashVariant::Tcnn => {
+                let scale = T::of(lv.scale);
+                let half = T::of(0.5);
+                // per axis: (weight, coordinate) of the lower (bit 0) and upper (bit 1) corner
+                let mut fac = [[T::zero(); 2]; 3];
+                let mut pos = [[0u32; 2]; 3];
+                for d in 0..3 {
+                    let p = fma_exact(scale, x[d], half);
+                    let fl = floor_exact(p);
+                    let fr = p - fl;
+                    let g = fl.to_f64_lossless() as i64 as i32 as u32;
+                    fac[d] = [T::one() - fr, fr];
+                    pos[d] = [g, g.wrapping_add(1)];
+                }
+                // per-axis index terms, so that each corner costs one combine
+                let res = lv.resolution;
+                let (ty, tz) = if lv.dense {
+                    (
+                        [pos[1][0].wrapping_mul(res), pos[1][1].wrapping_mul(res)],
+                        [
+                            pos[2][0].wrapping_mul(res.wrapping_mul(res)),
+                            pos[2][1].wrapping_mul(res.wrapping_mul(res)),
+                        ],
+                    )
+                } else {
+                    (
+                        [
+                            pos[1][0].wrapping_mul(PRIMES[1] as u32),
+                            pos[1][1].wrapping_mul(PRIMES[1] as u32),
+                        ],
+                        [
+                            pos[2][0].wrapping_mul(PRIMES[2] as u32),
+                            pos[2][1].wrapping_mul(PRIMES[2] as u32),
+                        ],
+                    )
+                };
+                let size = lv.size;
+                let pow2 = size.is_power_of_two();
+                let mut rows = [0u32; 8];
+                let mut w = [T::zero(); 8];
+                for idx in 0..8 {
+                    let (bx, by, bz) = (idx & 1, (idx >> 1) & 1, (idx >> 2) & 1);
+                    let local = if lv.dense {
+                        pos[0][bx].wrapping_add(ty[by]).wrapping_add(tz[bz])
+                    } else {
+                        pos[0][bx] ^ ty[by] ^ tz[bz]
+                    } as usize;
+                    let local = if pow2 {
+                        local & (size - 1)
+                    } else {
+                        local % size
+                    };
+                    rows[idx] = (lv.offset + local) as u32;
+                    w[idx] = fac[0][bx] * fac[1][by] * fac[2][bz];
+                }
+                (rows, w)
+            }
+            HashVariant::Nerfstudio => {
+                let c = self.corners(l, x);
+                (c.rows, c.weights)
+            }
+        }
+    }
+
+    /// Forward over a batch, levels outermost (each level's table block stays in cache while all
+    /// points are encoded): the same sums in the same order as [`HashGrid::forward_point`], so the
+    /// results are bit-identical to it. Sequential; `positions` is `n x 3`, `out` is `n x L F`.
+    pub fn forward_batch(&self, positions: &[T], out: &mut [T]) {
+        let dim = self.config.out_dim();
+        let nf = self.config.features;
+        let n = positions.len() / 3;
+        assert_eq!(out.len(), n * dim, "hashgrid forward_batch: output size");
+        for l in 0..self.levels.len() {
+            for i in 0..n {
+                let x = [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]];
+                let (rows, w) = self.corner_weights(l, &x);
+                let o = &mut out[i * dim + l * nf..i * dim + (l + 1) * nf];
+                self.accumulate(&rows, &w, o);
+            }
+        }
+    }
+
+    /// `o[f] = sum_k w_k table[row_k, f]` (summed in corner order, starting from zero).
+    #[inline(always)]
+    fn accumulate(&self, rows: &[u32; 8], w: &[T; 8], o: &mut [T]) {
+        let nf = self.config.features;
+        if nf == 2 {
+            let (mut a, mut b) = (T::zero(), T::zero());
+            for k in 0..8 {
+                let r = rows[k] as usize * 2;
+                a += w[k] * self.table[r];
+                b += w[k] * self.table[r + 1];
+            }
+            o[0] = a;
+            o[1] = b;
+        } else {
+            o.iter_mut().for_each(|v| *v = T::zero());
+            for k in 0..8 {
+                let row = rows[k] as usize * nf;
+                for f in 0..nf {
+                    o[f] += w[k] * self.table[row + f];
+                }
+            }
+        }
+    }
+
     /// Forward: `out[n, l F + f] = sum_c w_c(x_n) table[row_c, f]` for `n` points (`positions` is
     /// `n x 3`, `out` is `n x L F`). Parallel over points; no reductions across points.
     pub fn forward(&self, positions: &[T], out: &mut [T]) {
@@ -412,16 +573,8 @@ impl<T: Real> HashGrid<T> {
     pub fn forward_point(&self, x: &[T; 3], out: &mut [T]) {
         let nf = self.config.features;
         for l in 0..self.levels.len() {
-            let c = self.corners(l, x);
-            let o = &mut out[l * nf..(l + 1) * nf];
-            o.iter_mut().for_each(|v| *v = T::zero());
-            for k in 0..8 {
-                let row = c.rows[k] as usize * nf;
-                let w = c.weights[k];
-                for f in 0..nf {
-                    o[f] += w * self.table[row + f];
-                }
-            }
+            let (rows, w) = self.corner_weights(l, x);
+            self.accumulate(&rows, &w, &mut out[l * nf..(l + 1) * nf]);
         }
     }
 
@@ -476,17 +629,22 @@ impl<T: Real> HashGrid<T> {
             let base = l * block;
             for i in 0..n {
                 let x = [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]];
-                let c = self.corners(l, &x);
+                let (rows, w) = self.corner_weights(l, &x);
                 let g = &grad_enc[i * dim + l * nf..i * dim + (l + 1) * nf];
                 for k in 0..8 {
-                    let local = c.rows[k] as usize - base;
-                    for f in 0..nf {
-                        gt[local * nf + f] += c.weights[k] * g[f];
+                    let local = rows[k] as usize - base;
+                    if nf == 2 {
+                        gt[local * 2] += w[k] * g[0];
+                        gt[local * 2 + 1] += w[k] * g[1];
+                    } else {
+                        for f in 0..nf {
+                            gt[local * nf + f] += w[k] * g[f];
+                        }
                     }
                     if let Some((list, mark)) = tm.as_mut() {
                         if !mark[local] {
                             mark[local] = true;
-                            list.push(c.rows[k]);
+                            list.push(rows[k]);
                         }
                     }
                 }
@@ -633,6 +791,69 @@ mod tests {
         }
         let total: usize = lists.iter().map(|l| l.len()).sum();
         assert_eq!(total, marks.iter().filter(|m| **m).count());
+    }
+
+    #[test]
+    fn fma_and_floor_are_exact() {
+        let mut rng = Rng::new(5);
+        let mut specials = vec![0.0f64, -0.0, 0.5, -0.5, 1.0, -1.0, 2.5, -2.5, 1e-30, -1e-30];
+        specials.extend([4_194_303.5, -4_194_303.5, 4_194_304.0, 1e9, -1e9]);
+        let mut vals: Vec<f32> = specials.iter().map(|v| *v as f32).collect();
+        vals.extend([
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::MIN_POSITIVE,
+        ]);
+        for _ in 0..20000 {
+            let e = rng.uniform_range(-12.0, 12.0);
+            let v = (rng.uniform() * 2.0 - 1.0) * 2f64.powf(e);
+            vals.push(v as f32);
+        }
+        let same = |a: f32, b: f32| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+        for (i, &p) in vals.iter().enumerate() {
+            assert!(same(floor_exact(p), p.floor()), "floor {p}");
+            assert!(same(ceil_exact(p), p.ceil()), "ceil {p}");
+            let q = p as f64 * 1.000_000_1;
+            assert_eq!(floor_exact(q).to_bits(), q.floor().to_bits());
+            let b = vals[(i * 7 + 3) % vals.len()];
+            for c in [0.5f32, -0.5, b] {
+                assert!(same(fma_exact(p, b, c), p.mul_add(b, c)), "fma {p} {b} {c}");
+            }
+        }
+        // products that land exactly on an f32 midpoint after the f64 rounding of a*b + 0.5
+        let a = 1.0f32 + f32::EPSILON;
+        let b = 2f32.powi(-26);
+        assert!(same(fma_exact(a, b, 0.5), a.mul_add(b, 0.5)));
+    }
+
+    #[test]
+    fn fast_paths_are_bit_identical_to_the_reference_path() {
+        for variant in [HashVariant::Tcnn, HashVariant::Nerfstudio] {
+            let cfg = small(variant);
+            let mut rng = Rng::new(9);
+            let grid = HashGrid::<f32>::new(cfg, 0.5, &mut rng).unwrap();
+            let n = 300;
+            // include points outside [0, 1] (negative corners wrap as in CUDA)
+            let pos: Vec<f32> = (0..3 * n)
+                .map(|_| rng.uniform_range(-0.1, 1.1) as f32)
+                .collect();
+            for i in 0..n {
+                let x = [pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]];
+                for l in 0..cfg.levels {
+                    let c = grid.corners(l, &x);
+                    let (rows, w) = grid.corner_weights(l, &x);
+                    assert_eq!(c.rows, rows, "{variant:?} level {l}");
+                    let bits = |v: &[f32; 8]| v.map(|x| x.to_bits());
+                    assert_eq!(bits(&c.weights), bits(&w), "{variant:?} level {l}");
+                }
+            }
+            let mut a = vec![0.0f32; n * cfg.out_dim()];
+            let mut b = vec![1.0f32; n * cfg.out_dim()];
+            grid.forward(&pos, &mut a);
+            grid.forward_batch(&pos, &mut b);
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
     }
 
     proptest::proptest! {

@@ -15,7 +15,9 @@ pub mod train;
 
 pub use hashgrid::{HashGrid, HashGridConfig, HashVariant};
 pub use model::{NerfModel, RenderOutput};
-pub use train::{train, train_with_report, Preset, TrainOptions, TrainReport, TrainingView};
+pub use train::{
+    train, train_with_eval, train_with_report, Preset, TrainOptions, TrainReport, TrainingView,
+};
 
 /// Errors of the NeRF component.
 #[derive(Debug, thiserror::Error)]

@@ -12,7 +12,7 @@ use crate::io::npz::{NdArray, Npz};
 use crate::nerf::field::{FieldCache, FieldConfig, NerfField};
 use crate::nerf::occupancy::OccupancyGrid;
 use crate::nerf::render;
-use crate::nerf::sampler::{sample_ray, RaySamples, SamplerConfig, SceneBox};
+use crate::nerf::sampler::{SamplerConfig, SceneBox};
 use crate::nerf::NerfError;
 use crate::Real;
 use nalgebra::Vector2;
@@ -57,6 +57,10 @@ pub struct RenderOutput {
 const RENDER_CHUNK: usize = 512;
 /// Samples whose weight is below this skip the colour network when rendering.
 const COLOR_WEIGHT_EPS: f64 = 1e-4;
+/// Rendering stops marching a ray once its transmittance is below this (instant-ngp, nerfacc).
+pub const RENDER_EARLY_STOP: f64 = 1e-4;
+/// Occupied marching samples each live ray takes per round of density evaluation.
+const RENDER_WINDOW: usize = 16;
 
 /// World-frame rays (origin, unit direction, z per unit of ray distance) of every pixel.
 pub(crate) fn pixel_ray(
@@ -103,102 +107,133 @@ impl<T: Real> NerfModel<T> {
         (c, d, a)
     }
 
+    /// Renders one chunk of rays by progressive marching with early termination (instant-ngp /
+    /// nerfacc `OccGridEstimator` at inference): every ray that is still alive takes its next
+    /// [`RENDER_WINDOW`] occupied marching samples (the same cell-centre samples `sample_ray`
+    /// places without jitter: `t = t_near + (i + 1/2) dt`, interval `[t - dt/2, t + dt/2]`), their
+    /// densities are evaluated together, the weights `w_i = (1 - e^{-dt sigma_i}) T_i` are
+    /// accumulated, and a ray stops once `T < RENDER_EARLY_STOP`. The colour network runs only
+    /// for samples with `w > COLOR_WEIGHT_EPS`, on the encodings of the density pass. Colour
+    /// `sum w c + bg (1 - sum w)`, expected depth `sum w t / (sum w + 1e-10)` clipped to the
+    /// evaluated range (nerfstudio's renderers).
     fn render_chunk(
         &self,
         origins: &[[f64; 3]],
         dirs: &[[f64; 3]],
     ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
         let n = origins.len();
-        let mut samples = RaySamples::default();
-        let mut offsets = vec![0usize];
-        let (mut st, mut en, mut pos) = (Vec::new(), Vec::new(), Vec::new());
-        let mut ray_of = Vec::new();
+        let scene = &self.meta.scene;
+        let cfg = &self.meta.sampler;
+        let dt = 3f64.sqrt() * scene.size / cfg.march_steps.max(1) as f64;
+        let dim = self.field.grid.config.out_dim();
+        // per ray: next t, exit t, optical depth so far, alive, weight sum, sum w t, lo, hi
+        let mut t_next = vec![0.0f64; n];
+        let mut t_exit = vec![0.0f64; n];
+        let mut alive = vec![false; n];
         for r in 0..n {
-            sample_ray(
-                &self.meta.scene,
-                &self.occupancy,
-                &self.meta.sampler,
-                &origins[r],
-                &dirs[r],
-                None,
-                None,
-                &mut samples,
-            );
-            for i in 0..samples.len() {
-                let t = samples.t[i];
-                let p = [
-                    origins[r][0] + t * dirs[r][0],
-                    origins[r][1] + t * dirs[r][1],
-                    origins[r][2] + t * dirs[r][2],
-                ];
-                let q = self.meta.scene.normalise(&p);
-                pos.extend(q.iter().map(|v| T::of(*v)));
-                st.push(T::of(samples.starts[i]));
-                en.push(T::of(samples.ends[i]));
-                ray_of.push(r);
+            if let Some((t0, t1)) = scene.intersect(&origins[r], &dirs[r]) {
+                t_next[r] = t0.max(cfg.near) + 0.5 * dt;
+                t_exit[r] = t1;
+                alive[r] = t_next[r] < t1;
             }
-            offsets.push(st.len());
         }
-        let m = st.len();
+        let mut optical = vec![0.0f64; n];
+        let mut wsum = vec![0.0f64; n];
+        let mut wt = vec![0.0f64; n];
+        let mut lo = vec![f64::INFINITY; n];
+        let mut hi = vec![f64::NEG_INFINITY; n];
         let mut cache = FieldCache::default();
-        let mut sigma = vec![T::zero(); m];
-        self.field.density_only(&pos, &mut cache, &mut sigma);
-        let mut w = vec![T::zero(); m];
-        for r in 0..n {
-            let s = offsets[r]..offsets[r + 1];
-            render::weights(&st[s.clone()], &en[s.clone()], &sigma[s.clone()], &mut w[s]);
+        let (mut pos, mut ts, mut ray_of) = (Vec::new(), Vec::new(), Vec::new());
+        let mut sigma: Vec<T> = Vec::new();
+        // samples that get the colour network: ray, weight, encoding row
+        let mut col_ray: Vec<usize> = Vec::new();
+        let mut col_w: Vec<f64> = Vec::new();
+        let mut col_enc: Vec<T> = Vec::new();
+        let mut col_dir: Vec<T> = Vec::new();
+        loop {
+            pos.clear();
+            ts.clear();
+            ray_of.clear();
+            for r in 0..n {
+                if !alive[r] {
+                    continue;
+                }
+                let (o, d) = (&origins[r], &dirs[r]);
+                let mut t = t_next[r];
+                let mut taken = 0;
+                while t < t_exit[r] && taken < RENDER_WINDOW {
+                    let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+                    let q = scene.normalise(&p);
+                    if self.occupancy.is_occupied(&q) {
+                        pos.extend(q.iter().map(|v| T::of(*v)));
+                        ts.push(t);
+                        ray_of.push(r);
+                        taken += 1;
+                    }
+                    t += dt;
+                }
+                t_next[r] = t;
+                if t >= t_exit[r] {
+                    alive[r] = false;
+                }
+            }
+            if ts.is_empty() {
+                break;
+            }
+            sigma.resize(ts.len(), T::zero());
+            self.field.density_only(&pos, &mut cache, &mut sigma);
+            let mut stopped = usize::MAX;
+            for i in 0..ts.len() {
+                let r = ray_of[i];
+                if r == stopped {
+                    continue;
+                }
+                let s = dt * sigma[i].to_f64_lossless();
+                let wi = (1.0 - (-s).exp()) * (-optical[r]).exp();
+                let wi = if wi.is_finite() { wi } else { 0.0 };
+                optical[r] += s;
+                wsum[r] += wi;
+                wt[r] += wi * ts[i];
+                lo[r] = lo[r].min(ts[i] - 0.5 * dt);
+                hi[r] = hi[r].max(ts[i] + 0.5 * dt);
+                if wi > COLOR_WEIGHT_EPS {
+                    col_ray.push(r);
+                    col_w.push(wi);
+                    col_enc.extend_from_slice(&cache.enc[i * dim..(i + 1) * dim]);
+                    col_dir.extend(dirs[r].iter().map(|v| T::of(*v)));
+                }
+                if (-optical[r]).exp() < RENDER_EARLY_STOP || !optical[r].is_finite() {
+                    alive[r] = false;
+                    stopped = r;
+                }
+            }
         }
-        // colour only where the weight matters
-        let keep: Vec<usize> = (0..m)
-            .filter(|i| w[*i].to_f64_lossless() > COLOR_WEIGHT_EPS)
-            .collect();
-        let mut kpos = Vec::with_capacity(keep.len() * 3);
-        let mut kdir = Vec::with_capacity(keep.len() * 3);
-        for &i in &keep {
-            kpos.extend_from_slice(&pos[3 * i..3 * i + 3]);
-            kdir.extend(dirs[ray_of[i]].iter().map(|v| T::of(*v)));
-        }
-        let mut ksig = vec![T::zero(); keep.len()];
-        let mut krgb = vec![T::zero(); keep.len() * 3];
-        if !keep.is_empty() {
+        let mut color = vec![0.0; 3 * n];
+        if !col_ray.is_empty() {
+            let k = col_ray.len();
+            cache.enc = col_enc;
+            let mut ksig = vec![T::zero(); k];
+            let mut krgb = vec![T::zero(); 3 * k];
             self.field
-                .forward(&kpos, &kdir, None, &mut cache, &mut ksig, &mut krgb);
-        }
-        let mut rgb = vec![T::zero(); m * 3];
-        for (k, &i) in keep.iter().enumerate() {
-            rgb[3 * i..3 * i + 3].copy_from_slice(&krgb[3 * k..3 * k + 3]);
+                .forward_encoded(&col_dir, None, &mut cache, &mut ksig, &mut krgb);
+            for i in 0..k {
+                let r = col_ray[i];
+                for c in 0..3 {
+                    color[3 * r + c] += col_w[i] * krgb[3 * i + c].to_f64_lossless();
+                }
+            }
         }
         let bg = self.meta.background;
-        let bgt = [T::of(bg[0]), T::of(bg[1]), T::of(bg[2])];
-        let mut color = vec![0.0; 3 * n];
         let mut depth = vec![f64::NAN; n];
-        let mut accum = vec![0.0; n];
         for r in 0..n {
-            let s = offsets[r]..offsets[r + 1];
-            if s.is_empty() {
-                color[3 * r..3 * r + 3].copy_from_slice(&bg);
-                continue;
-            }
-            let (lo, hi) = (st[s.start], en[s.end - 1]);
-            let o = render::forward(
-                &st[s.clone()],
-                &en[s.clone()],
-                &sigma[s.clone()],
-                &rgb[3 * s.start..3 * s.end],
-                &bgt,
-                lo,
-                hi,
-                &mut w[s.clone()],
-            );
             for c in 0..3 {
-                color[3 * r + c] = o.color[c].to_f64_lossless();
+                color[3 * r + c] += bg[c] * (1.0 - wsum[r]);
             }
-            accum[r] = o.accumulation.to_f64_lossless();
-            if accum[r] > 0.5 {
-                depth[r] = o.depth.to_f64_lossless();
+            if wsum[r] > 0.5 {
+                depth[r] = (wt[r] / (wsum[r] + render::DEPTH_EPS)).clamp(lo[r], hi[r]);
             }
         }
-        (color, depth, accum)
+        (color, depth, wsum)
     }
 
     /// Renders a whole view: colour and z-depth (metres, NaN where the accumulated opacity is

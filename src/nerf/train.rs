@@ -114,6 +114,15 @@ pub struct TrainOptions {
     /// Stop after this many seconds of training (wall time), whatever the step.
     #[serde(default)]
     pub time_budget_s: Option<f64>,
+    /// With held-out views ([`train_with_eval`]): evaluate their PSNR every this many seconds of
+    /// training wall time (the evaluation itself is not counted as training time).
+    #[serde(default)]
+    pub eval_every_s: Option<f64>,
+    /// Early ray termination in training: samples behind the point where the transmittance drops
+    /// below this are dropped before the colour network and the backward pass (nerfacc's
+    /// `early_stop_eps`, 1e-4; 0 keeps every sample).
+    #[serde(default)]
+    pub early_stop_eps: f64,
 }
 
 impl TrainOptions {
@@ -171,6 +180,8 @@ impl TrainOptions {
             progress: true,
             stop_at: None,
             time_budget_s: None,
+            early_stop_eps: 1e-4,
+            eval_every_s: None,
         }
     }
 }
@@ -185,9 +196,43 @@ impl Default for TrainOptions {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HistoryPoint {
     pub step: usize,
+    /// Training wall time (held-out evaluations excluded).
     pub seconds: f64,
     pub loss: f64,
+    /// PSNR of the step's training batch.
     pub psnr: f64,
+    /// Mean PSNR of the held-out views rendered at this point (when evaluated).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heldout_psnr: Option<f64>,
+}
+
+/// PSNR (dB) of linear colours `rgb` in [0, 1] against an 8-bit image:
+/// `-10 log10(mean (rgb - img / 255)^2)`.
+pub fn psnr_against(rgb: &[f32], image: &image::RgbImage) -> f64 {
+    let raw = image.as_raw();
+    let n = raw.len().min(rgb.len()).max(1);
+    let mse = rgb
+        .iter()
+        .zip(raw)
+        .map(|(x, y)| {
+            let d = *x as f64 - *y as f64 / 255.0;
+            d * d
+        })
+        .sum::<f64>()
+        / n as f64;
+    -10.0 * mse.max(1e-12).log10()
+}
+
+/// Mean held-out PSNR of `model` over `views` (each rendered with its own camera and pose).
+pub fn heldout_psnr<T: Real>(
+    model: &NerfModel<T>,
+    views: &[TrainingView],
+) -> Result<f64, NerfError> {
+    let mut sum = 0.0;
+    for v in views {
+        sum += psnr_against(&model.render(&v.camera, &v.pose)?.rgb, &v.image);
+    }
+    Ok(sum / views.len().max(1) as f64)
 }
 
 /// The JSON report of a training run.
@@ -435,12 +480,30 @@ pub fn batch_gradients<T: Real>(
                     if depth_on { depth_t } else { None },
                 ));
             }
-            let m = st.len();
             let mut cache = FieldCache::default();
+            let pruned = opts.early_stop_eps > 0.0 && !st.is_empty();
+            if pruned {
+                early_stop(
+                    field,
+                    opts.early_stop_eps,
+                    &mut pos,
+                    &mut dirs,
+                    &mut ids,
+                    &mut st,
+                    &mut en,
+                    &mut offsets,
+                    &mut cache,
+                );
+            }
+            let m = st.len();
             let mut sigma = vec![T::zero(); m];
             let mut rgb = vec![T::zero(); 3 * m];
             if m > 0 {
-                field.forward(&pos, &dirs, Some(&ids), &mut cache, &mut sigma, &mut rgb);
+                if pruned {
+                    field.forward_encoded(&dirs, Some(&ids), &mut cache, &mut sigma, &mut rgb);
+                } else {
+                    field.forward(&pos, &dirs, Some(&ids), &mut cache, &mut sigma, &mut rgb);
+                }
             }
             let bg = [
                 T::of(opts.background[0]),
@@ -558,6 +621,58 @@ pub fn batch_gradients<T: Real>(
     })
 }
 
+/// Early ray termination of the training samples (nerfacc `OccGridEstimator.sampling` with
+/// `early_stop_eps`, as instant-ngp): a density-only pass over all candidate samples of the chunk,
+/// then each ray keeps its samples up to the first one whose transmittance before it,
+/// `T_i = exp(-sum_{j<i} delta_j sigma_j)`, is below `eps`. The kept samples are compacted in place
+/// (with their rows of `cache.enc`, so the full forward does not re-encode them); the loss and its
+/// gradient are then exactly those of the kept samples.
+fn early_stop<T: Real>(
+    field: &NerfField<T>,
+    eps: f64,
+    pos: &mut Vec<T>,
+    dirs: &mut Vec<T>,
+    ids: &mut Vec<u32>,
+    st: &mut Vec<T>,
+    en: &mut Vec<T>,
+    offsets: &mut Vec<usize>,
+    cache: &mut FieldCache<T>,
+) {
+    let m = st.len();
+    let dim = field.grid.config.out_dim();
+    let mut sig = vec![T::zero(); m];
+    field.density_only(pos, cache, &mut sig);
+    let mut w = 0usize;
+    let mut kept = Vec::with_capacity(offsets.len());
+    kept.push(0usize);
+    for r in 0..offsets.len() - 1 {
+        let mut acc = 0.0f64;
+        for i in offsets[r]..offsets[r + 1] {
+            if (-acc).exp() < eps {
+                break;
+            }
+            acc += (en[i] - st[i]).to_f64_lossless() * sig[i].to_f64_lossless();
+            if w != i {
+                pos.copy_within(3 * i..3 * i + 3, 3 * w);
+                dirs.copy_within(3 * i..3 * i + 3, 3 * w);
+                ids[w] = ids[i];
+                st[w] = st[i];
+                en[w] = en[i];
+                cache.enc.copy_within(i * dim..(i + 1) * dim, w * dim);
+            }
+            w += 1;
+        }
+        kept.push(w);
+    }
+    pos.truncate(3 * w);
+    dirs.truncate(3 * w);
+    ids.truncate(w);
+    st.truncate(w);
+    en.truncate(w);
+    cache.enc.truncate(w * dim);
+    *offsets = kept;
+}
+
 /// Adam state (first and second moments) shaped like the parameters.
 #[derive(Clone, Debug)]
 struct AdamState<T: Real> {
@@ -669,6 +784,17 @@ pub fn train_with_report<T: Real>(
     views: &[TrainingView],
     opts: &TrainOptions,
 ) -> Result<(NerfModel<T>, TrainReport), NerfError> {
+    train_with_eval(views, &[], opts)
+}
+
+/// [`train_with_report`], also rendering the `heldout` views every `opts.eval_every_s` seconds of
+/// training (and at the end) and logging their mean PSNR in the history (`heldout_psnr`). The
+/// evaluation time is excluded from the training clock and from the time budget.
+pub fn train_with_eval<T: Real>(
+    views: &[TrainingView],
+    heldout: &[TrainingView],
+    opts: &TrainOptions,
+) -> Result<(NerfModel<T>, TrainReport), NerfError> {
     let mut model = init_model::<T>(views, opts)?;
     let dense_len: usize = dense_params_mut(&mut model.field)
         .iter()
@@ -734,7 +860,12 @@ pub fn train_with_report<T: Real>(
     }
     pb.set_position(start as u64);
     let t0 = Instant::now();
-    let mut history = Vec::new();
+    // seconds spent on held-out evaluations, subtracted from the training clock
+    let mut eval_secs = 0.0f64;
+    let mut next_eval = opts
+        .eval_every_s
+        .filter(|e| *e > 0.0 && !heldout.is_empty());
+    let mut history: Vec<HistoryPoint> = Vec::new();
     let (mut last_loss, mut last_mse) = (f64::NAN, f64::NAN);
     let mut total_samples = 0usize;
     let mut rays_done = 0usize;
@@ -745,7 +876,7 @@ pub fn train_with_report<T: Real>(
     for step in start..end {
         if opts
             .time_budget_s
-            .is_some_and(|b| t0.elapsed().as_secs_f64() > b)
+            .is_some_and(|b| t0.elapsed().as_secs_f64() - eval_secs > b)
         {
             end = step;
             break;
@@ -828,14 +959,27 @@ pub fn train_with_report<T: Real>(
             }
         }
         model.meta.step = t;
-        let secs = t0.elapsed().as_secs_f64();
+        let secs = t0.elapsed().as_secs_f64() - eval_secs;
         let psnr = -10.0 * last_mse.max(1e-12).log10();
-        if t.is_multiple_of(10) || t == opts.iterations {
+        let eval_now = next_eval.is_some_and(|e| secs >= e);
+        if t.is_multiple_of(10) || t == opts.iterations || eval_now {
+            let mut heldout_psnr = None;
+            if eval_now {
+                let te = Instant::now();
+                heldout_psnr = Some(self::heldout_psnr(&model, heldout)?);
+                eval_secs += te.elapsed().as_secs_f64();
+                if let (Some(e), Some(every)) = (next_eval.as_mut(), opts.eval_every_s) {
+                    while *e <= secs {
+                        *e += every;
+                    }
+                }
+            }
             history.push(HistoryPoint {
                 step: t,
                 seconds: secs,
                 loss: last_loss,
                 psnr,
+                heldout_psnr,
             });
             pb.set_message(format!(
                 "loss {last_loss:.5} psnr {psnr:.2} rays/s {:.0}",
@@ -855,7 +999,20 @@ pub fn train_with_report<T: Real>(
             write_checkpoint(&model, &adam, p, j)?;
         }
     }
-    let secs = t0.elapsed().as_secs_f64();
+    let secs = t0.elapsed().as_secs_f64() - eval_secs;
+    if !heldout.is_empty() && opts.eval_every_s.is_some() {
+        let p = self::heldout_psnr(&model, heldout)?;
+        match history.last_mut() {
+            Some(h) if h.step == end => h.heldout_psnr = Some(p),
+            _ => history.push(HistoryPoint {
+                step: end,
+                seconds: secs,
+                loss: last_loss,
+                psnr: -10.0 * last_mse.max(1e-12).log10(),
+                heldout_psnr: Some(p),
+            }),
+        }
+    }
     let report = TrainReport {
         iterations: end,
         seconds: secs,
