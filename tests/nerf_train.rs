@@ -274,7 +274,16 @@ fn five_minute_room_target() {
         if !depth {
             tv.iter_mut().for_each(|v| v.depth = None);
         }
-        let (model, report) = train_with_report::<f32>(&tv, &opts).unwrap();
+        opts.eval_every_s = Some(30.0);
+        let (model, report) = descsynth::nerf::train_with_eval::<f32>(&tv, &test, &opts).unwrap();
+        for h in report.history.iter().filter(|h| h.heldout_psnr.is_some()) {
+            eprintln!(
+                "  step {} at {:.0} s: held-out PSNR {:.2}",
+                h.step,
+                h.seconds,
+                h.heldout_psnr.unwrap_or(f64::NAN)
+            );
+        }
         let t_render = std::time::Instant::now();
         let big = test[0].camera.scaled(640, 480);
         let _ = model.render(&big, &test[0].pose).unwrap();

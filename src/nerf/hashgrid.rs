@@ -443,7 +443,7 @@ impl<T: Real> HashGrid<T> {
     /// Corner rows and trilinear weights of point `x` at level `l`, without the weight derivatives
     /// (what the forward pass and the table backward need). Same rows and bit-identical weights as
     /// [`HashGrid::corners`]: `w = (fac_x fac_y) fac_z`, the product order of `corners`.
-    #[inline]
+    #[inline(always)]
     pub fn corner_weights(&self, l: usize, x: &[T; 3]) -> ([u32; 8], [T; 8]) {
         let lv = &self.levels[l];
         match self.config.variant {

@@ -112,7 +112,7 @@ impl<T: Real> NerfModel<T> {
     /// [`RENDER_WINDOW`] occupied marching samples (the same cell-centre samples `sample_ray`
     /// places without jitter: `t = t_near + (i + 1/2) dt`, interval `[t - dt/2, t + dt/2]`), their
     /// densities are evaluated together, the weights `w_i = (1 - e^{-dt sigma_i}) T_i` are
-    /// accumulated, and a ray stops once `T < RENDER_EARLY_STOP`. The colour network runs only
+    /// accumulated (`T_{i+1} = T_i e^{-dt sigma_i}`), and a ray stops once `T < RENDER_EARLY_STOP`. The colour network runs only
     /// for samples with `w > COLOR_WEIGHT_EPS`, on the encodings of the density pass. Colour
     /// `sum w c + bg (1 - sum w)`, expected depth `sum w t / (sum w + 1e-10)` clipped to the
     /// evaluated range (nerfstudio's renderers).
@@ -137,7 +137,8 @@ impl<T: Real> NerfModel<T> {
                 alive[r] = t_next[r] < t1;
             }
         }
-        let mut optical = vec![0.0f64; n];
+        // transmittance before the next sample, T = exp(-optical depth), updated multiplicatively
+        let mut trans = vec![1.0f64; n];
         let mut wsum = vec![0.0f64; n];
         let mut wt = vec![0.0f64; n];
         let mut lo = vec![f64::INFINITY; n];
@@ -189,9 +190,10 @@ impl<T: Real> NerfModel<T> {
                     continue;
                 }
                 let s = dt * sigma[i].to_f64_lossless();
-                let wi = (1.0 - (-s).exp()) * (-optical[r]).exp();
+                let e = (-s).exp();
+                let wi = (1.0 - e) * trans[r];
                 let wi = if wi.is_finite() { wi } else { 0.0 };
-                optical[r] += s;
+                trans[r] *= e;
                 wsum[r] += wi;
                 wt[r] += wi * ts[i];
                 lo[r] = lo[r].min(ts[i] - 0.5 * dt);
@@ -202,7 +204,7 @@ impl<T: Real> NerfModel<T> {
                     col_enc.extend_from_slice(&cache.enc[i * dim..(i + 1) * dim]);
                     col_dir.extend(dirs[r].iter().map(|v| T::of(*v)));
                 }
-                if (-optical[r]).exp() < RENDER_EARLY_STOP || !optical[r].is_finite() {
+                if trans[r] < RENDER_EARLY_STOP || !trans[r].is_finite() {
                     alive[r] = false;
                     stopped = r;
                 }

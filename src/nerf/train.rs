@@ -136,10 +136,15 @@ impl TrainOptions {
             log2_table: t,
             features: 2,
         };
-        let (g, iters, rays, steps, occ) = match p {
-            Preset::Ci => (grid(8, 256.0, 15), 300, 1024, 96, 32),
-            Preset::Laptop => (grid(16, 1024.0, 19), 3000, 2048, 96, 48),
-            Preset::Quality => (grid(16, 2048.0, 19), 20000, 4096, 256, 64),
+        // Laptop: T = 2^16 (512 KiB per level, inside a core's L2), finest resolution 512 (a
+        // 160x120 pixel is about 1.5 cm at 2 m in the room, 512 cells over its 4.4 m cube are
+        // 0.9 cm), 256 marching steps (3 cm) so that rendering resolves surfaces, and an occupancy
+        // grid of 64^3 refreshed every 32 steps (a refresh costs as many density evaluations as
+        // about five training steps).
+        let (g, iters, rays, steps, occ, occ_every) = match p {
+            Preset::Ci => (grid(8, 256.0, 15), 300, 1024, 96, 32, 16),
+            Preset::Laptop => (grid(16, 512.0, 16), 3000, 2048, 256, 64, 32),
+            Preset::Quality => (grid(16, 2048.0, 19), 20000, 4096, 512, 64, 16),
         };
         TrainOptions {
             seed: 0,
@@ -159,7 +164,7 @@ impl TrainOptions {
                 near: 0.05,
             },
             occupancy_res: occ,
-            occupancy_every: 16,
+            occupancy_every: occ_every,
             occupancy_warmup: 64,
             occupancy_decay: 0.95,
             occupancy_threshold: 0.01,
