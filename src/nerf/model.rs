@@ -330,6 +330,12 @@ impl<T: Real> NerfModel<T> {
                 self.occupancy.density.clone(),
             ),
         );
+        if let Some(mask) = &self.occupancy.mask {
+            npz.insert(
+                "occupancy_mask",
+                NdArray::u8(&[mask.len()], mask.iter().map(|m| *m as u8).collect()),
+            );
+        }
     }
 
     /// Reads a model written by [`NerfModel::save`], checking every array's shape.
@@ -379,6 +385,10 @@ impl<T: Real> NerfModel<T> {
         let mut occupancy = OccupancyGrid::new(meta.occupancy_res);
         occupancy.threshold = meta.occupancy_threshold;
         occupancy.density = dens.iter().map(|v| *v as f32).collect();
+        if npz.get("occupancy_mask").is_ok() {
+            let (m, _) = npz.get_f64("occupancy_mask", &[Some(cells)])?;
+            occupancy.mask = Some(m.iter().map(|v| *v != 0.0).collect());
+        }
         occupancy.refresh_bits();
         Ok(NerfModel {
             meta,

@@ -21,6 +21,12 @@ pub struct OccupancyGrid {
     pub occupied: Vec<bool>,
     /// Density threshold of the last update.
     pub threshold: f32,
+    /// Cells that may become occupied at all (`None`: every cell). Set by
+    /// [`OccupancyGrid::from_points`]: with depth maps, a cell farther than the dilation from every
+    /// measured surface point stays empty whatever the field says there (an untrained field has
+    /// density about 1 everywhere, and the first refresh would otherwise mark the whole cube
+    /// occupied). Saved with a model (`occupancy_mask`) so that a resumed run continues exactly.
+    pub mask: Option<Vec<bool>>,
 }
 
 const CELLS_PER_CHUNK: usize = 1024;
@@ -34,12 +40,14 @@ impl OccupancyGrid {
             density: vec![f32::MAX; n],
             occupied: vec![true; n],
             threshold: 0.01,
+            mask: None,
         }
     }
 
     /// A grid seeded from measured surface points (normalised coordinates): cells within `dilate`
-    /// cells of a point start occupied with density `init`, every other cell empty. The moving
-    /// average then lets the field's own densities take over. Used when depth maps exist, so that
+    /// cells of a point start occupied with density `init`, every other cell empty and masked out
+    /// (see [`OccupancyGrid::mask`]). Within the mask the moving average then lets the field's own
+    /// densities take over. Used when depth maps exist, so that
     /// training samples only near surfaces from the first step.
     pub fn from_points(
         res: usize,
@@ -54,6 +62,7 @@ impl OccupancyGrid {
             density: vec![0.0; n],
             occupied: vec![false; n],
             threshold,
+            mask: None,
         };
         let r = res as f64;
         let d = dilate as i64;
@@ -77,6 +86,7 @@ impl OccupancyGrid {
                 }
             }
         }
+        g.mask = Some(g.density.iter().map(|d| *d > 0.0).collect());
         g.refresh_bits();
         g
     }
@@ -135,7 +145,12 @@ impl OccupancyGrid {
             } else {
                 self.density[c]
             };
-            self.density[c] = (old * decay).max(if v.is_finite() { v } else { 0.0 });
+            let allowed = self.mask.as_ref().is_none_or(|m| m[c]);
+            self.density[c] = if allowed {
+                (old * decay).max(if v.is_finite() { v } else { 0.0 })
+            } else {
+                0.0
+            };
         }
         self.threshold = threshold;
         self.refresh_bits();
