@@ -361,14 +361,19 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
         }
     }
     crate::report::write_json(&out.join("options.json"), o)?;
-    let opts_json = serde_json::to_string(o)?;
+    // Each stage is keyed by the options it reads and its inputs' fingerprints, so that changing,
+    // say, the D2S iterations re-trains D2S but reuses the rendered views.
+    let key = |v: serde_json::Value| v.to_string();
     let mut stages: Vec<StageReport> = Vec::new();
     let (ds, room) = open_dataset(&o.source, out, progress::is_quiet())?;
     let (w, h) = (o.width, o.height);
     let (train_idx, test_idx) = select_frames(&ds, o)?;
 
     // ---- stage 1: frames ----
-    let key_frames = format!("{opts_json} {train_idx:?} {test_idx:?}");
+    let key_frames = key(serde_json::json!({
+        "source": o.source, "train": o.train, "test": o.test, "width": o.width, "height": o.height,
+        "train_idx": train_idx, "test_idx": test_idx,
+    }));
     let s_frames = Stage::new(out, "frames", &key_frames);
     let t = Instant::now();
     if s_frames.finished().is_none() {
@@ -406,7 +411,10 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
         .collect::<Result<_>>()?;
 
     // ---- stage 2: labels of the real training frames ----
-    let s_real = Stage::new(out, "labels_real", &key_frames);
+    let key_features = key(serde_json::json!({
+        "features": o.features, "max_keypoints": o.max_keypoints,
+    }));
+    let s_real = Stage::new(out, "labels_real", &format!("{key_frames} {key_features}"));
     let real_set = if s_real.finished().is_some() {
         TrainingSet::read(&s_real.dir)?
     } else {
@@ -449,7 +457,15 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
     stages.push(StageReport::from_marker(&s_real)?);
 
     // ---- stage 3: the renderer ----
-    let key_render = format!("{opts_json} {train_idx:?} renderer");
+    let key_render = match o.renderer {
+        RendererKind::Points => key(serde_json::json!({"renderer": o.renderer})),
+        RendererKind::Nerf => key(serde_json::json!({
+            "renderer": o.renderer, "preset": o.nerf_preset, "iterations": o.nerf_iterations,
+            "width": o.nerf_width, "height": o.nerf_height, "depth_weight": o.nerf_depth_weight,
+            "seed": o.seed,
+        })),
+    };
+    let key_render = format!("{key_frames} {key_render}");
     let s_render = Stage::new(out, "renderer", &key_render);
     let renderer: Box<dyn ViewRenderer> = match o.renderer {
         RendererKind::Points => {
@@ -473,10 +489,8 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
         RendererKind::Nerf => {
             if s_render.finished().is_none() {
                 let t = Instant::now();
-                // keep a checkpoint across interruptions: do not clear the folder when one exists
-                if !s_render.dir.join("checkpoint.npz").exists() {
-                    s_render.begin()?;
-                }
+                // an interrupted training of the same stage continues from its checkpoint
+                let resume = s_render.begin_or_resume()?;
                 let (nw, nh) = (o.nerf_width, o.nerf_height);
                 let views: Vec<crate::nerf::train::TrainingView> = train_frames
                     .iter()
@@ -493,7 +507,7 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
                 topts.seed = o.seed;
                 topts.depth_weight = o.nerf_depth_weight;
                 topts.checkpoint = Some(s_render.dir.clone());
-                topts.resume = true;
+                topts.resume = resume;
                 topts.progress = !progress::is_quiet();
                 progress::status(&format!(
                     "stage renderer: training the NeRF on {} views at {nw}x{nh}",
@@ -527,7 +541,8 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
             dedup: o.dedup,
         },
     )?;
-    let s_poses = Stage::new(out, "poses", &format!("{key_frames} poses"));
+    let key_poses = key(serde_json::json!({"k": o.k, "n": o.n, "space": o.space, "dedup": o.dedup}));
+    let s_poses = Stage::new(out, "poses", &format!("{key_frames} {key_poses}"));
     if s_poses.finished().is_none() {
         let t = Instant::now();
         s_poses.begin()?;
@@ -560,7 +575,12 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
     let s_synth = Stage::new(
         out,
         "synthetic",
-        &format!("{key_render} {}", s_poses.fingerprint),
+        &format!(
+            "{key_render} {} {} {}",
+            s_poses.fingerprint,
+            s_real.fingerprint,
+            key(serde_json::json!({"eta": o.eta, "label_from": o.label_from}))
+        ),
     );
     let synth_set: Vec<TrainingImage> = if s_synth.finished().is_some() {
         TrainingSet::read(&s_synth.dir.join("kept"))?.images
@@ -719,19 +739,22 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
         let stage = Stage::new(
             out,
             &format!("d2s_{which}"),
-            &format!("{opts_json} {} {}", s_real.fingerprint, s_synth.fingerprint),
+            &format!(
+                "{} {} {}",
+                key(serde_json::to_value(cfg)?),
+                s_real.fingerprint,
+                s_synth.fingerprint
+            ),
         );
         if stage.finished().is_none() {
             let t = Instant::now();
-            if !stage.dir.join("checkpoint.npz").exists() {
-                stage.begin()?;
-            }
+            let resume = stage.begin_or_resume()?;
             progress::status(&format!(
                 "stage d2s_{which}: training on {} images",
                 images.len()
             ));
             let set = TrainingSet::new(images)?;
-            let (_, rep) = crate::d2s::train::train::<f32>(&set, &stage.dir, &cfg, true)?;
+            let (_, rep) = crate::d2s::train::train::<f32>(&set, &stage.dir, &cfg, resume)?;
             stage.finish(
                 t.elapsed().as_secs_f64(),
                 serde_json::json!({"images": set.images.len(), "iterations": rep.iterations, "iterations_per_second": rep.iterations_per_second}),
@@ -751,7 +774,12 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
         out,
         "localize",
         &format!(
-            "{opts_json} {:?}",
+            "{} {:?} {:?}",
+            key(serde_json::json!({
+                "pnp_threshold": o.pnp_threshold, "min_reliability": o.min_reliability,
+                "seed": o.seed, "width": o.width, "height": o.height,
+            })),
+            test_idx,
             stages
                 .iter()
                 .map(|s| s.fingerprint.clone())

@@ -66,6 +66,21 @@ impl Stage {
         std::fs::create_dir_all(&self.dir)
     }
 
+    /// Prepares the folder for a run that may continue an interrupted one: when the folder holds
+    /// the partial outputs of this very stage (`inputs.fingerprint` equal to this fingerprint,
+    /// written when it began) they are kept and `true` is returned, so the caller resumes from its
+    /// checkpoint; otherwise (first run, or options / inputs changed since) the folder is cleared
+    /// as by [`Stage::begin`] and `false` is returned.
+    pub fn begin_or_resume(&self) -> std::io::Result<bool> {
+        let tag = self.dir.join("inputs.fingerprint");
+        if std::fs::read_to_string(&tag).is_ok_and(|t| t.trim() == self.fingerprint) {
+            return Ok(true);
+        }
+        self.begin()?;
+        crate::util::atomic::write_atomic(&tag, self.fingerprint.as_bytes())?;
+        Ok(false)
+    }
+
     /// Writes the marker atomically: the stage is finished.
     pub fn finish(&self, seconds: f64, summary: serde_json::Value) -> std::io::Result<StageMarker> {
         let m = StageMarker {
@@ -103,6 +118,22 @@ mod tests {
         assert!(changed.finished().is_none());
         changed.begin().unwrap();
         assert!(!changed.dir.join("out.txt").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn partial_outputs_are_resumed_only_for_the_same_inputs() {
+        let dir = std::env::temp_dir().join(format!("descsynth-resume-{}", std::process::id()));
+        let s = Stage::new(&dir, "d2s", "iterations=10");
+        assert!(!s.begin_or_resume().unwrap());
+        std::fs::write(s.dir.join("checkpoint.npz"), "x").unwrap();
+        // interrupted: the same stage resumes and keeps its checkpoint
+        assert!(s.begin_or_resume().unwrap());
+        assert!(s.dir.join("checkpoint.npz").exists());
+        // other options: the stale checkpoint is removed
+        let other = Stage::new(&dir, "d2s", "iterations=20");
+        assert!(!other.begin_or_resume().unwrap());
+        assert!(!other.dir.join("checkpoint.npz").exists());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
