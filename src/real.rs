@@ -51,6 +51,36 @@ pub trait Real:
     );
 }
 
+/// faer's threshold (`PAR_THRESHOLD_MNK` in `faer::linalg::matmul`) above which a product with
+/// `Par::Rayon` runs on several threads.
+const FAER_PAR_THRESHOLD_MNK: usize = 4096;
+
+/// Executes `vzeroupper` when the CPU has AVX (a no-op elsewhere).
+///
+/// faer's x86 matrix kernels (private-gemm-x86, hand-written AVX-512 / AVX2) return without
+/// `vzeroupper`. While the upper halves of the vector registers are dirty, every legacy-SSE
+/// instruction (all code of this crate built for the x86-64 baseline, and the glibc calls it
+/// makes) pays a state-transition penalty: measured here, a loop of `expf` calls ran 50x slower
+/// after one GEMM (36 ms -> 1.5-2 s for 4M calls) and at full speed again after `vzeroupper`.
+/// [`Real::gemm`] therefore calls this after every product, on every pool thread when the
+/// product ran in parallel.
+#[inline]
+pub fn clear_upper_vector_state() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: `zeroupper_avx` only requires the `avx` target feature, detected just above.
+            unsafe { zeroupper_avx() }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn zeroupper_avx() {
+    std::arch::x86_64::_mm256_zeroupper();
+}
+
 macro_rules! impl_real {
     ($t:ty, $name:expr) => {
         impl Real for $t {
@@ -124,7 +154,15 @@ macro_rules! impl_real {
                 } else {
                     faer::Par::Seq
                 };
+                let went_parallel = matches!(par, faer::Par::Rayon(_))
+                    && m * n * k >= FAER_PAR_THRESHOLD_MNK * std::mem::size_of::<$t>();
                 faer::linalg::matmul::matmul(dst, accum, lhs, rhs, alpha, par);
+                // faer's AVX-512 kernels return with dirty upper vector state: clear it on every
+                // thread that may have run them, or all later SSE code there runs ~50x slower.
+                if went_parallel {
+                    rayon::broadcast(|_| clear_upper_vector_state());
+                }
+                clear_upper_vector_state();
             }
         }
     };
