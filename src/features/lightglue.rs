@@ -19,7 +19,8 @@ use crate::io::weights::{WeightReader, Weights};
 use crate::nn::dense::activation::{gelu_inplace, log_sigmoid_scalar, sigmoid_scalar};
 use crate::nn::dense::softmax::log_softmax_lane;
 use crate::nn::dense::{
-    apply_rotary, fourier_encoding, scaled_dot_product_attention, LayerNorm, Linear, RotaryEncoding,
+    apply_rotary, bidirectional_attention, fourier_encoding, scaled_dot_product_attention,
+    LayerNorm, Linear, RotaryEncoding,
 };
 use crate::nn::{NnError, NnResult};
 use crate::Real;
@@ -191,13 +192,31 @@ impl<T: Real> Ffn<T> {
 fn split_heads<T: Real>(x: &Array2<T>, heads: usize, scale: T) -> Array3<T> {
     let (n, c) = x.dim();
     let d = c / heads;
-    Array3::from_shape_fn((heads, n, d), |(h, i, j)| x[[i, h * d + j]] * scale)
+    let xs = x.as_standard_layout();
+    let src = xs.as_slice().expect("standard layout");
+    let mut out = vec![T::zero(); heads * n * d];
+    for (hh, dst) in out.chunks_exact_mut(n * d).enumerate() {
+        for (row, drow) in src.chunks_exact(c).zip(dst.chunks_exact_mut(d)) {
+            for (o, &v) in drow.iter_mut().zip(&row[hh * d..(hh + 1) * d]) {
+                *o = v * scale;
+            }
+        }
+    }
+    Array3::from_shape_vec((heads, n, d), out).expect("sized")
 }
 
 /// The inverse of [`split_heads`]: `H x N x d` to `N x (H*d)` (`transpose(1, 2).flatten(-2)`).
 fn merge_heads<T: Real>(x: &Array3<T>) -> Array2<T> {
     let (h, n, d) = x.dim();
-    Array2::from_shape_fn((n, h * d), |(i, c)| x[[c / d, i, c % d]])
+    let xs = x.as_standard_layout();
+    let src = xs.as_slice().expect("standard layout");
+    let mut out = vec![T::zero(); n * h * d];
+    for (hh, head) in src.chunks_exact(n * d).enumerate() {
+        for (srow, drow) in head.chunks_exact(d).zip(out.chunks_exact_mut(h * d)) {
+            drow[hh * d..(hh + 1) * d].copy_from_slice(srow);
+        }
+    }
+    Array2::from_shape_vec((n, h * d), out).expect("sized")
 }
 
 /// Upstream `SelfBlock`: `Wqkv` (output unflattened as `(H, d, 3)`: q, k, v interleaved per
@@ -225,14 +244,29 @@ impl<T: Real> SelfBlock<T> {
         let (n, c3) = qkv.dim();
         let e = c3 / 3;
         let d = e / self.heads;
-        let gather = |t: usize| {
-            Array3::from_shape_fn((self.heads, n, d), |(h, i, j)| {
-                qkv[[i, (h * d + j) * 3 + t]]
-            })
-        };
-        let mut q = gather(0);
-        let mut k = gather(1);
-        let v = gather(2);
+        let heads = self.heads;
+        let src = qkv.as_slice().expect("linear output is contiguous");
+        let mut qkv_heads = [
+            vec![T::zero(); heads * n * d],
+            vec![T::zero(); heads * n * d],
+            vec![T::zero(); heads * n * d],
+        ];
+        for (i, row) in src.chunks_exact(c3).enumerate() {
+            for hh in 0..heads {
+                let o = (hh * n + i) * d;
+                for j in 0..d {
+                    let t = &row[(hh * d + j) * 3..(hh * d + j) * 3 + 3];
+                    qkv_heads[0][o + j] = t[0];
+                    qkv_heads[1][o + j] = t[1];
+                    qkv_heads[2][o + j] = t[2];
+                }
+            }
+        }
+        let [qv, kv, vv] = qkv_heads;
+        let shape = (heads, n, d);
+        let mut q = Array3::from_shape_vec(shape, qv).expect("sized");
+        let mut k = Array3::from_shape_vec(shape, kv).expect("sized");
+        let v = Array3::from_shape_vec(shape, vv).expect("sized");
         apply_rotary(q.view_mut(), enc)?;
         apply_rotary(k.view_mut(), enc)?;
         let ctx = scaled_dot_product_attention(q.view(), k.view(), v.view(), None, None)?;
@@ -243,8 +277,8 @@ impl<T: Real> SelfBlock<T> {
 
 /// Upstream `CrossBlock`: shared `to_qk` and `to_v`, q and k each scaled by `d^-1/4`, one similarity
 /// `s = qk0 qk1^T` softmaxed along both axes: `m0 = softmax_j(s) v1`, `m1 = softmax_i(s)^T v0`,
-/// then `to_out` and the residual FFN. The two directions are computed as two tiled attentions
-/// (`s^T = qk1 qk0^T`), never materialising `s`.
+/// then `to_out` and the residual FFN. `s` is computed once per head and used for both
+/// directions ([`bidirectional_attention`]), as upstream does.
 #[derive(Clone, Debug)]
 struct CrossBlock<T> {
     heads: usize,
@@ -274,9 +308,7 @@ impl<T: Real> CrossBlock<T> {
         let qk1 = split_heads(&self.to_qk.forward(x1.view())?, self.heads, qk_scale);
         let v0 = split_heads(&self.to_v.forward(x0.view())?, self.heads, T::one());
         let v1 = split_heads(&self.to_v.forward(x1.view())?, self.heads, T::one());
-        let one = Some(T::one());
-        let m0 = scaled_dot_product_attention(qk0.view(), qk1.view(), v1.view(), None, one)?;
-        let m1 = scaled_dot_product_attention(qk1.view(), qk0.view(), v0.view(), None, one)?;
+        let (m0, m1) = bidirectional_attention(qk0.view(), qk1.view(), v0.view(), v1.view())?;
         let m0 = self.to_out.forward(merge_heads(&m0).view())?;
         let m1 = self.to_out.forward(merge_heads(&m1).view())?;
         Ok((self.ffn.residual(x0, &m0)?, self.ffn.residual(x1, &m1)?))

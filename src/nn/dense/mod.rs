@@ -12,7 +12,10 @@
 //! - [`matmul`]: einsum-style batched matrix products.
 //! - [`attention`]: scaled dot-product multi-head attention with an optional mask, tiled over
 //!   query blocks.
+//! - [`attention::bidirectional_attention`]: LightGlue's cross-attention, one similarity per head
+//!   softmaxed along both axes.
 //! - [`rotary`]: LightGlue's learnable Fourier positional encoding applied as a rotary embedding.
+//! - [`simd`]: run-time dispatched float32 softmax kernels (polynomial `exp`, maxima, sums).
 
 pub mod activation;
 pub mod attention;
@@ -20,10 +23,11 @@ pub mod linear;
 pub mod matmul;
 pub mod norm;
 pub mod rotary;
+pub mod simd;
 pub mod softmax;
 
 pub use activation::{gelu, log_sigmoid, relu, sigmoid};
-pub use attention::scaled_dot_product_attention;
+pub use attention::{bidirectional_attention, scaled_dot_product_attention};
 pub use linear::{linear, Linear};
 pub use matmul::batched_matmul;
 pub use norm::{layer_norm, LayerNorm};

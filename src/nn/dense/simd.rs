@@ -1,0 +1,329 @@
+//! Vectorised float32 kernels of the attention softmax: a polynomial `exp`, row maxima and
+//! `exp(x - shift)` with the sum of the results.
+//!
+//! The crate is built for the x86-64 baseline (SSE2, no `-C target-cpu=native`), so these loops
+//! are compiled three times, for AVX-512, for AVX2 + FMA and for the baseline, and the widest one
+//! the CPU supports is chosen at run time. The source fixes every rounding: the polynomial uses
+//! `mul_add` (one rounding per step whatever the instruction set; the baseline computes it in
+//! software) and sums use [`LANES`] partial sums combined in a fixed order, so all three versions
+//! return bit-identical results, independent of the CPU's vector width and of the thread count.
+//!
+//! Float64 (the oracle precision) keeps the platform `exp` and plain loops; only float32 takes
+//! the polynomial. [`exp_f32`] reduces `x = n ln 2 + r` (Cody-Waite, `ln 2` split in two as in
+//! Cephes' `expf`) and evaluates the degree-8 Taylor polynomial of `e^r` on `|r| <= ln 2 / 2` in
+//! Horner form with fused multiply-adds: within 1 ulp of the correctly rounded result on
+//! `[-87.3, 88]` (tested against float64 `exp`).
+
+use crate::Real;
+use std::any::TypeId;
+
+/// Number of independent partial sums / maxima of the float32 loops (one AVX-512 register).
+pub const LANES: usize = 16;
+
+/// `ln(f32::MIN_POSITIVE)`: below it [`exp_f32`] returns 0 (no subnormal results).
+const EXP_LO: f32 = -87.336_54;
+/// Above it [`exp_f32`] clamps (exp(88) = 1.65e38 is still finite).
+const EXP_HI: f32 = 88.0;
+
+/// `e^x` in float32 for the softmax (Cody-Waite reduction, Taylor polynomial with `mul_add`), 0 for
+/// `x < ln(f32::MIN_POSITIVE)` (also `-inf`), `e^88` for `x > 88`, NaN for NaN.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // 1.5 * 2^23: adding it rounds to an integer held in the low mantissa bits
+    const MAGIC: f32 = 12_582_912.0;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let xc = if x > EXP_HI { EXP_HI } else { x };
+    let xc = if xc < EXP_LO { EXP_LO } else { xc };
+    let t = xc.mul_add(LOG2E, MAGIC);
+    let n = t - MAGIC;
+    let r = n.mul_add(-LN2_HI, xc);
+    let r = n.mul_add(-LN2_LO, r);
+    // Taylor series of e^r to degree 8 in Horner form, every step one fused rounding: the
+    // truncation error is below 0.05 ulp on |r| <= ln 2 / 2 and the final fma rounds once
+    let mut p = 1.0 / 40_320.0f32;
+    p = p.mul_add(r, 1.0 / 5_040.0);
+    p = p.mul_add(r, 1.0 / 720.0);
+    p = p.mul_add(r, 1.0 / 120.0);
+    p = p.mul_add(r, 1.0 / 24.0);
+    p = p.mul_add(r, 1.0 / 6.0);
+    p = p.mul_add(r, 0.5);
+    p = p.mul_add(r, 1.0);
+    let y = p.mul_add(r, 1.0);
+    // 2^n from the integer n in t's low mantissa bits: (bits(t) << 23) = n << 23 (mod 2^32)
+    let scale = f32::from_bits(t.to_bits().wrapping_shl(23).wrapping_add(127 << 23));
+    let v = y * scale;
+    let v = if x < EXP_LO { 0.0 } else { v };
+    if x.is_nan() {
+        x
+    } else {
+        v
+    }
+}
+
+#[inline(always)]
+fn max_generic(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let mut chunks = x.chunks_exact(LANES);
+    for c in &mut chunks {
+        for l in 0..LANES {
+            acc[l] = if c[l] > acc[l] { c[l] } else { acc[l] };
+        }
+    }
+    let mut m = f32::NEG_INFINITY;
+    for &v in acc.iter().chain(chunks.remainder()) {
+        m = if v > m { v } else { m };
+    }
+    m
+}
+
+#[inline(always)]
+fn lane_sum(acc: &[f32; LANES]) -> f32 {
+    // fixed pairwise tree: (0+8, 1+9, ...), then halves again
+    let mut a = *acc;
+    let mut w = LANES / 2;
+    while w > 0 {
+        for l in 0..w {
+            a[l] += a[l + w];
+        }
+        w /= 2;
+    }
+    a[0]
+}
+
+#[inline(always)]
+fn exp_sub_sum_generic(x: &mut [f32], shift: f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let mut chunks = x.chunks_exact_mut(LANES);
+    for c in &mut chunks {
+        for l in 0..LANES {
+            let e = exp_f32(c[l] - shift);
+            c[l] = e;
+            acc[l] += e;
+        }
+    }
+    for (l, v) in chunks.into_remainder().iter_mut().enumerate() {
+        let e = exp_f32(*v - shift);
+        *v = e;
+        acc[l] += e;
+    }
+    lane_sum(&acc)
+}
+
+#[inline(always)]
+fn exp_sub_cols_acc_generic(x: &mut [f32], shifts: &[f32], acc: &mut [f32]) {
+    for ((v, &s), a) in x.iter_mut().zip(shifts).zip(acc.iter_mut()) {
+        let e = exp_f32(*v - s);
+        *v = e;
+        *a += e;
+    }
+}
+
+#[inline(always)]
+fn max_cols_generic(x: &[f32], acc: &mut [f32]) {
+    for (a, &v) in acc.iter_mut().zip(x) {
+        *a = if v > *a { v } else { *a };
+    }
+}
+
+/// Generates the run-time dispatch of one kernel to its AVX-512 / AVX2 / baseline builds.
+macro_rules! dispatch {
+    ($(#[$doc:meta])* $name:ident, $generic:ident, ($($arg:ident: $ty:ty),*) -> $ret:ty) => {
+        $(#[$doc])*
+        pub fn $name($($arg: $ty),*) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn avx512($($arg: $ty),*) -> $ret {
+                    $generic($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2($($arg: $ty),*) -> $ret {
+                    $generic($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU supports avx512f, avx2 and fma (detected just above), the
+                    // only requirement of a `#[target_feature]` function beyond its signature.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: avx2 and fma were detected just above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+
+dispatch!(
+    /// `max_i x_i` (`-inf` for an empty slice; NaN entries are ignored, as `f32::max` does).
+    max_f32, max_generic, (x: &[f32]) -> f32
+);
+dispatch!(
+    /// `x_i <- exp_f32(x_i - shift)`, returning the sum of the new values ([`LANES`] partial
+    /// sums, combined pairwise in a fixed order).
+    exp_sub_sum_f32, exp_sub_sum_generic, (x: &mut [f32], shift: f32) -> f32
+);
+dispatch!(
+    /// Column-wise form: `x_j <- exp_f32(x_j - shifts_j)`, `acc_j += x_j` (one row of a matrix
+    /// whose columns are being softmaxed).
+    exp_sub_cols_acc_f32, exp_sub_cols_acc_generic, (x: &mut [f32], shifts: &[f32], acc: &mut [f32]) -> ()
+);
+dispatch!(
+    /// `acc_j <- max(acc_j, x_j)` (running column maxima).
+    max_cols_f32, max_cols_generic, (x: &[f32], acc: &mut [f32]) -> ()
+);
+
+/// `x` as `&[f32]` when `T` is `f32`.
+fn as_f32<T: 'static>(x: &[T]) -> Option<&[f32]> {
+    if TypeId::of::<T>() == TypeId::of::<f32>() {
+        // SAFETY: T is f32 (same TypeId), so the slice has exactly the type [f32]; the cast
+        // keeps its pointer, length and lifetime.
+        Some(unsafe { &*(x as *const [T] as *const [f32]) })
+    } else {
+        None
+    }
+}
+
+/// `x` as `&mut [f32]` when `T` is `f32`.
+fn as_f32_mut<T: 'static>(x: &mut [T]) -> Option<&mut [f32]> {
+    if TypeId::of::<T>() == TypeId::of::<f32>() {
+        // SAFETY: as in `as_f32`; the exclusive borrow of `x` is moved into the result.
+        Some(unsafe { &mut *(x as *mut [T] as *mut [f32]) })
+    } else {
+        None
+    }
+}
+
+/// `max_i x_i` (`-inf` when empty; NaN ignored).
+pub fn row_max<T: Real>(x: &[T]) -> T {
+    if let Some(xf) = as_f32(x) {
+        return T::of(max_f32(xf) as f64);
+    }
+    x.iter()
+        .fold(T::neg_infinity(), |m, &v| if v > m { v } else { m })
+}
+
+/// `x_i <- e^(x_i - shift)` and the sum of the new values: [`exp_sub_sum_f32`] for `f32`, the
+/// platform `exp` summed in order for `f64`.
+pub fn exp_sub_sum<T: Real>(x: &mut [T], shift: T) -> T {
+    let shift_f = shift.to_f32().unwrap_or(f32::NAN);
+    if let Some(xf) = as_f32_mut(x) {
+        return T::of(exp_sub_sum_f32(xf, shift_f) as f64);
+    }
+    let mut sum = T::zero();
+    for v in x.iter_mut() {
+        *v = (*v - shift).exp();
+        sum += *v;
+    }
+    sum
+}
+
+/// `x_j <- e^(x_j - shifts_j)`, `acc_j += x_j` ([`exp_sub_cols_acc_f32`] for `f32`).
+pub fn exp_sub_cols_acc<T: Real>(x: &mut [T], shifts: &[T], acc: &mut [T]) {
+    if let (Some(s), Some(a)) = (as_f32(shifts), as_f32_mut(acc)) {
+        if let Some(xf) = as_f32_mut(x) {
+            exp_sub_cols_acc_f32(xf, s, a);
+            return;
+        }
+    }
+    for ((v, &s), a) in x.iter_mut().zip(shifts).zip(acc.iter_mut()) {
+        *v = (*v - s).exp();
+        *a += *v;
+    }
+}
+
+/// `acc_j <- max(acc_j, x_j)`.
+pub fn max_cols<T: Real>(x: &[T], acc: &mut [T]) {
+    if let (Some(xf), Some(a)) = (as_f32(x), as_f32_mut(acc)) {
+        max_cols_f32(xf, a);
+        return;
+    }
+    for (a, &v) in acc.iter_mut().zip(x) {
+        if v > *a {
+            *a = v;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulps(a: f32, b: f32) -> i64 {
+        (a.to_bits() as i64 - b.to_bits() as i64).abs()
+    }
+
+    #[test]
+    fn exp_within_one_ulp_of_correctly_rounded() {
+        let mut worst = 0;
+        let mut x = -87.3f32;
+        while x < 88.0 {
+            let want = (x as f64).exp() as f32;
+            let got = exp_f32(x);
+            worst = worst.max(ulps(got, want));
+            x += 0.000_713;
+        }
+        assert!(worst <= 1, "worst error {worst} ulp");
+        assert_eq!(exp_f32(0.0), 1.0);
+        assert_eq!(exp_f32(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp_f32(-100.0), 0.0);
+        assert!(exp_f32(f32::NAN).is_nan());
+        assert!(exp_f32(1000.0).is_finite());
+    }
+
+    #[test]
+    fn kernels_match_scalar_definitions() {
+        let x: Vec<f32> = (0..1003)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.37)
+            .collect();
+        let m = max_f32(&x);
+        assert_eq!(m, x.iter().cloned().fold(f32::NEG_INFINITY, f32::max));
+        assert_eq!(max_f32(&[]), f32::NEG_INFINITY);
+        let mut y = x.clone();
+        let s = exp_sub_sum_f32(&mut y, m);
+        let want: f64 = x.iter().map(|&v| ((v - m) as f64).exp()).sum();
+        assert!(((s as f64) - want).abs() < 1e-5 * want, "{s} vs {want}");
+        for (a, b) in y.iter().zip(&x) {
+            assert_eq!(*a, exp_f32(b - m));
+        }
+        // the generic (baseline) build gives the same bits as the dispatched one
+        let mut z = x.clone();
+        assert_eq!(exp_sub_sum_generic(&mut z, m).to_bits(), s.to_bits());
+        assert_eq!(z, y);
+        let mut acc = vec![0.0f32; 1003];
+        let shifts: Vec<f32> = (0..1003).map(|i| i as f32 * 0.01).collect();
+        let mut w = x.clone();
+        exp_sub_cols_acc_f32(&mut w, &shifts, &mut acc);
+        for j in 0..1003 {
+            assert_eq!(w[j], exp_f32(x[j] - shifts[j]));
+            assert_eq!(acc[j], w[j]);
+        }
+        let mut mx = vec![0.0f32; 1003];
+        max_cols_f32(&x, &mut mx);
+        for j in 0..1003 {
+            assert_eq!(mx[j], x[j].max(0.0));
+        }
+    }
+
+    #[test]
+    fn generic_wrappers_take_the_right_path() {
+        let mut a = vec![1.0f64, 2.0, 3.0];
+        let s = exp_sub_sum(&mut a, 3.0);
+        assert_eq!(a, vec![(-2.0f64).exp(), (-1.0f64).exp(), 1.0]);
+        assert_eq!(s, (-2.0f64).exp() + (-1.0f64).exp() + 1.0);
+        assert_eq!(row_max(&[1.0f64, 5.0, -2.0]), 5.0);
+        let mut b = vec![1.0f32, 2.0, 3.0];
+        let s = exp_sub_sum(&mut b, 3.0f32);
+        assert_eq!(b[2], 1.0);
+        assert!((s - 1.503_214_7).abs() < 1e-6);
+        assert_eq!(row_max(&[1.0f32, 5.0, -2.0]), 5.0);
+    }
+}
