@@ -244,6 +244,13 @@ impl<T: Real> Conv2d<T> {
                 finish_channels(yout, plane, &alpha, &beta, act);
                 continue;
             }
+            if winograd_applies::<T>(kh, kw, self.stride, self.dilation, ci, co, ho, wo) {
+                let u = winograd_filter(wflat, co, ci);
+                let ov = ndarray::ArrayViewMut3::from_shape((co, ho, wo), yout)
+                    .map_err(|e| NnError::Input(format!("conv2d: {e}")))?;
+                winograd_f23(xin, ci, h, w, self.padding, &u, co, ov, &alpha, &beta, act);
+                continue;
+            }
             let rows_per_band = (BAND_ELEMS / (k * wo).max(1)).clamp(1, ho.max(1));
             let bands: Vec<(usize, usize)> = (0..ho)
                 .step_by(rows_per_band)
@@ -309,6 +316,216 @@ impl<T: Real> Conv2d<T> {
         }
         Ok(out)
     }
+}
+
+/// Whether the float32 Winograd path runs: a 3x3 kernel, stride 1, dilation 1, at least 16 input
+/// and output channels (below that the transforms cost more than the products save) and an
+/// output of at least 2 x 2. Float64, the oracle precision, always takes im2col + GEMM.
+#[allow(clippy::too_many_arguments)]
+fn winograd_applies<T: Real>(
+    kh: usize,
+    kw: usize,
+    stride: (usize, usize),
+    dilation: (usize, usize),
+    ci: usize,
+    co: usize,
+    ho: usize,
+    wo: usize,
+) -> bool {
+    T::NAME == "f32"
+        && kh == 3
+        && kw == 3
+        && stride == (1, 1)
+        && dilation == (1, 1)
+        && ci >= 16
+        && co >= 16
+        && ho >= 2
+        && wo >= 2
+}
+
+/// Winograd filter transform of F(2x2, 3x3): `U_xi = G g G^T` for every (output, input) channel
+/// pair, stored as 16 matrices `co x ci` (`u[(xi co + o) ci + c]`), with
+/// `G = [[1, 0, 0], [1/2, 1/2, 1/2], [1/2, -1/2, 1/2], [0, 0, 1]]`.
+fn winograd_filter<T: Real>(w: &[T], co: usize, ci: usize) -> Vec<T> {
+    let half = T::of(0.5);
+    let mut u = vec![T::zero(); 16 * co * ci];
+    for o in 0..co {
+        for c in 0..ci {
+            let g = &w[(o * ci + c) * 9..(o * ci + c) * 9 + 9];
+            // G g: 4 x 3
+            let mut gg = [[T::zero(); 3]; 4];
+            for q in 0..3 {
+                let (a, b, e) = (g[q], g[3 + q], g[6 + q]);
+                gg[0][q] = a;
+                gg[1][q] = (a + b + e) * half;
+                gg[2][q] = (a - b + e) * half;
+                gg[3][q] = e;
+            }
+            for (i, r) in gg.iter().enumerate() {
+                let (a, b, e) = (r[0], r[1], r[2]);
+                let vals = [a, (a + b + e) * half, (a - b + e) * half, e];
+                for (j, &v) in vals.iter().enumerate() {
+                    u[((i * 4 + j) * co + o) * ci + c] = v;
+                }
+            }
+        }
+    }
+    u
+}
+
+/// Tiles per Winograd GEMM: the transformed inputs and products of one segment (`16 (ci + co)`
+/// values per tile) stay around 1.5 MB, inside a core's L2.
+fn winograd_segment(ci: usize, co: usize, tiles_w: usize) -> usize {
+    let per_tile = 16 * (ci + co) * 4;
+    ((3 << 19) / per_tile)
+        .clamp(16, tiles_w.max(16))
+        .min(tiles_w)
+}
+
+/// Winograd F(2x2, 3x3) convolution (Lavin & Gray 2016), stride 1, dilation 1, zero padding:
+/// every 2 x 2 output tile is `A^T [U_xi * (B^T d B)_xi] A` over the 4 x 4 input tile `d`, with
+/// `B^T = [[1,0,-1,0],[0,1,1,0],[0,-1,1,0],[0,1,0,-1]]`, `A^T = [[1,1,1,0],[0,1,-1,-1]]`; the
+/// sum over input channels is 16 GEMMs `(co x ci) (ci x tiles)` per segment of a tile row.
+/// 2.25x fewer multiplications than the direct form; the result equals the convolution up to
+/// float rounding (transforms of small integers and halves). Tile rows run in parallel, each
+/// writing its two output rows; every output element is computed by the same operations for
+/// any thread count. Writes `act(acc * alpha + beta)` into `out` (`co x ho x wo`).
+#[allow(clippy::too_many_arguments)]
+fn winograd_f23<T: Real>(
+    x: &[T],
+    ci: usize,
+    h: usize,
+    w: usize,
+    pad: (usize, usize),
+    u: &[T],
+    co: usize,
+    mut out: ndarray::ArrayViewMut3<T>,
+    alpha: &[T],
+    beta: &[T],
+    act: Activation,
+) {
+    let wo = out.dim().2;
+    let tiles_w = wo.div_ceil(2);
+    let seg = winograd_segment(ci, co, tiles_w);
+    out.axis_chunks_iter_mut(ndarray::Axis(1), 2)
+        .into_par_iter()
+        .enumerate()
+        .for_each_init(
+            || {
+                (
+                    vec![T::zero(); 16 * ci * seg],
+                    vec![T::zero(); 16 * co * seg],
+                    vec![T::zero(); 4 * (2 * seg + 2)],
+                    vec![T::zero(); 4 * (2 * seg + 2)],
+                    vec![T::zero(); 8 * seg],
+                )
+            },
+            |(vbuf, mbuf, rbuf, bdbuf, rrbuf), (ty, mut orows)| {
+                let y0 = (2 * ty) as isize - pad.0 as isize;
+                let out_rows = orows.dim().1;
+                for tx0 in (0..tiles_w).step_by(seg) {
+                    let nt = seg.min(tiles_w - tx0);
+                    let v = &mut vbuf[..16 * ci * nt];
+                    let mm = &mut mbuf[..16 * co * nt];
+                    let rbuf = &mut rbuf[..4 * (2 * nt + 2)];
+                    let bdbuf = &mut bdbuf[..4 * (2 * nt + 2)];
+                    let rr = &mut rrbuf[..8 * nt];
+                    // input transform V_xi[c][t] = (B^T d B)_xi: the 4 input rows of the tile row,
+                    // zero-padded to 2 nt + 2 columns, combined row-wise (B^T), then column-wise (B)
+                    let span = 2 * nt + 2;
+                    let xs0 = (2 * tx0) as isize - pad.1 as isize;
+                    for c in 0..ci {
+                        let chan = &x[c * h * w..(c + 1) * h * w];
+                        for (i, row) in rbuf.chunks_exact_mut(span).enumerate() {
+                            row.iter_mut().for_each(|v| *v = T::zero());
+                            let yy = y0 + i as isize;
+                            if yy < 0 || yy >= h as isize {
+                                continue;
+                            }
+                            let src = &chan[yy as usize * w..(yy as usize + 1) * w];
+                            let lo = (-xs0).max(0) as usize;
+                            let hi = ((w as isize - xs0).max(0) as usize).min(span);
+                            if lo < hi {
+                                let s0 = (xs0 + lo as isize) as usize;
+                                row[lo..hi].copy_from_slice(&src[s0..s0 + (hi - lo)]);
+                            }
+                        }
+                        let (d0, rest) = rbuf.split_at(span);
+                        let (d1, rest) = rest.split_at(span);
+                        let (d2, d3) = rest.split_at(span);
+                        for (k, bd) in bdbuf.chunks_exact_mut(span).enumerate() {
+                            for j in 0..span {
+                                bd[j] = match k {
+                                    0 => d0[j] - d2[j],
+                                    1 => d1[j] + d2[j],
+                                    2 => d2[j] - d1[j],
+                                    _ => d1[j] - d3[j],
+                                };
+                            }
+                        }
+                        for (i, bd) in bdbuf.chunks_exact(span).enumerate() {
+                            let base = |j: usize| ((i * 4 + j) * ci + c) * nt;
+                            let (v0, v1, v2, v3) = (base(0), base(1), base(2), base(3));
+                            for t in 0..nt {
+                                let (e0, e1, e2, e3) =
+                                    (bd[2 * t], bd[2 * t + 1], bd[2 * t + 2], bd[2 * t + 3]);
+                                v[v0 + t] = e0 - e2;
+                                v[v1 + t] = e1 + e2;
+                                v[v2 + t] = e2 - e1;
+                                v[v3 + t] = e1 - e3;
+                            }
+                        }
+                    }
+                    for xi in 0..16 {
+                        T::gemm(
+                            co,
+                            nt,
+                            ci,
+                            T::one(),
+                            &u[xi * co * ci..(xi + 1) * co * ci],
+                            false,
+                            &v[xi * ci * nt..(xi + 1) * ci * nt],
+                            false,
+                            false,
+                            &mut mm[xi * co * nt..(xi + 1) * co * nt],
+                            false,
+                        );
+                    }
+                    // output transform Y = A^T m A, epilogue, write the tile row
+                    for (o, mut plane) in orows.outer_iter_mut().enumerate() {
+                        let (al, be) = (alpha[o], beta[o]);
+                        let row_of = |xi: usize| &mm[(xi * co + o) * nt..(xi * co + o + 1) * nt];
+                        // R_rj = (A^T m)_rj for all tiles at once
+                        for (j, r) in rr.chunks_exact_mut(2 * nt).enumerate() {
+                            let (r0, r1) = r.split_at_mut(nt);
+                            let (m0, m1, m2, m3) =
+                                (row_of(j), row_of(4 + j), row_of(8 + j), row_of(12 + j));
+                            for t in 0..nt {
+                                r0[t] = m0[t] + m1[t] + m2[t];
+                                r1[t] = m1[t] - m2[t] - m3[t];
+                            }
+                        }
+                        let xo = 2 * tx0;
+                        let cols = (2 * nt).min(wo - xo);
+                        for r in 0..out_rows {
+                            let mut orow = plane.row_mut(r);
+                            let dst = orow.as_slice_mut().expect("rows are contiguous");
+                            let dst = &mut dst[xo..xo + cols];
+                            let rj = |j: usize| &rr[j * 2 * nt + r * nt..j * 2 * nt + (r + 1) * nt];
+                            let (q0, q1, q2, q3) = (rj(0), rj(1), rj(2), rj(3));
+                            for t in 0..nt {
+                                let y0v = q0[t] + q1[t] + q2[t];
+                                let y1v = q1[t] - q2[t] - q3[t];
+                                dst[2 * t] = act.apply(y0v * al + be);
+                                if 2 * t + 1 < cols {
+                                    dst[2 * t + 1] = act.apply(y1v * al + be);
+                                }
+                            }
+                        }
+                    }
+                }
+            },
+        );
 }
 
 /// Per-channel `(alpha, beta)` such that the layer output is `act(acc * alpha + beta)`.
@@ -425,4 +642,79 @@ pub fn conv2d<T: Real>(
 ) -> NnResult<Array4<T>> {
     Conv2d::new(weight.clone(), bias.cloned(), stride, padding, dilation)?
         .forward(x, Activation::Identity)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::rng::Rng;
+
+    /// Float32 Winograd against the float64 im2col path (the direct definition's order), for
+    /// odd sizes, paddings 0-2, bias, batch norm and ReLU epilogues.
+    #[test]
+    fn winograd_f32_matches_f64_im2col() {
+        let mut rng = Rng::new(5);
+        for &(ci, co, h, w, pad) in &[
+            (16usize, 16usize, 9usize, 13usize, 1usize),
+            (17, 20, 6, 5, 0),
+            (24, 16, 7, 8, 2),
+            (64, 64, 20, 37, 1),
+        ] {
+            let x = Array4::from_shape_fn((1, ci, h, w), |_| rng.normal());
+            let wt = Array4::from_shape_fn((co, ci, 3, 3), |_| rng.normal() * 0.2);
+            let b = Array1::from_shape_fn(co, |_| rng.normal());
+            let c64 = Conv2d::new(wt.clone(), Some(b.clone()), (1, 1), (pad, pad), (1, 1)).unwrap();
+            let c32 = Conv2d::new(
+                wt.mapv(|v| v as f32),
+                Some(b.mapv(|v| v as f32)),
+                (1, 1),
+                (pad, pad),
+                (1, 1),
+            )
+            .unwrap();
+            let (ho, wo) = c32.output_size(h, w).unwrap();
+            assert!(winograd_applies::<f32>(
+                3,
+                3,
+                (1, 1),
+                (1, 1),
+                ci,
+                co,
+                ho,
+                wo
+            ));
+            for act in [Activation::Identity, Activation::Relu] {
+                let want = c64.forward(&x, act).unwrap();
+                let got = c32.forward(&x.mapv(|v| v as f32), act).unwrap();
+                assert_eq!(got.dim(), want.dim());
+                let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                for (g, e) in got.iter().zip(want.iter()) {
+                    assert!(
+                        (*g as f64 - e).abs() <= 2e-6 * scale,
+                        "{ci}->{co} {h}x{w} pad {pad}: {g} vs {e}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn winograd_bit_identical_for_one_and_two_threads() {
+        let mut rng = Rng::new(9);
+        let x = Array4::from_shape_fn((1, 32, 23, 41), |_| rng.normal() as f32);
+        let wt = Array4::from_shape_fn((32, 32, 3, 3), |_| rng.normal() as f32 * 0.2);
+        let c = Conv2d::new(wt, None, (1, 1), (1, 1), (1, 1)).unwrap();
+        let run = |t: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| c.forward(&x, Activation::Relu).unwrap())
+        };
+        let (a, b) = (run(1), run(2));
+        assert!(a
+            .iter()
+            .zip(b.iter())
+            .all(|(p, q)| p.to_bits() == q.to_bits()));
+    }
 }
