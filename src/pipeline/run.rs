@@ -541,7 +541,8 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
             dedup: o.dedup,
         },
     )?;
-    let key_poses = key(serde_json::json!({"k": o.k, "n": o.n, "space": o.space, "dedup": o.dedup}));
+    let key_poses =
+        key(serde_json::json!({"k": o.k, "n": o.n, "space": o.space, "dedup": o.dedup}));
     let s_poses = Stage::new(out, "poses", &format!("{key_frames} {key_poses}"));
     if s_poses.finished().is_none() {
         let t = Instant::now();
