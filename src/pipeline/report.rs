@@ -248,18 +248,31 @@ pub fn write_all(
                 .save_png(&out.join("match_counts.png"))?;
         }
     }
-    // cumulative error curves of both models
+    // cumulative error curves of both models: y in percent (as `cumulative_curve` gives it), x
+    // over the paper's range (20 cm / 10 deg) widened to the largest finite error, at most 10x
+    let models: Vec<&ModelResult> = [&rep.baseline, &rep.synthesis]
+        .into_iter()
+        .flatten()
+        .collect();
+    let x_max = |v: &dyn Fn(&ModelResult) -> &Vec<f64>, base: f64| {
+        models
+            .iter()
+            .flat_map(|m| v(m).iter().copied())
+            .filter(|x| x.is_finite())
+            .fold(base, f64::max)
+            .min(10.0 * base)
+    };
     let mut cdf_t = LinePlot::new("Cumulative centre error")
         .x_label("centre error (cm)")
-        .y_label("share of queries")
-        .x_range(0.0, 20.0)
-        .y_range(0.0, 1.0);
+        .y_label("queries within (%)")
+        .x_range(0.0, x_max(&|m| &m.center_cm, 20.0))
+        .y_range(0.0, 100.0);
     let mut cdf_r = LinePlot::new("Cumulative rotation error")
         .x_label("rotation error (deg)")
-        .y_label("share of queries")
-        .x_range(0.0, 10.0)
-        .y_range(0.0, 1.0);
-    for r in [&rep.baseline, &rep.synthesis].into_iter().flatten() {
+        .y_label("queries within (%)")
+        .x_range(0.0, x_max(&|m| &m.rotation_deg, 10.0))
+        .y_range(0.0, 100.0);
+    for r in &models {
         cdf_t = cdf_t.series(&r.model, &cumulative_curve(&r.center_cm));
         cdf_r = cdf_r.series(&r.model, &cumulative_curve(&r.rotation_deg));
     }
@@ -276,7 +289,8 @@ pub fn write_all(
     let c = &rep.counts;
     let mut md = String::new();
     md += "# descsynth run report\n\n";
-    md += &format!("Total time {:.1} s. Options in `options.json`, machine-readable figures in `report.json`.\n\n", rep.seconds);
+    let stage_seconds: f64 = rep.stages.iter().map(|s| s.seconds).sum();
+    md += &format!("Stage time {stage_seconds:.1} s in all (the sum of the stages' own times, also when they ran in earlier, resumed invocations; this invocation {:.1} s). Options in `options.json`, machine-readable figures in `report.json`.\n\n", rep.seconds);
     md += "## Data (Table I)\n\n| training frames | synthesised poses | kept views (eta) | labelled real keypoints | labelled synthetic keypoints | test frames |\n|---|---|---|---|---|---|\n";
     md += &format!(
         "| {} | {} | {} ({}) | {} | {} | {} |\n\n",
