@@ -17,20 +17,7 @@ use std::path::Path;
 fn superpoint_weights() -> Weights {
     let mut rng = Rng::new(7);
     let mut m = BTreeMap::new();
-    let layers = [
-        ("conv1a", 1, 64, 3),
-        ("conv1b", 64, 64, 3),
-        ("conv2a", 64, 64, 3),
-        ("conv2b", 64, 64, 3),
-        ("conv3a", 64, 128, 3),
-        ("conv3b", 128, 128, 3),
-        ("conv4a", 128, 128, 3),
-        ("conv4b", 128, 128, 3),
-        ("convPa", 128, 256, 3),
-        ("convPb", 256, 65, 1),
-        ("convDa", 128, 256, 3),
-        ("convDb", 256, 256, 1),
-    ];
+    let layers = descsynth::features::superpoint::LAYERS;
     for (name, ci, co, k) in layers {
         let std = (2.0 / (ci * k * k) as f64).sqrt();
         let w: Vec<f32> = (0..co * ci * k * k)

@@ -12,20 +12,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 fn sp_tensors() -> BTreeMap<String, NdArray> {
-    let layers = [
-        ("conv1a", 1, 64, 3),
-        ("conv1b", 64, 64, 3),
-        ("conv2a", 64, 64, 3),
-        ("conv2b", 64, 64, 3),
-        ("conv3a", 64, 128, 3),
-        ("conv3b", 128, 128, 3),
-        ("conv4a", 128, 128, 3),
-        ("conv4b", 128, 128, 3),
-        ("convPa", 128, 256, 3),
-        ("convPb", 256, 65, 1),
-        ("convDa", 128, 256, 3),
-        ("convDb", 256, 256, 1),
-    ];
+    let layers = descsynth::features::superpoint::LAYERS;
     let mut m = BTreeMap::new();
     for (i, (name, ci, co, k)) in layers.into_iter().enumerate() {
         let n = co * ci * k * k;

@@ -71,15 +71,22 @@ pub struct SuperPoint<T> {
     pub config: SuperPointConfig,
 }
 
-const ENCODER: [(&str, usize, usize); 8] = [
-    ("conv1a", 1, 64),
-    ("conv1b", 64, 64),
-    ("conv2a", 64, 64),
-    ("conv2b", 64, 64),
-    ("conv3a", 64, 128),
-    ("conv3b", 128, 128),
-    ("conv4a", 128, 128),
-    ("conv4b", 128, 128),
+/// The convolutions of `superpoint_v1.pth` in state-dict order: (name, input channels, output
+/// channels, kernel size); the first 8 are the encoder, then the detector head (`convPa`, `convPb`)
+/// and the descriptor head (`convDa`, `convDb`). Padding is `kernel / 2`, stride 1, with bias.
+pub const LAYERS: [(&str, usize, usize, usize); 12] = [
+    ("conv1a", 1, 64, 3),
+    ("conv1b", 64, 64, 3),
+    ("conv2a", 64, 64, 3),
+    ("conv2b", 64, 64, 3),
+    ("conv3a", 64, 128, 3),
+    ("conv3b", 128, 128, 3),
+    ("conv4a", 128, 128, 3),
+    ("conv4b", 128, 128, 3),
+    ("convPa", 128, 256, 3),
+    ("convPb", 256, 65, 1),
+    ("convDa", 128, 256, 3),
+    ("convDb", 256, 256, 1),
 ];
 
 impl<T: Real> SuperPoint<T> {
@@ -92,14 +99,24 @@ impl<T: Real> SuperPoint<T> {
     /// wrongly shaped tensor is an error naming it.
     pub fn from_weights(w: &Weights, config: SuperPointConfig) -> NnResult<Self> {
         let mut r = w.reader();
-        let mut encoder = Vec::with_capacity(8);
-        for (name, ci, co) in ENCODER {
-            encoder.push(Conv2d::from_reader(&mut r, name, ci, co, 3, 1, 1, true)?);
+        let mut convs = Vec::with_capacity(LAYERS.len());
+        for (name, ci, co, k) in LAYERS {
+            convs.push(Conv2d::from_reader(
+                &mut r,
+                name,
+                ci,
+                co,
+                k,
+                1,
+                k / 2,
+                true,
+            )?);
         }
-        let conv_pa = Conv2d::from_reader(&mut r, "convPa", 128, 256, 3, 1, 1, true)?;
-        let conv_pb = Conv2d::from_reader(&mut r, "convPb", 256, 65, 1, 1, 0, true)?;
-        let conv_da = Conv2d::from_reader(&mut r, "convDa", 128, 256, 3, 1, 1, true)?;
-        let conv_db = Conv2d::from_reader(&mut r, "convDb", 256, 256, 1, 1, 0, true)?;
+        let conv_db = convs.pop().expect("LAYERS has 12 entries");
+        let conv_da = convs.pop().expect("LAYERS has 12 entries");
+        let conv_pb = convs.pop().expect("LAYERS has 12 entries");
+        let conv_pa = convs.pop().expect("LAYERS has 12 entries");
+        let encoder = convs;
         r.finish()?;
         if !config.detection_threshold.is_finite() {
             return Err(NnError::InvalidArgument {

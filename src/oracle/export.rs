@@ -84,20 +84,7 @@ fn conv_weight(rng: &mut Rng, co: usize, ci: usize, k: usize, gain: f64) -> NdAr
 /// `.weight` `co x ci x k x k` and `.bias` `co`): He-normal weights, biases `N(0, 0.01^2)`, and the
 /// detector head `convPb` multiplied by `logit_gain` (so the 65-way softmax has distinct maxima).
 pub fn superpoint_weights(seed: u64, logit_gain: f64) -> BTreeMap<String, NdArray> {
-    let layers = [
-        ("conv1a", 1, 64, 3),
-        ("conv1b", 64, 64, 3),
-        ("conv2a", 64, 64, 3),
-        ("conv2b", 64, 64, 3),
-        ("conv3a", 64, 128, 3),
-        ("conv3b", 128, 128, 3),
-        ("conv4a", 128, 128, 3),
-        ("conv4b", 128, 128, 3),
-        ("convPa", 128, 256, 3),
-        ("convPb", 256, 65, 1),
-        ("convDa", 128, 256, 3),
-        ("convDb", 256, 256, 1),
-    ];
+    let layers = crate::features::superpoint::LAYERS;
     let mut rng = weights_rng(seed);
     let mut m = BTreeMap::new();
     for (name, ci, co, k) in layers {
