@@ -1,14 +1,392 @@
-//! `descsynth bench` (placeholder until its issue lands: the owner replaces this file).
+//! `descsynth bench`: times the components at the sizes the issues benchmark them at, on this
+//! machine, in float32, without criterion (one warm-up run, then the median of `--repeats`).
+//!
+//! The criterion benchmarks in `benches/` are the measurements docs/PERFORMANCE.md quotes (with
+//! their PyTorch peers in `benches/peer/`); this command is the quick check a user runs to see what
+//! a machine gives before starting a long pipeline run. Inputs are seeded: the same command times
+//! the same work on every run.
+
+use anyhow::Context;
+use descsynth::d2s::train::{train_step, TrainState};
+use descsynth::d2s::{D2s, D2sConfig, Preset, TrainingImage};
+use descsynth::features::lightglue::{GlueInput, LightGlue, LightGlueConfig};
+use descsynth::features::superpoint::{SuperPoint, SuperPointConfig};
+use descsynth::features::xfeat::{XFeat, XFeatConfig};
+use descsynth::features::{XFEAT_LIGHTERGLUE_WEIGHTS, XFEAT_WEIGHTS};
+use descsynth::geometry::camera::Camera;
+use descsynth::geometry::pose::CamFromWorld;
+use descsynth::io::weights::Weights;
+use descsynth::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
+use descsynth::nn::optim::Adam;
+use descsynth::oracle::export::{self, GlueShape, PinholeSpec};
+use descsynth::pnp::{estimate_absolute_pose, RansacOptions};
+use descsynth::util::rng::Rng;
+use nalgebra::{Vector2, Vector3};
+use ndarray::{Array2, Array4};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What `descsynth bench` can time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Component {
+    /// SuperPoint on a 640x480 image (seeded random weights unless `--superpoint-weights`).
+    Superpoint,
+    /// XFeat on a 640x480 image (shipped weights).
+    Xfeat,
+    /// LightGlue, 9 layers, 4 heads, 256 wide, seeded random weights, K x K keypoints.
+    Lightglue,
+    /// LighterGlue (shipped weights), K x K keypoints.
+    Lighterglue,
+    /// D2S forward on K keypoints, D = 256, 5 layers.
+    D2sForward,
+    /// D2S training step (forward, backward, Adam) on K keypoints, D = 256, 5 layers.
+    D2sStep,
+    /// Hash encoding forward + backward (tcnn, 16 levels, T = 2^19, F = 2, 2^16 points).
+    Hashgrid,
+    /// PnP-RANSAC on 2048 correspondences with 50 % outliers and 1 px noise.
+    Pnp,
+}
 
 /// Arguments of `descsynth bench`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Free arguments (placeholder).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    /// Components to time (repeatable; default: all).
+    #[arg(long = "component", value_enum)]
+    pub components: Vec<Component>,
+    /// Timed runs per component after one warm-up run; the median is reported.
+    #[arg(long, default_value_t = 3)]
+    pub repeats: usize,
+    /// Keypoints per image for LightGlue, LighterGlue and D2S.
+    #[arg(long, default_value_t = 2048)]
+    pub keypoints: usize,
+    /// SuperPoint weights to time instead of seeded random ones (the time does not depend on
+    /// the values; this checks that a given file loads).
+    #[arg(long)]
+    pub superpoint_weights: Option<PathBuf>,
+    /// Also write the figures as JSON to this file.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
 }
 
+/// One timed component.
+#[derive(Debug, serde::Serialize)]
+pub struct Timing {
+    pub component: Component,
+    pub workload: String,
+    /// Seconds of each timed run, in order.
+    pub seconds: Vec<f64>,
+    pub median_seconds: f64,
+}
+
+/// The machine-readable report (`--json`).
+#[derive(Debug, serde::Serialize)]
+struct Report {
+    threads: usize,
+    precision: &'static str,
+    repeats: usize,
+    timings: Vec<Timing>,
+}
+
+const ALL: [Component; 8] = [
+    Component::Superpoint,
+    Component::Xfeat,
+    Component::Lightglue,
+    Component::Lighterglue,
+    Component::D2sForward,
+    Component::D2sStep,
+    Component::Hashgrid,
+    Component::Pnp,
+];
+
 /// Runs `descsynth bench`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("'descsynth bench' is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.repeats == 0 {
+        anyhow::bail!("--repeats must be at least 1");
+    }
+    if args.keypoints == 0 {
+        anyhow::bail!("--keypoints must be at least 1");
+    }
+    let components = if args.components.is_empty() {
+        ALL.to_vec()
+    } else {
+        args.components.clone()
+    };
+    let threads = rayon::current_num_threads();
+    println!(
+        "descsynth bench: float32, {threads} threads, median of {} runs after one warm-up",
+        args.repeats
+    );
+    println!("{:<14} {:<52} {:>12}", "component", "workload", "median");
+    let mut timings = Vec::new();
+    for c in components {
+        let t = time_component(c, &args).with_context(|| format!("benchmark {c:?}"))?;
+        let name = clap::ValueEnum::to_possible_value(&c)
+            .map(|v| v.get_name().to_string())
+            .unwrap_or_default();
+        println!(
+            "{:<14} {:<52} {:>10.3} s",
+            name, t.workload, t.median_seconds
+        );
+        timings.push(t);
+    }
+    if let Some(path) = &args.json {
+        let rep = Report {
+            threads,
+            precision: "f32",
+            repeats: args.repeats,
+            timings,
+        };
+        let bytes = serde_json::to_vec_pretty(&rep)?;
+        descsynth::util::atomic::write_atomic(path, &bytes)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+/// One warm-up call of `f`, then `repeats` timed calls.
+fn measure(repeats: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow::Result<Vec<f64>> {
+    f()?;
+    let mut s = Vec::with_capacity(repeats);
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        f()?;
+        s.push(t0.elapsed().as_secs_f64());
+    }
+    Ok(s)
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        0.5 * (s[n / 2 - 1] + s[n / 2])
+    }
+}
+
+/// A smooth 640x480 test image with `c` channels (grey in [0, 1], RGB in [0, 255]).
+fn test_image(c: usize) -> Array4<f32> {
+    Array4::from_shape_fn((1, c, 480, 640), |(_, ch, i, j)| {
+        let v = ((i as f32 * 0.05).sin() * (j as f32 * 0.07).cos() + 1.0) * 0.5;
+        if c == 1 {
+            v
+        } else {
+            v * 255.0 * (1.0 - 0.1 * ch as f32)
+        }
+    })
+}
+
+/// `k` keypoints uniform in a 640x480 image and unit-norm Gaussian descriptors of dimension `d`.
+fn glue_side(rng: &mut Rng, k: usize, d: usize) -> (Array2<f32>, Array2<f32>) {
+    let kp = Array2::from_shape_fn((k, 2), |(_, c)| {
+        (rng.uniform() * if c == 0 { 639.0 } else { 479.0 }) as f32
+    });
+    let mut desc = Array2::from_shape_fn((k, d), |_| rng.normal() as f32);
+    for mut row in desc.rows_mut() {
+        let n = row.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+        row.mapv_inplace(|x| x / n);
+    }
+    (kp, desc)
+}
+
+fn time_glue(net: &LightGlue<f32>, k: usize, d: usize, repeats: usize) -> anyhow::Result<Vec<f64>> {
+    let mut rng = Rng::new(0);
+    let (k0, d0) = glue_side(&mut rng, k, d);
+    let (k1, d1) = glue_side(&mut rng, k, d);
+    let in0 = GlueInput {
+        keypoints: k0.view(),
+        descriptors: d0.view(),
+        image_size: [640.0, 480.0],
+        scales_oris: None,
+        f32_keypoints: true,
+    };
+    let in1 = GlueInput {
+        keypoints: k1.view(),
+        descriptors: d1.view(),
+        ..in0.clone()
+    };
+    measure(repeats, || {
+        std::hint::black_box(net.forward(&in0, &in1)?);
+        Ok(())
+    })
+}
+
+/// A D2S training image: `n` keypoints, D = 256 descriptors, three in four labelled.
+fn d2s_image(n: usize) -> anyhow::Result<TrainingImage> {
+    let mut rng = Rng::new(1);
+    let desc = Array2::from_shape_fn((n, 256), |_| rng.normal() as f32 * 0.0625);
+    let kps: Vec<[f64; 2]> = (0..n)
+        .map(|_| [rng.uniform_range(0.0, 640.0), rng.uniform_range(0.0, 480.0)])
+        .collect();
+    let labels: Vec<[f64; 3]> = (0..n)
+        .map(|i| {
+            if i % 4 == 0 {
+                [f64::NAN; 3]
+            } else {
+                [rng.normal(), rng.normal(), rng.normal() + 3.0]
+            }
+        })
+        .collect();
+    Ok(TrainingImage::from_labels(
+        "bench",
+        kps,
+        desc,
+        labels,
+        [525.0, 525.0, 320.0, 240.0, 640.0, 480.0],
+        CamFromWorld::identity(),
+    )?)
+}
+
+fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
+    let r = a.repeats;
+    let k = a.keypoints;
+    let (workload, seconds) = match c {
+        Component::Superpoint => {
+            let cfg = SuperPointConfig {
+                max_num_keypoints: Some(2048),
+                ..Default::default()
+            };
+            let (net, what) = match &a.superpoint_weights {
+                Some(p) => (SuperPoint::<f32>::load(p, cfg)?, p.display().to_string()),
+                None => (
+                    SuperPoint::<f32>::from_weights(
+                        &Weights::from_map("random", export::superpoint_weights(0, 1.0)),
+                        cfg,
+                    )?,
+                    "random weights".to_string(),
+                ),
+            };
+            let img = test_image(1);
+            let s = measure(r, || {
+                std::hint::black_box(net.detect(&img)?);
+                Ok(())
+            })?;
+            (format!("640x480, top 2048, {what}"), s)
+        }
+        Component::Xfeat => {
+            let net = XFeat::<f32>::load(Path::new(XFEAT_WEIGHTS), XFeatConfig::default())?;
+            let img = test_image(3);
+            let s = measure(r, || {
+                std::hint::black_box(net.detect_and_compute(&img)?);
+                Ok(())
+            })?;
+            ("640x480, top 4096, shipped weights".to_string(), s)
+        }
+        Component::Lightglue => {
+            let shape = GlueShape {
+                input_dim: 256,
+                descriptor_dim: 256,
+                layers: 9,
+                heads: 4,
+            };
+            let mut cfg = LightGlueConfig::superpoint();
+            cfg.n_layers = 9;
+            let w = Weights::from_map("random", export::lightglue_weights(shape, 0)?);
+            let net = LightGlue::<f32>::new(cfg, &w)?;
+            let s = time_glue(&net, k, 256, r)?;
+            (format!("9 layers x 4 heads x 256, {k} x {k} keypoints"), s)
+        }
+        Component::Lighterglue => {
+            let net = LightGlue::<f32>::from_file(
+                LightGlueConfig::lighterglue(),
+                Path::new(XFEAT_LIGHTERGLUE_WEIGHTS),
+            )?;
+            let s = time_glue(&net, k, 64, r)?;
+            (format!("shipped weights, {k} x {k} keypoints"), s)
+        }
+        Component::D2sForward | Component::D2sStep => {
+            let img = d2s_image(k)?;
+            let model = D2s::<f32>::new_random(D2sConfig::default(), 0)?;
+            if c == Component::D2sForward {
+                let desc = img.descriptors.t().to_owned();
+                let s = measure(r, || {
+                    std::hint::black_box(model.predict(&desc)?);
+                    Ok(())
+                })?;
+                (format!("{k} keypoints, D 256, 5 layers"), s)
+            } else {
+                let cfg = Preset::Paper.config();
+                let adam = Adam::new(&model.params, cfg.adam);
+                // iteration 0.9 T: the reprojection term is active, as in the last 20 % of a run
+                let at = cfg.iterations * 9 / 10;
+                let mut st = TrainState {
+                    model,
+                    adam,
+                    iteration: at,
+                };
+                let s = measure(r, || {
+                    st.iteration = at;
+                    std::hint::black_box(train_step(&mut st, &img, &cfg, 5e-4)?);
+                    Ok(())
+                })?;
+                (
+                    format!("{k} keypoints, D 256, 5 layers, fwd + bwd + Adam"),
+                    s,
+                )
+            }
+        }
+        Component::Hashgrid => {
+            let n = 1usize << 16;
+            let cfg = HashGridConfig {
+                variant: HashVariant::Tcnn,
+                levels: 16,
+                min_res: 16.0,
+                max_res: 2048.0,
+                log2_table: 19,
+                features: 2,
+            };
+            let mut rng = Rng::new(0);
+            let grid = HashGrid::<f32>::new(cfg, 1e-4, &mut rng)?;
+            let pos: Vec<f32> = (0..3 * n).map(|_| rng.uniform() as f32).collect();
+            let up: Vec<f32> = (0..n * 32).map(|_| rng.normal() as f32).collect();
+            let mut enc = vec![0.0f32; n * 32];
+            let mut gt = vec![0.0f32; grid.table.len()];
+            let mut gp = vec![0.0f32; 3 * n];
+            let s = measure(r, || {
+                grid.forward(&pos, &mut enc);
+                grid.backward_table(&pos, &up, &mut gt, None);
+                grid.backward_positions(&pos, &up, &mut gp);
+                Ok(())
+            })?;
+            (
+                "tcnn, 16 levels, T 2^19, F 2, 2^16 points, fwd + bwd".to_string(),
+                s,
+            )
+        }
+        Component::Pnp => {
+            let spec = PinholeSpec {
+                f: 525.0,
+                cx: 320.0,
+                cy: 240.0,
+            };
+            let (z, _) = export::pnp_input(2048, 1, 2048, spec, 0.5, 1.0)?;
+            let p2 = z.get("p0_points2D")?.to_f64_vec();
+            let p3 = z.get("p0_points3D")?.to_f64_vec();
+            let p2: Vec<Vector2<f64>> = p2.chunks(2).map(|c| Vector2::new(c[0], c[1])).collect();
+            let p3: Vec<Vector3<f64>> = p3
+                .chunks(3)
+                .map(|c| Vector3::new(c[0], c[1], c[2]))
+                .collect();
+            let camera = Camera::pinhole(640, 480, 525.0, 525.0, 320.0, 240.0)?;
+            let opts = RansacOptions::default();
+            let s = measure(r, || {
+                std::hint::black_box(estimate_absolute_pose(&p2, &p3, &camera, &opts)?);
+                Ok(())
+            })?;
+            (
+                "2048 correspondences, 50 % outliers, 1 px noise".to_string(),
+                s,
+            )
+        }
+    };
+    Ok(Timing {
+        component: c,
+        workload,
+        median_seconds: median(&seconds),
+        seconds,
+    })
 }

@@ -22,10 +22,13 @@ pub struct Args {
 
 /// Runs the demo.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (train_frames, test_frames, width, height) = match args.preset {
+    let (train_frames, test_frames, mut width, mut height) = match args.preset {
         PipelinePreset::Ci => (8, 6, 320, 240),
         PipelinePreset::Laptop => (20, 20, 640, 480),
     };
+    if let Some((w, h)) = args.common.size {
+        (width, height) = (w, h);
+    }
     let source = DataSource::Synthetic {
         seed: args.scene_seed,
         train_frames,

@@ -43,6 +43,13 @@ pub struct Common {
     /// Keypoints per image.
     #[arg(long)]
     pub max_keypoints: Option<usize>,
+    /// Resolution every stage works at, `WxH` (images are resized from the dataset's; the demo
+    /// also renders its room at this size).
+    #[arg(long, value_parser = super::scene::parse_size)]
+    pub size: Option<(usize, usize)>,
+    /// D2S GNN layers (upstream 5).
+    #[arg(long)]
+    pub d2s_layers: Option<usize>,
     /// Seed of every random choice.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -83,7 +90,12 @@ impl Common {
         set!(d2s_iterations);
         set!(nerf_iterations);
         set!(max_keypoints);
+        set!(d2s_layers);
         set!(seed);
+        if let Some((w, h)) = self.size {
+            o.width = w;
+            o.height = h;
+        }
         Ok(())
     }
 }

@@ -34,15 +34,14 @@ pub enum SceneCommand {
     },
 }
 
-/// Parses `WxH`.
+/// Parses `WxH` (both positive).
 pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("expected WxH, got '{s}'"))?;
-    let p = |v: &str| {
-        v.trim()
-            .parse::<usize>()
-            .map_err(|_| format!("'{v}' in '{s}' is not a size"))
+    let p = |v: &str| match v.trim().parse::<usize>() {
+        Ok(n) if n > 0 => Ok(n),
+        _ => Err(format!("'{v}' in '{s}' is not a positive size")),
     };
     Ok((p(w)?, p(h)?))
 }

@@ -1,0 +1,83 @@
+//! `descsynth bench`: the quick on-machine timing command (real work, seeded inputs, JSON report).
+
+use std::process::Command;
+
+fn descsynth() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_descsynth"))
+}
+
+#[test]
+fn bench_times_the_requested_components_and_writes_json() {
+    let dir = std::env::temp_dir().join(format!("descsynth-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("bench.json");
+    let out = descsynth()
+        .args([
+            "--quiet",
+            "bench",
+            "--component",
+            "pnp",
+            "--component",
+            "d2s-forward",
+        ])
+        .args(["--keypoints", "64", "--repeats", "2", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("pnp") && stdout.contains("d2s-forward"),
+        "{stdout}"
+    );
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let t = v["timings"].as_array().unwrap();
+    assert_eq!(t.len(), 2);
+    assert_eq!(t[0]["component"], "pnp");
+    assert_eq!(t[1]["component"], "d2s-forward");
+    for x in t {
+        let s = x["seconds"].as_array().unwrap();
+        assert_eq!(s.len(), 2);
+        let med = x["median_seconds"].as_f64().unwrap();
+        assert!(med > 0.0 && med < 60.0, "{x}");
+        let lo = s
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .fold(f64::INFINITY, f64::min);
+        let hi = s.iter().map(|v| v.as_f64().unwrap()).fold(0.0, f64::max);
+        assert!(lo <= med && med <= hi, "median {med} outside [{lo}, {hi}]");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bench_rejects_zero_repeats_and_keypoints() {
+    for args in [["--repeats", "0"], ["--keypoints", "0"]] {
+        let out = descsynth()
+            .args(["--quiet", "bench", "--component", "pnp"])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("must be at least 1"), "{err}");
+    }
+}
+
+#[test]
+fn size_flag_rejects_zero_and_malformed_sizes() {
+    for bad in ["0x240", "320", "axb"] {
+        let out = descsynth()
+            .args(["--quiet", "demo", "--size", bad, "--out"])
+            .arg(std::env::temp_dir().join("descsynth-never-written"))
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{bad} accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--size"), "{bad}: {err}");
+    }
+}
