@@ -5,46 +5,17 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use descsynth::d2s::train::{train_step, TrainState};
-use descsynth::d2s::{D2s, D2sConfig, Preset, TrainingImage};
-use descsynth::geometry::pose::CamFromWorld;
+use descsynth::d2s::{D2s, D2sConfig, Preset};
 use descsynth::nn::optim::Adam;
-use descsynth::util::rng::Rng;
-use ndarray::Array2;
 
 const N: usize = 2048;
-
-fn image() -> TrainingImage {
-    let mut rng = Rng::new(1);
-    let desc = Array2::from_shape_fn((N, 256), |_| rng.normal() as f32 * 0.0625);
-    let kps: Vec<[f64; 2]> = (0..N)
-        .map(|_| [rng.uniform_range(0.0, 640.0), rng.uniform_range(0.0, 480.0)])
-        .collect();
-    let labels: Vec<[f64; 3]> = (0..N)
-        .map(|i| {
-            if i % 4 == 0 {
-                [f64::NAN; 3]
-            } else {
-                [rng.normal(), rng.normal(), rng.normal() + 3.0]
-            }
-        })
-        .collect();
-    TrainingImage::from_labels(
-        "bench",
-        kps,
-        desc,
-        labels,
-        [525.0, 525.0, 320.0, 240.0, 640.0, 480.0],
-        CamFromWorld::identity(),
-    )
-    .unwrap()
-}
 
 fn bench(c: &mut Criterion) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
         .unwrap();
-    let img = image();
+    let img = descsynth::util::workloads::d2s_image(N).unwrap();
     let model = D2s::<f32>::new_random(D2sConfig::default(), 0).unwrap();
     let desc = img.descriptors.t().to_owned();
     let mut g = c.benchmark_group("d2s");

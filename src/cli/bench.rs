@@ -8,21 +8,20 @@
 
 use anyhow::Context;
 use descsynth::d2s::train::{train_step, TrainState};
-use descsynth::d2s::{D2s, D2sConfig, Preset, TrainingImage};
+use descsynth::d2s::{D2s, D2sConfig, Preset};
 use descsynth::features::lightglue::{GlueInput, LightGlue, LightGlueConfig};
 use descsynth::features::superpoint::{SuperPoint, SuperPointConfig};
 use descsynth::features::xfeat::{XFeat, XFeatConfig};
 use descsynth::features::{XFEAT_LIGHTERGLUE_WEIGHTS, XFEAT_WEIGHTS};
 use descsynth::geometry::camera::Camera;
-use descsynth::geometry::pose::CamFromWorld;
 use descsynth::io::weights::Weights;
 use descsynth::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
 use descsynth::nn::optim::Adam;
 use descsynth::oracle::export::{self, GlueShape, PinholeSpec};
 use descsynth::pnp::{estimate_absolute_pose, RansacOptions};
 use descsynth::util::rng::Rng;
+use descsynth::util::workloads::{d2s_image, glue_side, test_image};
 use nalgebra::{Vector2, Vector3};
-use ndarray::{Array2, Array4};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -168,31 +167,6 @@ fn median(v: &[f64]) -> f64 {
     }
 }
 
-/// A smooth 640x480 test image with `c` channels (grey in [0, 1], RGB in [0, 255]).
-fn test_image(c: usize) -> Array4<f32> {
-    Array4::from_shape_fn((1, c, 480, 640), |(_, ch, i, j)| {
-        let v = ((i as f32 * 0.05).sin() * (j as f32 * 0.07).cos() + 1.0) * 0.5;
-        if c == 1 {
-            v
-        } else {
-            v * 255.0 * (1.0 - 0.1 * ch as f32)
-        }
-    })
-}
-
-/// `k` keypoints uniform in a 640x480 image and unit-norm Gaussian descriptors of dimension `d`.
-fn glue_side(rng: &mut Rng, k: usize, d: usize) -> (Array2<f32>, Array2<f32>) {
-    let kp = Array2::from_shape_fn((k, 2), |(_, c)| {
-        (rng.uniform() * if c == 0 { 639.0 } else { 479.0 }) as f32
-    });
-    let mut desc = Array2::from_shape_fn((k, d), |_| rng.normal() as f32);
-    for mut row in desc.rows_mut() {
-        let n = row.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
-        row.mapv_inplace(|x| x / n);
-    }
-    (kp, desc)
-}
-
 fn time_glue(net: &LightGlue<f32>, k: usize, d: usize, repeats: usize) -> anyhow::Result<Vec<f64>> {
     let mut rng = Rng::new(0);
     let (k0, d0) = glue_side(&mut rng, k, d);
@@ -213,32 +187,6 @@ fn time_glue(net: &LightGlue<f32>, k: usize, d: usize, repeats: usize) -> anyhow
         std::hint::black_box(net.forward(&in0, &in1)?);
         Ok(())
     })
-}
-
-/// A D2S training image: `n` keypoints, D = 256 descriptors, three in four labelled.
-fn d2s_image(n: usize) -> anyhow::Result<TrainingImage> {
-    let mut rng = Rng::new(1);
-    let desc = Array2::from_shape_fn((n, 256), |_| rng.normal() as f32 * 0.0625);
-    let kps: Vec<[f64; 2]> = (0..n)
-        .map(|_| [rng.uniform_range(0.0, 640.0), rng.uniform_range(0.0, 480.0)])
-        .collect();
-    let labels: Vec<[f64; 3]> = (0..n)
-        .map(|i| {
-            if i % 4 == 0 {
-                [f64::NAN; 3]
-            } else {
-                [rng.normal(), rng.normal(), rng.normal() + 3.0]
-            }
-        })
-        .collect();
-    Ok(TrainingImage::from_labels(
-        "bench",
-        kps,
-        desc,
-        labels,
-        [525.0, 525.0, 320.0, 240.0, 640.0, 480.0],
-        CamFromWorld::identity(),
-    )?)
 }
 
 fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {

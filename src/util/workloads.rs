@@ -1,0 +1,94 @@
+//! Seeded benchmark inputs shared by the criterion benches (`benches/`) and `descsynth bench`, so
+//! both time the same work at the sizes the issues benchmark (docs/PERFORMANCE.md).
+
+use crate::d2s::{D2sError, TrainingImage};
+use crate::geometry::pose::CamFromWorld;
+use crate::util::rng::Rng;
+use ndarray::{Array2, Array4};
+
+/// Image width and height of every workload (640 x 480, the issues' benchmark size).
+pub const WIDTH: usize = 640;
+pub const HEIGHT: usize = 480;
+
+/// A smooth `1 x c x 480 x 640` test image: `v = (sin(0.05 i) cos(0.07 j) + 1) / 2`, grey in
+/// [0, 1] for `c = 1`, else `255 v (1 - 0.1 ch)` per channel (XFeat's [0, 255] input).
+pub fn test_image(c: usize) -> Array4<f32> {
+    Array4::from_shape_fn((1, c, HEIGHT, WIDTH), |(_, ch, i, j)| {
+        let v = ((i as f32 * 0.05).sin() * (j as f32 * 0.07).cos() + 1.0) * 0.5;
+        if c == 1 {
+            v
+        } else {
+            v * 255.0 * (1.0 - 0.1 * ch as f32)
+        }
+    })
+}
+
+/// One side of a matcher input: `k` keypoints uniform in the 640 x 480 image (`k x 2`, x then y)
+/// and unit-norm Gaussian descriptors `k x d`.
+pub fn glue_side(rng: &mut Rng, k: usize, d: usize) -> (Array2<f32>, Array2<f32>) {
+    let kp = Array2::from_shape_fn((k, 2), |(_, c)| {
+        let extent = if c == 0 { WIDTH - 1 } else { HEIGHT - 1 };
+        (rng.uniform() * extent as f64) as f32
+    });
+    let mut desc = Array2::from_shape_fn((k, d), |_| rng.normal() as f32);
+    for mut row in desc.rows_mut() {
+        let n = row.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+        row.mapv_inplace(|x| x / n);
+    }
+    (kp, desc)
+}
+
+/// A D2S training image of `n` keypoints with D = 256 descriptors `N(0, 1/16^2)`, keypoints
+/// uniform in the image and three in four labelled with points `N((0, 0, 3), I)` (every fourth is
+/// unlabelled, so the reliability loss sees negatives), identity pose, f = 525.
+pub fn d2s_image(n: usize) -> Result<TrainingImage, D2sError> {
+    let mut rng = Rng::new(1);
+    let desc = Array2::from_shape_fn((n, 256), |_| rng.normal() as f32 * 0.0625);
+    let kps: Vec<[f64; 2]> = (0..n)
+        .map(|_| {
+            [
+                rng.uniform_range(0.0, WIDTH as f64),
+                rng.uniform_range(0.0, HEIGHT as f64),
+            ]
+        })
+        .collect();
+    let labels: Vec<[f64; 3]> = (0..n)
+        .map(|i| {
+            if i % 4 == 0 {
+                [f64::NAN; 3]
+            } else {
+                [rng.normal(), rng.normal(), rng.normal() + 3.0]
+            }
+        })
+        .collect();
+    TrainingImage::from_labels(
+        "bench",
+        kps,
+        desc,
+        labels,
+        [525.0, 525.0, 320.0, 240.0, WIDTH as f64, HEIGHT as f64],
+        CamFromWorld::identity(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn workloads_are_seeded_and_shaped() {
+        let a = d2s_image(32).unwrap();
+        let b = d2s_image(32).unwrap();
+        assert_eq!(a.descriptors, b.descriptors);
+        assert_eq!(a.len(), 32);
+        assert_eq!(a.num_labelled(), 24);
+        let (k, d) = glue_side(&mut Rng::new(3), 10, 64);
+        assert_eq!((k.dim(), d.dim()), ((10, 2), (10, 64)));
+        for row in d.rows() {
+            let n: f32 = row.iter().map(|x| x * x).sum();
+            assert!((n - 1.0).abs() < 1e-5);
+        }
+        assert!(k.column(0).iter().all(|&x| (0.0..640.0).contains(&x)));
+        assert_eq!(test_image(3).dim(), (1, 3, 480, 640));
+    }
+}
