@@ -113,7 +113,26 @@ fn write_room_sets() {
 /// Median centre (cm) and rotation (deg) errors and the mean fraction of keypoints with
 /// `r >= 0.6` of `model` on `queries` (failed queries count as infinite errors).
 fn localisation_medians(model: &D2s<f32>, queries: &TrainingSet, min_r: f64) -> (f64, f64, f64) {
-    let res = localize(model, queries, &RansacOptions::default(), min_r).unwrap();
+    localisation_medians_at(
+        model,
+        queries,
+        min_r,
+        RansacOptions::default().max_reproj_error,
+    )
+}
+
+/// [`localisation_medians`] with PnP-RANSAC threshold `threshold_px`.
+fn localisation_medians_at(
+    model: &D2s<f32>,
+    queries: &TrainingSet,
+    min_r: f64,
+    threshold_px: f64,
+) -> (f64, f64, f64) {
+    let opts = RansacOptions {
+        max_reproj_error: threshold_px,
+        ..RansacOptions::default()
+    };
+    let res = localize(model, queries, &opts, min_r).unwrap();
     let med = |mut v: Vec<f64>| {
         v.sort_by(|a, b| a.total_cmp(b));
         v[v.len() / 2]
@@ -170,7 +189,10 @@ fn experiment() {
         checkpoint_every: 1_000_000,
         ..base
     };
-    let out = std::env::temp_dir().join(format!("d2s-room-exp-{}", std::process::id()));
+    let keep = std::env::var("D2S_X_KEEP").ok().map(PathBuf::from);
+    let out = keep.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("d2s-room-exp-{}", std::process::id()))
+    });
     std::fs::create_dir_all(&out).unwrap();
     let (model, rep) = train::<f32>(&tr, &out, &cfg, false).unwrap();
     let e_tr = median_coordinate_error(&model, &tr).unwrap();
@@ -194,7 +216,30 @@ fn experiment() {
         e_te,
         curve.join(" ")
     );
-    std::fs::remove_dir_all(&out).unwrap();
+    for t in [12.0, 8.0, 6.0, 4.0] {
+        let (c, r, _) = localisation_medians_at(&model, &te, MIN_RELIABILITY, t);
+        eprintln!("THRESHOLD {t} px: {c:.2} cm {r:.3} deg");
+    }
+    if keep.is_none() {
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+}
+
+/// Localises the sets written by [`write_room_sets`] with a model kept by [`experiment`]
+/// (`D2S_X_KEEP=DIR`) at several PnP thresholds, without training:
+/// `D2S_ROOM_DIR=/tmp/room D2S_X_KEEP=DIR cargo test --release --test d2s_room -- --ignored
+/// relocalise --nocapture`.
+#[test]
+#[ignore]
+fn relocalise() {
+    let dir = PathBuf::from(std::env::var("D2S_ROOM_DIR").unwrap_or("/tmp/d2s-room".into()));
+    let te = TrainingSet::read(&dir.join("test")).unwrap();
+    let keep = PathBuf::from(std::env::var("D2S_X_KEEP").expect("D2S_X_KEEP names the model dir"));
+    let model = D2s::<f32>::load(&keep.join("model.npz"), 4).unwrap();
+    for t in [12.0, 8.0, 6.0, 4.0, 3.0, 2.0] {
+        let (c, r, f) = localisation_medians_at(&model, &te, MIN_RELIABILITY, t);
+        eprintln!("THRESHOLD {t} px: {c:.2} cm {r:.3} deg (reliable {f:.3})");
+    }
 }
 
 fn tmpdir(tag: &str) -> PathBuf {
