@@ -16,16 +16,31 @@
 
 use crate::features::{KeypointSet, Matcher, Matches};
 use crate::io::weights::{WeightReader, Weights};
-use crate::nn::dense::activation::{gelu_inplace, log_sigmoid_scalar, sigmoid_scalar};
-use crate::nn::dense::softmax::log_softmax_lane;
+use crate::nn::dense::activation::{gelu_scalar, log_sigmoid_scalar, sigmoid_scalar};
+use crate::nn::dense::norm::layer_norm_row;
+use crate::nn::dense::simd::{exp_sub_cols_into, exp_sub_sum, max_cols, max_row_cols};
 use crate::nn::dense::{
-    apply_rotary, bidirectional_attention, fourier_encoding, scaled_dot_product_attention,
-    LayerNorm, Linear, RotaryEncoding,
+    bidirectional_attention, contiguous, fourier_encoding, scaled_dot_product_attention, LayerNorm,
+    Linear, RotaryEncoding,
 };
 use crate::nn::{NnError, NnResult};
 use crate::Real;
-use ndarray::{concatenate, s, Array2, Array3, ArrayView2, Axis};
+use ndarray::{s, Array2, Array3, ArrayView2, Axis};
+use rayon::prelude::*;
 use std::path::Path;
+
+/// Rows per parallel task in the row-wise passes (bias + layer norm + GELU, residual, the
+/// log-assignment): a fixed partition, so results do not depend on the thread count.
+const ROW_CHUNK: usize = 64;
+
+/// Runs `a` and `b` in parallel (`rayon::join`) and returns both results or the first error.
+fn join2<A: Send, B: Send>(
+    a: impl FnOnce() -> NnResult<A> + Send,
+    b: impl FnOnce() -> NnResult<B> + Send,
+) -> NnResult<(A, B)> {
+    let (ra, rb) = rayon::join(a, b);
+    Ok((ra?, rb?))
+}
 
 /// The configuration of a LightGlue network (upstream `LightGlue.default_conf`).
 #[derive(Clone, Debug, PartialEq)]
@@ -169,21 +184,93 @@ impl<T: Real> Ffn<T> {
         })
     }
 
-    /// `x + ffn([x | message])`.
+    /// `x + ffn([x | message])`: `[x | m]` assembled row by row, `W0` on the calling thread,
+    /// then one row pass for bias, layer norm and GELU, `W3` and one row pass for its bias and
+    /// the residual (`x + (h W3^T + b3)`, upstream's order).
     fn residual(&self, x: &Array2<T>, message: &Array2<T>) -> NnResult<Array2<T>> {
-        let cat = concatenate(Axis(1), &[x.view(), message.view()]).map_err(|_| {
-            NnError::ShapeMismatch {
-                op: "ffn concat",
+        let (n, e) = x.dim();
+        let e2 = 2 * e;
+        if message.dim() != (n, e) || self.fc0.in_dim() != e2 || self.fc3.out_dim() != e {
+            return Err(NnError::ShapeMismatch {
+                op: "ffn",
                 lhs: x.shape().to_vec(),
                 rhs: message.shape().to_vec(),
-                detail: String::new(),
+                detail: "x and message must both be N x E".into(),
+            });
+        }
+        let xv = x.view();
+        let mv = message.view();
+        let xs = contiguous(&xv);
+        let ms = contiguous(&mv);
+        let mut cat = vec![T::zero(); n * e2];
+        for ((row, xr), mr) in cat
+            .chunks_exact_mut(e2)
+            .zip(xs.chunks_exact(e))
+            .zip(ms.chunks_exact(e))
+        {
+            row[..e].copy_from_slice(xr);
+            row[e..].copy_from_slice(mr);
+        }
+        let w0v = self.fc0.weight.view();
+        let w0 = contiguous(&w0v);
+        let mut h = vec![T::zero(); n * e2];
+        T::gemm(
+            n,
+            e2,
+            e2,
+            T::one(),
+            &cat,
+            false,
+            &w0,
+            true,
+            false,
+            &mut h,
+            false,
+        );
+        drop(cat);
+        let b0 = self.fc0.bias.as_ref().map(|b| b.to_vec());
+        let (g, beta) = (self.norm.weight.to_vec(), self.norm.bias.to_vec());
+        let eps = self.norm.eps;
+        h.par_chunks_mut(ROW_CHUNK * e2).for_each(|rows| {
+            for row in rows.chunks_exact_mut(e2) {
+                if let Some(b) = &b0 {
+                    row.iter_mut().zip(b).for_each(|(v, &bb)| *v += bb);
+                }
+                layer_norm_row(row, &g, &beta, eps);
+                row.iter_mut().for_each(|v| *v = gelu_scalar(*v));
             }
-        })?;
-        let h = self.fc0.forward(cat.view())?;
-        let mut h = self.norm.forward(h.view())?;
-        gelu_inplace(h.view_mut());
-        let h = self.fc3.forward(h.view())?;
-        Ok(x + &h)
+        });
+        let w3v = self.fc3.weight.view();
+        let w3 = contiguous(&w3v);
+        let mut y = vec![T::zero(); n * e];
+        T::gemm(
+            n,
+            e,
+            e2,
+            T::one(),
+            &h,
+            false,
+            &w3,
+            true,
+            false,
+            &mut y,
+            false,
+        );
+        let b3 = self.fc3.bias.as_ref().map(|b| b.to_vec());
+        y.par_chunks_mut(ROW_CHUNK * e)
+            .zip(xs.par_chunks(ROW_CHUNK * e))
+            .for_each(|(yr, xr)| {
+                for (yrow, xrow) in yr.chunks_exact_mut(e).zip(xr.chunks_exact(e)) {
+                    for (j, (v, &xv)) in yrow.iter_mut().zip(xrow).enumerate() {
+                        let t = match &b3 {
+                            Some(b) => *v + b[j],
+                            None => *v,
+                        };
+                        *v = xv + t;
+                    }
+                }
+            });
+        Ok(Array2::from_shape_vec((n, e), y).expect("sized"))
     }
 }
 
@@ -239,38 +326,57 @@ impl<T: Real> SelfBlock<T> {
         })
     }
 
+    /// One image's self block. Its GEMMs run on the calling thread (the two images' blocks run
+    /// in parallel); the attention runs on the pool.
     fn forward(&self, x: &Array2<T>, enc: &RotaryEncoding<T>) -> NnResult<Array2<T>> {
-        let qkv = self.wqkv.forward(x.view())?;
+        let qkv = self.wqkv.forward_seq(x.view())?;
         let (n, c3) = qkv.dim();
         let e = c3 / 3;
         let d = e / self.heads;
         let heads = self.heads;
+        if enc.cos.dim() != (n, d) || enc.sin.dim() != (n, d) {
+            return Err(NnError::ShapeMismatch {
+                op: "apply_rotary",
+                lhs: vec![heads, n, d],
+                rhs: enc.cos.shape().to_vec(),
+                detail: "encoding must be N x head_dim".into(),
+            });
+        }
+        let (cv, sv) = (enc.cos.view(), enc.sin.view());
+        let (cos, sin) = (contiguous(&cv), contiguous(&sv));
         let src = qkv.as_slice().expect("linear output is contiguous");
         let mut qkv_heads = [
             vec![T::zero(); heads * n * d],
             vec![T::zero(); heads * n * d],
             vec![T::zero(); heads * n * d],
         ];
+        // de-interleave (H, d, 3) and apply the rotary encoding to q and k in the same pass
+        // (`apply_cached_rotary_emb`: t[2p] c - t[2p+1] s, t[2p+1] c + t[2p] s)
         for (i, row) in src.chunks_exact(c3).enumerate() {
+            let c = &cos[i * d..(i + 1) * d];
+            let sn = &sin[i * d..(i + 1) * d];
             for hh in 0..heads {
                 let o = (hh * n + i) * d;
-                for j in 0..d {
-                    let t = &row[(hh * d + j) * 3..(hh * d + j) * 3 + 3];
-                    qkv_heads[0][o + j] = t[0];
-                    qkv_heads[1][o + j] = t[1];
-                    qkv_heads[2][o + j] = t[2];
+                for p in 0..d / 2 {
+                    let t0 = &row[(hh * d + 2 * p) * 3..(hh * d + 2 * p) * 3 + 3];
+                    let t1 = &row[(hh * d + 2 * p + 1) * 3..(hh * d + 2 * p + 1) * 3 + 3];
+                    for (w, out) in qkv_heads.iter_mut().enumerate().take(2) {
+                        let (a, b) = (t0[w], t1[w]);
+                        out[o + 2 * p] = a * c[2 * p] + (-b) * sn[2 * p];
+                        out[o + 2 * p + 1] = b * c[2 * p + 1] + a * sn[2 * p + 1];
+                    }
+                    qkv_heads[2][o + 2 * p] = t0[2];
+                    qkv_heads[2][o + 2 * p + 1] = t1[2];
                 }
             }
         }
         let [qv, kv, vv] = qkv_heads;
         let shape = (heads, n, d);
-        let mut q = Array3::from_shape_vec(shape, qv).expect("sized");
-        let mut k = Array3::from_shape_vec(shape, kv).expect("sized");
+        let q = Array3::from_shape_vec(shape, qv).expect("sized");
+        let k = Array3::from_shape_vec(shape, kv).expect("sized");
         let v = Array3::from_shape_vec(shape, vv).expect("sized");
-        apply_rotary(q.view_mut(), enc)?;
-        apply_rotary(k.view_mut(), enc)?;
         let ctx = scaled_dot_product_attention(q.view(), k.view(), v.view(), None, None)?;
-        let message = self.out_proj.forward(merge_heads(&ctx).view())?;
+        let message = self.out_proj.forward_seq(merge_heads(&ctx).view())?;
         self.ffn.residual(x, &message)
     }
 }
@@ -304,14 +410,19 @@ impl<T: Real> CrossBlock<T> {
         let d = e / self.heads;
         // upstream: self.scale = dim_head ** -0.5; qk * self.scale ** 0.5
         let qk_scale = T::of((d as f64).powf(-0.5).powf(0.5));
-        let qk0 = split_heads(&self.to_qk.forward(x0.view())?, self.heads, qk_scale);
-        let qk1 = split_heads(&self.to_qk.forward(x1.view())?, self.heads, qk_scale);
-        let v0 = split_heads(&self.to_v.forward(x0.view())?, self.heads, T::one());
-        let v1 = split_heads(&self.to_v.forward(x1.view())?, self.heads, T::one());
+        let h = self.heads;
+        let proj = |x: &Array2<T>| -> NnResult<(Array3<T>, Array3<T>)> {
+            let qk = split_heads(&self.to_qk.forward_seq(x.view())?, h, qk_scale);
+            let v = split_heads(&self.to_v.forward_seq(x.view())?, h, T::one());
+            Ok((qk, v))
+        };
+        let ((qk0, v0), (qk1, v1)) = join2(|| proj(x0), || proj(x1))?;
         let (m0, m1) = bidirectional_attention(qk0.view(), qk1.view(), v0.view(), v1.view())?;
-        let m0 = self.to_out.forward(merge_heads(&m0).view())?;
-        let m1 = self.to_out.forward(merge_heads(&m1).view())?;
-        Ok((self.ffn.residual(x0, &m0)?, self.ffn.residual(x1, &m1)?))
+        let out = |x: &Array2<T>, m: &Array3<T>| -> NnResult<Array2<T>> {
+            let m = self.to_out.forward_seq(merge_heads(m).view())?;
+            self.ffn.residual(x, &m)
+        };
+        join2(|| out(x0, &m0), || out(x1, &m1))
     }
 }
 
@@ -334,7 +445,7 @@ impl<T: Real> MatchAssignment<T> {
     fn logits(&self, desc: &Array2<T>) -> NnResult<Vec<T>> {
         Ok(self
             .matchability
-            .forward(desc.view())?
+            .forward_seq(desc.view())?
             .iter()
             .copied()
             .collect())
@@ -345,11 +456,12 @@ impl<T: Real> MatchAssignment<T> {
     fn forward(&self, desc0: &Array2<T>, desc1: &Array2<T>) -> NnResult<Array2<T>> {
         let e = desc0.ncols();
         let div = T::of((e as f64).powf(0.25));
-        let md0 = self.final_proj.forward(desc0.view())?.mapv(|x| x / div);
-        let md1 = self.final_proj.forward(desc1.view())?.mapv(|x| x / div);
+        let side = |desc: &Array2<T>| -> NnResult<(Array2<T>, Vec<T>)> {
+            let md = self.final_proj.forward_seq(desc.view())?.mapv(|x| x / div);
+            Ok((md, self.logits(desc)?))
+        };
+        let ((md0, z0), (md1, z1)) = join2(|| side(desc0), || side(desc1))?;
         let sim = crate::nn::dense::linear(md0.view(), md1.view(), None)?;
-        let z0 = self.logits(desc0)?;
-        let z1 = self.logits(desc1)?;
         Ok(log_double_softmax(&sim, &z0, &z1))
     }
 }
@@ -359,27 +471,80 @@ impl<T: Real> MatchAssignment<T> {
 /// `S_Mj = log sigma(-z1_j)`, `S_MN = 0`.
 pub fn log_double_softmax<T: Real>(sim: &Array2<T>, z0: &[T], z1: &[T]) -> Array2<T> {
     let (m, n) = sim.dim();
-    let mut rows = sim.clone();
-    for lane in rows.rows_mut() {
-        log_softmax_lane(lane);
+    let sv = sim.view();
+    let sl = contiguous(&sv);
+    let mut out = vec![T::zero(); (m + 1) * (n + 1)];
+    if m == 0 || n == 0 {
+        for (j, &z) in z1.iter().enumerate().take(n) {
+            out[m * (n + 1) + j] = log_sigmoid_scalar(-z);
+        }
+        for (i, &z) in z0.iter().enumerate().take(m) {
+            out[i * (n + 1) + n] = log_sigmoid_scalar(-z);
+        }
+        return Array2::from_shape_vec((m + 1, n + 1), out).expect("sized");
     }
-    let mut cols = sim.t().as_standard_layout().to_owned();
-    for lane in cols.rows_mut() {
-        log_softmax_lane(lane);
+    let chunks = m.div_ceil(ROW_CHUNK);
+    // pass 1: row maxima and log-sums (row log-softmax), block column maxima
+    let mut rmax = vec![T::zero(); m];
+    let mut rlog = vec![T::zero(); m];
+    let mut parts = vec![T::neg_infinity(); chunks * n];
+    sl.par_chunks(ROW_CHUNK * n)
+        .zip(rmax.par_chunks_mut(ROW_CHUNK))
+        .zip(rlog.par_chunks_mut(ROW_CHUNK))
+        .zip(parts.par_chunks_mut(n))
+        .for_each_init(
+            || vec![T::zero(); n],
+            |tmp, (((blk, rm), rl), cm)| {
+                for (r, row) in blk.chunks_exact(n).enumerate() {
+                    let mx = max_row_cols(row, cm);
+                    tmp.copy_from_slice(row);
+                    rm[r] = mx;
+                    rl[r] = exp_sub_sum(tmp, mx).ln();
+                }
+            },
+        );
+    let mut cmax = vec![T::neg_infinity(); n];
+    for part in parts.chunks_exact(n) {
+        max_cols(part, &mut cmax);
     }
+    // pass 2: block column sums of exp(s - column max), added in block order
+    parts.iter_mut().for_each(|x| *x = T::zero());
+    sl.par_chunks(ROW_CHUNK * n)
+        .zip(parts.par_chunks_mut(n))
+        .for_each_init(
+            || vec![T::zero(); n],
+            |tmp, (blk, cs)| {
+                for row in blk.chunks_exact(n) {
+                    exp_sub_cols_into(row, &cmax, tmp, cs);
+                }
+            },
+        );
+    let mut clog = vec![T::zero(); n];
+    for part in parts.chunks_exact(n) {
+        for (c, &x) in clog.iter_mut().zip(part) {
+            *c += x;
+        }
+    }
+    clog.iter_mut().for_each(|c| *c = c.ln());
     let ls0: Vec<T> = z0.iter().map(|&z| log_sigmoid_scalar(z)).collect();
     let ls1: Vec<T> = z1.iter().map(|&z| log_sigmoid_scalar(z)).collect();
-    let mut out = Array2::zeros((m + 1, n + 1));
-    for i in 0..m {
-        for j in 0..n {
-            out[[i, j]] = rows[[i, j]] + cols[[j, i]] + (ls0[i] + ls1[j]);
+    // pass 3: S_ij = (s - rmax - rlog) + (s - cmax - clog) + (ls0_i + ls1_j), dustbins
+    out.par_chunks_mut(n + 1).enumerate().for_each(|(i, orow)| {
+        if i < m {
+            let row = &sl[i * n..(i + 1) * n];
+            for j in 0..n {
+                let v = row[j];
+                orow[j] = ((v - rmax[i]) - rlog[i]) + ((v - cmax[j]) - clog[j]) + (ls0[i] + ls1[j]);
+            }
+            orow[n] = log_sigmoid_scalar(-z0[i]);
+        } else {
+            for j in 0..n {
+                orow[j] = log_sigmoid_scalar(-z1[j]);
+            }
+            orow[n] = T::zero();
         }
-        out[[i, n]] = log_sigmoid_scalar(-z0[i]);
-    }
-    for j in 0..n {
-        out[[m, j]] = log_sigmoid_scalar(-z1[j]);
-    }
-    out
+    });
+    Array2::from_shape_vec((m + 1, n + 1), out).expect("sized")
 }
 
 /// Upstream `filter_matches` on a `(M+1) x (N+1)` log-assignment matrix: row and column maxima of
@@ -392,14 +557,18 @@ pub fn filter_matches<T: Real>(log_assignment: &Array2<T>, threshold: f64) -> Ma
     let inner = log_assignment.slice(s![..m, ..n]);
     let mut max0 = vec![(T::neg_infinity(), 0usize); m];
     let mut max1 = vec![(T::neg_infinity(), 0usize); n];
-    for i in 0..m {
-        for j in 0..n {
-            let v = inner[[i, j]];
-            if j == 0 || v > max0[i].0 {
-                max0[i] = (v, j);
+    // row maxima in parallel (rows are independent), column maxima in row order
+    max0.par_iter_mut().enumerate().for_each(|(i, best)| {
+        for (j, &v) in inner.row(i).iter().enumerate() {
+            if j == 0 || v > best.0 {
+                *best = (v, j);
             }
-            if i == 0 || v > max1[j].0 {
-                max1[j] = (v, i);
+        }
+    });
+    for i in 0..m {
+        for (best, &v) in max1.iter_mut().zip(inner.row(i).iter()) {
+            if i == 0 || v > best.0 {
+                *best = (v, i);
             }
         }
     }
@@ -682,8 +851,8 @@ impl<T: Real> LightGlue<T> {
             if desc0.nrows() == 0 || desc1.nrows() == 0 {
                 break;
             }
-            let d0 = self.self_blocks[i].forward(&desc0, &enc0)?;
-            let d1 = self.self_blocks[i].forward(&desc1, &enc1)?;
+            let sb = &self.self_blocks[i];
+            let (d0, d1) = join2(|| sb.forward(&desc0, &enc0), || sb.forward(&desc1, &enc1))?;
             let (d0, d1) = self.cross_blocks[i].forward(&d0, &d1)?;
             desc0 = d0;
             desc1 = d1;

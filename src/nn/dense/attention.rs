@@ -8,7 +8,7 @@
 //! whatever the thread count.
 
 use super::contiguous;
-use super::simd::{exp_sub_cols_acc, exp_sub_sum, max_cols, row_max};
+use super::simd::{exp_sub_cols_into, exp_sub_sum, max_row_cols, row_max};
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{Array3, ArrayView2, ArrayView3};
@@ -144,22 +144,29 @@ fn normalise_rows<T: Real>(out: &mut [T], dv: usize, sums: &[T]) {
     }
 }
 
-/// Largest `M x N` similarity [`bidirectional_attention`] materialises (2^26 elements, 256 MB in
-/// f32); beyond it the two directions run as two tiled attentions.
-pub const MAX_SHARED_SIMILARITY: usize = 1 << 26;
+/// Number of fixed row chunks per head in [`bidirectional_attention`]: about 8 tasks over all
+/// heads (never depending on the thread count), each at least one [`QUERY_BLOCK`].
+fn row_chunks(heads: usize, m: usize) -> usize {
+    8usize
+        .div_ceil(heads.max(1))
+        .min(m.div_ceil(QUERY_BLOCK))
+        .max(1)
+}
 
 /// LightGlue's bidirectional cross-attention (upstream `CrossBlock.forward`): per head one
 /// similarity `s = a b^T` (`a`: `H x M x d`, `b`: `H x N x d`, callers fold the scale into `a`
 /// and `b`), then `out_a = softmax_j(s) v_b` and `out_b = softmax_i(s)^T v_a` (`v_a`: `H x M x
 /// dv`, `v_b`: `H x N x dv`).
 ///
-/// `s` is computed once per head, in blocks of [`QUERY_BLOCK`] rows that run in parallel: each
-/// block's row softmax and product with `v_b` are done while the block is in cache, its column
-/// maxima kept; a second pass turns `s` into `exp(s_ij - max_i s_ij)` with per-block column sums,
-/// and one GEMM gives `out_b = exp(s)^T v_a / colsum`. Block partial maxima and sums are combined
-/// in block order, so results do not depend on the thread count. When `M N` exceeds
-/// [`MAX_SHARED_SIMILARITY`] both directions run through [`scaled_dot_product_attention`]
-/// instead (`s^T = b a^T` recomputed, no `M x N` buffer).
+/// Each block of [`QUERY_BLOCK`] rows of `s` is computed once (one GEMM) and used for both
+/// directions while it is in cache: the row softmax times `v_b` gives its rows of `out_a`; for the
+/// columns, a flash-attention style pass keeps per column a running maximum `c_j`, the sum
+/// `z_j = sum_i e^(s_ij - c_j)` and the accumulator `u_j = sum_i e^(s_ij - c_j) v_a,i` (one
+/// GEMM per block), rescaled by `e^(c_old - c_new)` when a column maximum grows. The rows of a
+/// head are split into a fixed number of chunks ([`row_chunks`], independent of the thread
+/// count) that run in parallel; their partial `(c, z, u)` are merged in chunk order, `out_b_j =
+/// sum_c e^(c_cj - c_j) u_cj / sum_c e^(c_cj - c_j) z_cj`, so results are bit-identical for any
+/// number of threads. No `M x N` buffer is allocated.
 pub fn bidirectional_attention<T: Real>(
     a: ArrayView3<T>,
     b: ArrayView3<T>,
@@ -178,90 +185,155 @@ pub fn bidirectional_attention<T: Real>(
             detail: "need a: H x M x d, b: H x N x d, va: H x M x dv, vb: H x N x dv".into(),
         });
     }
-    if m * n > MAX_SHARED_SIMILARITY || m == 0 || n == 0 {
-        let one = Some(T::one());
-        let oa = scaled_dot_product_attention(a, b, vb, None, one)?;
-        let ob = scaled_dot_product_attention(b, a, va, None, one)?;
-        return Ok((oa, ob));
+    let mut out_a = vec![T::zero(); h * m * dv];
+    let mut out_b = vec![T::zero(); h * n * dv];
+    if m == 0 || n == 0 || h == 0 || dv == 0 {
+        return Ok((
+            Array3::from_shape_vec((h, m, dv), out_a).expect("sized"),
+            Array3::from_shape_vec((h, n, dv), out_b).expect("sized"),
+        ));
     }
     let asl = contiguous(&a);
     let bsl = contiguous(&b);
     let vasl = contiguous(&va);
     let vbsl = contiguous(&vb);
-    let mut out_a = vec![T::zero(); h * m * dv];
-    let mut out_b = vec![T::zero(); h * n * dv];
-    let blocks = m.div_ceil(QUERY_BLOCK);
-    let mut sim = vec![T::zero(); m * n];
-    let mut parts = vec![T::zero(); blocks * n];
-    let mut colred = vec![T::zero(); n];
-    for head in 0..h {
-        let ah = &asl[head * m * d..(head + 1) * m * d];
-        let bh = &bsl[head * n * d..(head + 1) * n * d];
-        let vah = &vasl[head * m * dv..(head + 1) * m * dv];
-        let vbh = &vbsl[head * n * dv..(head + 1) * n * dv];
-        let oah = &mut out_a[head * m * dv..(head + 1) * m * dv];
-        // pass 1: s by row blocks, row softmax times vb, block column maxima
-        sim.par_chunks_mut(QUERY_BLOCK * n)
-            .zip(oah.par_chunks_mut(QUERY_BLOCK * dv))
-            .zip(parts.par_chunks_mut(n))
-            .enumerate()
-            .for_each_init(
-                || vec![T::zero(); QUERY_BLOCK * n],
-                |p, (blk, ((s, o), cmax))| {
-                    let r0 = blk * QUERY_BLOCK;
-                    let rows = s.len() / n;
-                    T::gemm(
-                        rows,
-                        n,
-                        d,
-                        T::one(),
-                        &ah[r0 * d..(r0 + rows) * d],
-                        false,
-                        bh,
-                        true,
-                        false,
-                        s,
-                        false,
-                    );
-                    let p = &mut p[..rows * n];
-                    p.copy_from_slice(s);
-                    cmax.iter_mut().for_each(|x| *x = T::neg_infinity());
-                    let mut sums = [T::zero(); QUERY_BLOCK];
-                    for (r, row) in p.chunks_exact_mut(n).enumerate() {
-                        max_cols(row, cmax);
-                        let max = row_max(row);
-                        sums[r] = exp_sub_sum(row, max);
-                    }
-                    T::gemm(rows, dv, n, T::one(), p, false, vbh, false, false, o, false);
-                    normalise_rows(o, dv, &sums[..rows]);
-                },
-            );
-        colred.iter_mut().for_each(|x| *x = T::neg_infinity());
-        for part in parts.chunks_exact(n) {
-            max_cols(part, &mut colred);
-        }
-        // pass 2: s <- exp(s - column max), block column sums
-        let cmax = &colred;
-        sim.par_chunks_mut(QUERY_BLOCK * n)
-            .zip(parts.par_chunks_mut(n))
-            .for_each(|(s, csum)| {
-                csum.iter_mut().for_each(|x| *x = T::zero());
-                for row in s.chunks_exact_mut(n) {
-                    exp_sub_cols_acc(row, cmax, csum);
-                }
-            });
-        let mut colsum = vec![T::zero(); n];
-        for part in parts.chunks_exact(n) {
-            for (c, &x) in colsum.iter_mut().zip(part) {
-                *c += x;
+    let chunks = row_chunks(h, m);
+    // rows per chunk, a multiple of QUERY_BLOCK
+    let chunk_rows = m.div_ceil(QUERY_BLOCK).div_ceil(chunks) * QUERY_BLOCK;
+    let chunks = m.div_ceil(chunk_rows);
+    // per (head, chunk): column maxima, column sums, accumulator N x dv
+    let mut cmax = vec![T::neg_infinity(); h * chunks * n];
+    let mut csum = vec![T::zero(); h * chunks * n];
+    let mut acc = vec![T::zero(); h * chunks * n * dv];
+    let mut tasks = Vec::with_capacity(h * chunks);
+    {
+        let mut oa_rest: &mut [T] = &mut out_a;
+        let mut cm_rest: &mut [T] = &mut cmax;
+        let mut cs_rest: &mut [T] = &mut csum;
+        let mut ac_rest: &mut [T] = &mut acc;
+        for head in 0..h {
+            for c in 0..chunks {
+                let r0 = c * chunk_rows;
+                let rows = chunk_rows.min(m - r0);
+                let (oa, r) = std::mem::take(&mut oa_rest).split_at_mut(rows * dv);
+                oa_rest = r;
+                let (cm, r) = std::mem::take(&mut cm_rest).split_at_mut(n);
+                cm_rest = r;
+                let (cs, r) = std::mem::take(&mut cs_rest).split_at_mut(n);
+                cs_rest = r;
+                let (ac, r) = std::mem::take(&mut ac_rest).split_at_mut(n * dv);
+                ac_rest = r;
+                tasks.push((head, r0, oa, cm, cs, ac));
             }
         }
-        let obh = &mut out_b[head * n * dv..(head + 1) * n * dv];
-        T::gemm(n, dv, m, T::one(), &sim, true, vah, false, false, obh, true);
-        obh.par_chunks_mut(QUERY_BLOCK * dv)
-            .zip(colsum.par_chunks(QUERY_BLOCK))
-            .for_each(|(o, z)| normalise_rows(o, dv, z));
     }
+    tasks.into_par_iter().for_each_init(
+        || {
+            (
+                vec![T::zero(); QUERY_BLOCK * n],
+                vec![T::zero(); QUERY_BLOCK * n],
+                vec![T::neg_infinity(); n],
+            )
+        },
+        |(sbuf, ebuf, nmax), (head, c0, oa, cm, cs, ac)| {
+            let ah = &asl[head * m * d..(head + 1) * m * d];
+            let bh = &bsl[head * n * d..(head + 1) * n * d];
+            let vah = &vasl[head * m * dv..(head + 1) * m * dv];
+            let vbh = &vbsl[head * n * dv..(head + 1) * n * dv];
+            let total = oa.len() / dv;
+            for (blk, o) in oa.chunks_mut(QUERY_BLOCK * dv).enumerate() {
+                let r0 = c0 + blk * QUERY_BLOCK;
+                let rows = o.len() / dv;
+                debug_assert!(blk * QUERY_BLOCK + rows <= total);
+                let s = &mut sbuf[..rows * n];
+                let e = &mut ebuf[..rows * n];
+                T::gemm(
+                    rows,
+                    n,
+                    d,
+                    T::one(),
+                    &ah[r0 * d..(r0 + rows) * d],
+                    false,
+                    bh,
+                    true,
+                    false,
+                    s,
+                    false,
+                );
+                // row maxima, and the new column maxima
+                nmax.copy_from_slice(cm);
+                let mut rmax = [T::zero(); QUERY_BLOCK];
+                for (r, row) in s.chunks_exact(n).enumerate() {
+                    rmax[r] = max_row_cols(row, nmax);
+                }
+                // rescale the running column state where a maximum grew
+                for j in 0..n {
+                    if nmax[j] > cm[j] {
+                        let f = if cm[j] == T::neg_infinity() {
+                            T::zero()
+                        } else {
+                            (cm[j] - nmax[j]).exp()
+                        };
+                        cs[j] *= f;
+                        ac[j * dv..(j + 1) * dv].iter_mut().for_each(|x| *x *= f);
+                        cm[j] = nmax[j];
+                    }
+                }
+                // column numerators into e (column sums into cs), row softmax in place in s
+                let mut sums = [T::zero(); QUERY_BLOCK];
+                for (r, (row, erow)) in s.chunks_exact_mut(n).zip(e.chunks_exact_mut(n)).enumerate()
+                {
+                    exp_sub_cols_into(row, cm, erow, cs);
+                    sums[r] = exp_sub_sum(row, rmax[r]);
+                }
+                T::gemm(rows, dv, n, T::one(), s, false, vbh, false, false, o, false);
+                normalise_rows(o, dv, &sums[..rows]);
+                T::gemm(
+                    n,
+                    dv,
+                    rows,
+                    T::one(),
+                    e,
+                    true,
+                    &vah[r0 * dv..(r0 + rows) * dv],
+                    false,
+                    true,
+                    ac,
+                    false,
+                );
+            }
+        },
+    );
+    // merge the chunks of each head in chunk order
+    out_b
+        .par_chunks_mut(QUERY_BLOCK * dv)
+        .enumerate()
+        .for_each(|(blk, ob)| {
+            let j0 = blk * QUERY_BLOCK;
+            for (t, orow) in ob.chunks_exact_mut(dv).enumerate() {
+                let g = j0 + t; // global row of out_b: head * n + j
+                let (head, j) = (g / n, g % n);
+                let base = head * chunks;
+                let mut gmax = T::neg_infinity();
+                for c in 0..chunks {
+                    let v = cmax[(base + c) * n + j];
+                    if v > gmax {
+                        gmax = v;
+                    }
+                }
+                let mut z = T::zero();
+                orow.iter_mut().for_each(|x| *x = T::zero());
+                for c in 0..chunks {
+                    let w = (cmax[(base + c) * n + j] - gmax).exp();
+                    z += w * csum[(base + c) * n + j];
+                    let u = &acc[((base + c) * n + j) * dv..((base + c) * n + j + 1) * dv];
+                    for (x, &uv) in orow.iter_mut().zip(u) {
+                        *x += w * uv;
+                    }
+                }
+                orow.iter_mut().for_each(|x| *x /= z);
+            }
+        });
     Ok((
         Array3::from_shape_vec((h, m, dv), out_a).expect("sized"),
         Array3::from_shape_vec((h, n, dv), out_b).expect("sized"),
@@ -390,8 +462,17 @@ mod tests {
 
     #[test]
     fn bidirectional_matches_two_naive_directions() {
-        let mut rng = Rng::new(11);
-        let (h, m, n, d, dv) = (2, QUERY_BLOCK + 9, 2 * QUERY_BLOCK + 3, 8, 5);
+        // two chunks of one block each; five chunks of two blocks (column maxima rescaled)
+        for (seed, shape) in [
+            (11, (2, QUERY_BLOCK + 9, 2 * QUERY_BLOCK + 3, 8, 5)),
+            (12, (1, 9 * QUERY_BLOCK + 5, 70, 4, 3)),
+        ] {
+            bidirectional_case(seed, shape);
+        }
+    }
+
+    fn bidirectional_case(seed: u64, (h, m, n, d, dv): (usize, usize, usize, usize, usize)) {
+        let mut rng = Rng::new(seed);
         let a = rand3(&mut rng, (h, m, d));
         let b = rand3(&mut rng, (h, n, d));
         let va = rand3(&mut rng, (h, m, dv));

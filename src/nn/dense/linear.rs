@@ -13,6 +13,18 @@ pub fn linear<T: Real>(
     weight: ArrayView2<T>,
     bias: Option<ArrayView1<T>>,
 ) -> NnResult<Array2<T>> {
+    linear_with(x, weight, bias, true)
+}
+
+/// [`linear`] with the product's parallelism chosen by the caller: `parallel = false` runs the
+/// GEMM on the calling thread (for callers that already run independent layers in parallel, so
+/// that faer's own thread team does not compete with them). Same result either way.
+pub fn linear_with<T: Real>(
+    x: ArrayView2<T>,
+    weight: ArrayView2<T>,
+    bias: Option<ArrayView1<T>>,
+    parallel: bool,
+) -> NnResult<Array2<T>> {
     let (n, k) = x.dim();
     let (out, k2) = weight.dim();
     if k != k2 {
@@ -47,7 +59,7 @@ pub fn linear<T: Real>(
         true,
         false,
         &mut y,
-        true,
+        parallel,
     );
     if let Some(b) = bias {
         for row in y.chunks_exact_mut(out.max(1)) {
@@ -107,6 +119,16 @@ impl<T: Real> Linear<T> {
     pub fn forward(&self, x: ArrayView2<T>) -> NnResult<Array2<T>> {
         linear(x, self.weight.view(), self.bias.as_ref().map(|b| b.view()))
     }
+
+    /// [`Linear::forward`] with the GEMM on the calling thread ([`linear_with`]).
+    pub fn forward_seq(&self, x: ArrayView2<T>) -> NnResult<Array2<T>> {
+        linear_with(
+            x,
+            self.weight.view(),
+            self.bias.as_ref().map(|b| b.view()),
+            false,
+        )
+    }
 }
 
 #[cfg(test)]
@@ -130,6 +152,14 @@ mod tests {
         let xt = x.t().to_owned();
         let y2 = linear(xt.t(), w.view(), None).unwrap();
         assert_eq!(y, y2);
+        let layer = Linear {
+            weight: w.clone(),
+            bias: Some(b.clone()),
+        };
+        assert_eq!(
+            layer.forward_seq(x.view()).unwrap(),
+            layer.forward(x.view()).unwrap()
+        );
     }
 
     #[test]

@@ -28,7 +28,7 @@ pub mod softmax;
 
 pub use activation::{gelu, log_sigmoid, relu, sigmoid};
 pub use attention::{bidirectional_attention, scaled_dot_product_attention};
-pub use linear::{linear, Linear};
+pub use linear::{linear, linear_with, Linear};
 pub use matmul::batched_matmul;
 pub use norm::{layer_norm, LayerNorm};
 pub use rotary::{apply_rotary, fourier_encoding, RotaryEncoding};

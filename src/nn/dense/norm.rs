@@ -3,7 +3,7 @@
 use crate::io::weights::{WeightReader, WeightsError};
 use crate::nn::{NnError, NnResult};
 use crate::Real;
-use ndarray::{Array1, Array2, ArrayView1, ArrayView2, Axis};
+use ndarray::{Array1, Array2, ArrayView1, ArrayView2};
 use rayon::prelude::*;
 
 /// `y = (x - mean) / sqrt(var + eps) * gamma + beta` over each row of `x` (`N x C`), with the
@@ -30,23 +30,55 @@ pub fn layer_norm<T: Real>(
             why: "no columns to normalise".into(),
         });
     }
-    let mut y = x.to_owned();
-    let inv_c = T::one() / T::of(c as f64);
-    y.axis_iter_mut(Axis(0))
-        .into_par_iter()
-        .for_each(|mut row| {
-            let mean = row.iter().copied().fold(T::zero(), |a, v| a + v) * inv_c;
-            let var = row
-                .iter()
-                .map(|&v| (v - mean) * (v - mean))
-                .fold(T::zero(), |a, v| a + v)
-                * inv_c;
-            let rstd = T::one() / (var + eps).sqrt();
-            for ((v, &g), &b) in row.iter_mut().zip(gamma.iter()).zip(beta.iter()) {
-                *v = (*v - mean) * rstd * g + b;
+    let mut y = x.as_standard_layout().into_owned();
+    let g = gamma.to_vec();
+    let b = beta.to_vec();
+    y.as_slice_mut()
+        .expect("standard layout")
+        .par_chunks_mut(c * 16)
+        .for_each(|rows| {
+            for row in rows.chunks_exact_mut(c) {
+                layer_norm_row(row, &g, &b, eps);
             }
         });
     Ok(y)
+}
+
+/// Sum of `x` with 16 partial sums (element `i` into sum `i mod 16`) combined pairwise in a fixed
+/// order: vectorisable, and the same order for every row and thread count.
+#[inline(always)]
+fn lane_sum<T: Real>(x: &[T], f: impl Fn(T) -> T) -> T {
+    let mut acc = [T::zero(); 16];
+    let mut chunks = x.chunks_exact(16);
+    for ch in &mut chunks {
+        for l in 0..16 {
+            acc[l] += f(ch[l]);
+        }
+    }
+    for (l, &v) in chunks.remainder().iter().enumerate() {
+        acc[l] += f(v);
+    }
+    let mut w = 8;
+    while w > 0 {
+        for l in 0..w {
+            acc[l] += acc[l + w];
+        }
+        w /= 2;
+    }
+    acc[0]
+}
+
+/// Layer norm of one row in place: `mean = sum x / C`, `var = sum (x - mean)^2 / C` (both with
+/// [`lane_sum`]), `x <- (x - mean) / sqrt(var + eps) * gamma + beta`.
+#[inline]
+pub fn layer_norm_row<T: Real>(row: &mut [T], gamma: &[T], beta: &[T], eps: T) {
+    let inv_c = T::one() / T::of(row.len() as f64);
+    let mean = lane_sum(row, |v| v) * inv_c;
+    let var = lane_sum(row, |v| (v - mean) * (v - mean)) * inv_c;
+    let rstd = T::one() / (var + eps).sqrt();
+    for ((v, &g), &b) in row.iter_mut().zip(gamma).zip(beta) {
+        *v = (*v - mean) * rstd * g + b;
+    }
 }
 
 /// A `torch.nn.LayerNorm(C, elementwise_affine=True)` module (eps 1e-5).
@@ -96,6 +128,18 @@ mod tests {
         assert!((y[[0, 2]] - (1.0 / s + 0.5)).abs() < 1e-15);
         // a constant row maps to beta
         assert_eq!(y.row(1).to_vec(), vec![0.0, 0.0, 0.5]);
+        // a wide row (several 16-lane chunks and a remainder) against the two-pass definition
+        let w: Vec<f64> = (0..37).map(|i| ((i * 7 % 13) as f64 - 6.0) * 0.3).collect();
+        let x = Array2::from_shape_vec((1, 37), w.clone()).unwrap();
+        let g = Array1::from_elem(37, 1.5);
+        let b = Array1::from_elem(37, -0.25);
+        let y = layer_norm(x.view(), g.view(), b.view(), 1e-5).unwrap();
+        let mean = w.iter().sum::<f64>() / 37.0;
+        let var = w.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / 37.0;
+        for (got, v) in y.iter().zip(&w) {
+            let want = (v - mean) / (var + 1e-5).sqrt() * 1.5 - 0.25;
+            assert!((got - want).abs() < 1e-14, "{got} vs {want}");
+        }
         let bad = array![1.0, 2.0];
         assert!(layer_norm(x.view(), bad.view(), b.view(), 1e-5).is_err());
     }

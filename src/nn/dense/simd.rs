@@ -121,6 +121,37 @@ fn exp_sub_cols_acc_generic(x: &mut [f32], shifts: &[f32], acc: &mut [f32]) {
 }
 
 #[inline(always)]
+fn exp_sub_cols_into_generic(x: &[f32], shifts: &[f32], out: &mut [f32], acc: &mut [f32]) {
+    for (((o, &v), &s), a) in out.iter_mut().zip(x).zip(shifts).zip(acc.iter_mut()) {
+        let e = exp_f32(v - s);
+        *o = e;
+        *a += e;
+    }
+}
+
+#[inline(always)]
+fn max_row_cols_generic(x: &[f32], acc: &mut [f32]) -> f32 {
+    let mut lanes = [f32::NEG_INFINITY; LANES];
+    let mut xc = x.chunks_exact(LANES);
+    let mut ac = acc.chunks_exact_mut(LANES);
+    for (c, a) in (&mut xc).zip(&mut ac) {
+        for l in 0..LANES {
+            let v = c[l];
+            lanes[l] = if v > lanes[l] { v } else { lanes[l] };
+            a[l] = if v > a[l] { v } else { a[l] };
+        }
+    }
+    for (&v, a) in xc.remainder().iter().zip(ac.into_remainder()) {
+        *a = if v > *a { v } else { *a };
+    }
+    let mut m = f32::NEG_INFINITY;
+    for &v in lanes.iter().chain(xc.remainder()) {
+        m = if v > m { v } else { m };
+    }
+    m
+}
+
+#[inline(always)]
 fn max_cols_generic(x: &[f32], acc: &mut [f32]) {
     for (a, &v) in acc.iter_mut().zip(x) {
         *a = if v > *a { v } else { *a };
@@ -175,6 +206,15 @@ dispatch!(
     /// Column-wise form: `x_j <- exp_f32(x_j - shifts_j)`, `acc_j += x_j` (one row of a matrix
     /// whose columns are being softmaxed).
     exp_sub_cols_acc_f32, exp_sub_cols_acc_generic, (x: &mut [f32], shifts: &[f32], acc: &mut [f32]) -> ()
+);
+dispatch!(
+    /// `out_j <- exp_f32(x_j - shifts_j)`, `acc_j += out_j` (the column-softmax numerators of one
+    /// row written to a second buffer, `x` unchanged).
+    exp_sub_cols_into_f32, exp_sub_cols_into_generic, (x: &[f32], shifts: &[f32], out: &mut [f32], acc: &mut [f32]) -> ()
+);
+dispatch!(
+    /// `acc_j <- max(acc_j, x_j)` and `max_j x_j` in one pass (row and running column maxima).
+    max_row_cols_f32, max_row_cols_generic, (x: &[f32], acc: &mut [f32]) -> f32
 );
 dispatch!(
     /// `acc_j <- max(acc_j, x_j)` (running column maxima).
@@ -238,6 +278,37 @@ pub fn exp_sub_cols_acc<T: Real>(x: &mut [T], shifts: &[T], acc: &mut [T]) {
         *v = (*v - s).exp();
         *a += *v;
     }
+}
+
+/// `out_j <- e^(x_j - shifts_j)`, `acc_j += out_j` ([`exp_sub_cols_into_f32`] for `f32`).
+pub fn exp_sub_cols_into<T: Real>(x: &[T], shifts: &[T], out: &mut [T], acc: &mut [T]) {
+    if let (Some(xf), Some(s)) = (as_f32(x), as_f32(shifts)) {
+        if let (Some(o), Some(a)) = (as_f32_mut(out), as_f32_mut(acc)) {
+            exp_sub_cols_into_f32(xf, s, o, a);
+            return;
+        }
+    }
+    for (((o, &v), &s), a) in out.iter_mut().zip(x).zip(shifts).zip(acc.iter_mut()) {
+        *o = (v - s).exp();
+        *a += *o;
+    }
+}
+
+/// `acc_j <- max(acc_j, x_j)` and the row maximum `max_j x_j` (`-inf` when empty; NaN ignored).
+pub fn max_row_cols<T: Real>(x: &[T], acc: &mut [T]) -> T {
+    if let (Some(xf), Some(a)) = (as_f32(x), as_f32_mut(acc)) {
+        return T::of(max_row_cols_f32(xf, a) as f64);
+    }
+    let mut m = T::neg_infinity();
+    for (a, &v) in acc.iter_mut().zip(x) {
+        if v > *a {
+            *a = v;
+        }
+        if v > m {
+            m = v;
+        }
+    }
+    m
 }
 
 /// `acc_j <- max(acc_j, x_j)`.
@@ -306,10 +377,28 @@ mod tests {
             assert_eq!(w[j], exp_f32(x[j] - shifts[j]));
             assert_eq!(acc[j], w[j]);
         }
+        let mut out = vec![0.0f32; 1003];
+        let mut acc2 = vec![1.0f32; 1003];
+        exp_sub_cols_into_f32(&x, &shifts, &mut out, &mut acc2);
+        for j in 0..1003 {
+            assert_eq!(out[j], w[j]);
+            assert_eq!(acc2[j], 1.0 + w[j]);
+        }
+        let mut cm = vec![0.0f32; 1003];
+        let rm = max_row_cols_f32(&x, &mut cm);
+        assert_eq!(rm, m);
+        let mut cm2 = vec![0.0f32; 1003];
+        assert_eq!(max_row_cols_generic(&x, &mut cm2), m);
+        assert_eq!(cm, cm2);
+        let mut cm64 = vec![0.0f64; 5];
+        let rm64 = max_row_cols(&[1.0f64, -2.0, 7.0, 0.5, -1.0], &mut cm64);
+        assert_eq!(rm64, 7.0);
+        assert_eq!(cm64, vec![1.0, 0.0, 7.0, 0.5, 0.0]);
         let mut mx = vec![0.0f32; 1003];
         max_cols_f32(&x, &mut mx);
         for j in 0..1003 {
             assert_eq!(mx[j], x[j].max(0.0));
+            assert_eq!(cm[j], x[j].max(0.0));
         }
     }
 
