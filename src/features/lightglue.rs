@@ -16,9 +16,9 @@
 
 use crate::features::{KeypointSet, Matcher, Matches};
 use crate::io::weights::{WeightReader, Weights};
-use crate::nn::dense::activation::{gelu_scalar, log_sigmoid_scalar, sigmoid_scalar};
+use crate::nn::dense::activation::{log_sigmoid_scalar, sigmoid_scalar};
 use crate::nn::dense::norm::layer_norm_row;
-use crate::nn::dense::simd::{exp_sub_cols_into, exp_sub_sum, max_cols, max_row_cols};
+use crate::nn::dense::simd::{exp_sub_cols_into, exp_sub_sum, gelu_slice, max_cols, max_row_cols};
 use crate::nn::dense::{
     bidirectional_attention, contiguous, fourier_encoding, scaled_dot_product_attention, LayerNorm,
     Linear, RotaryEncoding,
@@ -237,7 +237,7 @@ impl<T: Real> Ffn<T> {
                     row.iter_mut().zip(b).for_each(|(v, &bb)| *v += bb);
                 }
                 layer_norm_row(row, &g, &beta, eps);
-                row.iter_mut().for_each(|v| *v = gelu_scalar(*v));
+                gelu_slice(row);
             }
         });
         let w3v = self.fc3.weight.view();
