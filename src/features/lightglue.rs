@@ -202,14 +202,10 @@ impl<T: Real> Ffn<T> {
         let mv = message.view();
         let xs = contiguous(&xv);
         let ms = contiguous(&mv);
-        let mut cat = vec![T::zero(); n * e2];
-        for ((row, xr), mr) in cat
-            .chunks_exact_mut(e2)
-            .zip(xs.chunks_exact(e))
-            .zip(ms.chunks_exact(e))
-        {
-            row[..e].copy_from_slice(xr);
-            row[e..].copy_from_slice(mr);
+        let mut cat = Vec::with_capacity(n * e2);
+        for (xr, mr) in xs.chunks_exact(e).zip(ms.chunks_exact(e)) {
+            cat.extend_from_slice(xr);
+            cat.extend_from_slice(mr);
         }
         let w0v = self.fc0.weight.view();
         let w0 = contiguous(&w0v);
