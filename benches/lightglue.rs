@@ -3,6 +3,9 @@
 //! benches/peer/lightglue.py (kornia's LightGlue, same architecture, torch.set_num_threads(2)).
 //!
 //! cargo bench --bench lightglue -- --sample-size 10 --warm-up-time 1 --measurement-time 3
+//!
+//! `LIGHTGLUE_BENCH_THREADS=1` (default 2) sets the pool size; with the peer's `--threads 1` this
+//! gives the single-core comparison, which a loaded machine distorts least.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use descsynth::features::lightglue::{GlueInput, LightGlue, LightGlueConfig};
@@ -84,8 +87,12 @@ fn inputs(rng: &mut Rng, k: usize, d: usize) -> (Array2<f32>, Array2<f32>) {
 }
 
 fn bench(c: &mut Criterion) {
+    let threads: usize = std::env::var("LIGHTGLUE_BENCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
+        .num_threads(threads)
         .build()
         .unwrap();
     let mut rng = Rng::new(0);
@@ -116,7 +123,7 @@ fn bench(c: &mut Criterion) {
             descriptors: d1.view(),
             ..in0.clone()
         };
-        c.bench_function(&format!("lightglue/{name}_f32_2threads"), |b| {
+        c.bench_function(&format!("lightglue/{name}_f32_{threads}threads"), |b| {
             b.iter(|| pool.install(|| net.forward(&in0, &in1).unwrap()))
         });
     }

@@ -1,7 +1,7 @@
 """Peer for benches/lightglue.rs: kornia's LightGlue (PyPI kornia, the port LighterGlue uses) on
 2048 x 2048 random keypoints, float32, torch.set_num_threads(2), no early stopping or pruning.
 
-    /work/venv/bin/python benches/peer/lightglue.py [--repeats 5]
+    /work/venv/bin/python benches/peer/lightglue.py [--repeats 5] [--threads 2]
 
 Prints the median wall time per forward pass of LightGlue (9 layers, 4 heads, 256-dim, random
 weights) and LighterGlue (6 layers, 1 head, input 64, width 96).
@@ -33,8 +33,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--keypoints", type=int, default=2048)
+    ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args()
-    torch.set_num_threads(2)
+    torch.set_num_threads(a.threads)
     g = torch.Generator().manual_seed(0)
     for name, (i, d, l, h) in {"lightglue_9x4x256": (256, 256, 9, 4),
                                "lighterglue": (64, 96, 6, 1)}.items():
@@ -48,7 +49,7 @@ def main():
                 net(data)
                 times.append(time.perf_counter() - t)
         print(f"{name}_{a.keypoints}: median {statistics.median(times) * 1e3:.1f} ms "
-              f"(min {min(times) * 1e3:.1f}, {a.repeats} runs, torch {torch.__version__}, 2 threads)")
+              f"(min {min(times) * 1e3:.1f}, {a.repeats} runs, torch {torch.__version__}, {a.threads} threads)")
 
 
 if __name__ == "__main__":
