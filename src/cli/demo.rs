@@ -10,7 +10,7 @@ pub struct Args {
     /// Output folder (reused: finished stages are not redone).
     #[arg(long, default_value = "descsynth-demo")]
     pub out: PathBuf,
-    /// Size preset: `laptop` (default, about 15 minutes on 2 cores) or `ci` (a few minutes).
+    /// Size preset: `laptop` (default, about 10 minutes on 2 idle cores) or `ci` (a few minutes).
     #[arg(long, value_enum, default_value = "laptop")]
     pub preset: PipelinePreset,
     /// Seed of the room.
@@ -24,7 +24,7 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let (train_frames, test_frames, mut width, mut height) = match args.preset {
         PipelinePreset::Ci => (8, 6, 320, 240),
-        PipelinePreset::Laptop => (20, 20, 640, 480),
+        PipelinePreset::Laptop => (20, 20, 320, 240),
     };
     if let Some((w, h)) = args.common.size {
         (width, height) = (w, h);

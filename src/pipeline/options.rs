@@ -98,9 +98,11 @@ pub enum SynthSpace {
 pub enum PipelinePreset {
     /// A tiny run for the test suite and CI (minutes on 2 cores).
     Ci,
-    /// The demo's default at 640x480. Renders the synthetic views with the point-splatting
-    /// renderer: the CPU NeRF renders a 640x480 view in minutes on 2 cores (docs/PERFORMANCE.md),
-    /// so `--renderer nerf` at this size takes hours.
+    /// The demo's default, sized so that D2S converges on 2 cores (docs/components/d2s.md):
+    /// 320x240, 512 XFeat keypoints, D2S with 2 GNN layers for 2500 iterations (at 700
+    /// iterations, 640x480 and 5 layers, neither model had converged and synthesis did not help;
+    /// docs/results/pipeline_demo). Renders the synthetic views with the point-splatting renderer
+    /// (`--renderer nerf` trains the NeRF first, docs/PERFORMANCE.md has its cost).
     Laptop,
 }
 
@@ -200,10 +202,10 @@ impl PipelineOptions {
                 source,
                 train,
                 test,
-                width: 640,
-                height: 480,
+                width: 320,
+                height: 240,
                 features: FeatureKind::XFeat,
-                max_keypoints: 1024,
+                max_keypoints: 512,
                 renderer: RendererKind::Points,
                 nerf_preset: "laptop".into(),
                 nerf_iterations: 2000,
@@ -216,9 +218,9 @@ impl PipelineOptions {
                 dedup: false,
                 eta: 250,
                 label_from: LabelFrom::Reference,
-                d2s_iterations: 700,
+                d2s_iterations: 2500,
                 d2s_lr: 5e-4,
-                d2s_layers: 5,
+                d2s_layers: 2,
                 d2s_heads: 4,
                 pnp_threshold: 12.0,
                 min_reliability: 0.6,
