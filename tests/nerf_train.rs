@@ -53,6 +53,7 @@ fn tiny_options() -> TrainOptions {
         table_init: 0.3,
     };
     o.sampler.march_steps = 24;
+    o.sampler.render_steps = 48;
     o.sampler.depth_samples = 4;
     o.occupancy_res = 8;
     o.rays_per_batch = 300;

@@ -17,8 +17,9 @@ use std::time::Instant;
 fn views(n: usize, w: usize, h: usize, test: bool) -> Vec<TrainingView> {
     let room = Room::new(0);
     let camera = descsynth::scene::scene_camera(w, h).unwrap();
+    // the same split as `descsynth scene generate --train-frames 20 --test-frames 5`
     let poses = if test {
-        test_path(&room, n, n)
+        test_path(&room, n, 20)
     } else {
         training_path(&room, n)
     };
@@ -69,6 +70,9 @@ fn options() -> TrainOptions {
     if let Some(v) = env("NERF_STEPS") {
         o.sampler.march_steps = v;
     }
+    if let Some(v) = env("NERF_RENDER_STEPS") {
+        o.sampler.render_steps = v;
+    }
     if let Some(v) = env("NERF_DSAMPLES") {
         o.sampler.depth_samples = v;
     }
@@ -89,6 +93,9 @@ fn options() -> TrainOptions {
     }
     if let Some(v) = env("NERF_DW") {
         o.depth_weight = v;
+    }
+    if let Some(v) = env("NERF_DIST") {
+        o.distortion_weight = v;
     }
     if let Some(v) = env("NERF_ITERS") {
         o.iterations = v;
@@ -176,6 +183,7 @@ fn tune_room() {
     if let Ok(dir) = std::env::var("NERF_SAVE") {
         let dir = std::path::PathBuf::from(dir);
         std::fs::create_dir_all(&dir).unwrap();
+        model.save(&dir).unwrap();
         std::fs::write(
             dir.join("train_report.json"),
             serde_json::to_vec_pretty(&report).unwrap(),
@@ -242,6 +250,174 @@ fn hashgrid_throughput() {
             rayon::current_num_threads(),
             med * 1e3,
             n as f64 / med
+        );
+    }
+}
+
+/// PSNR of `rgb` (`H x W x 3` in [0, 1]) against `truth` over the pixels where `mask` is true.
+fn masked_psnr(rgb: &[f32], truth: &image::RgbImage, mask: &[bool]) -> (f64, usize) {
+    let raw = truth.as_raw();
+    let (mut se, mut n) = (0.0f64, 0usize);
+    for (i, m) in mask.iter().enumerate() {
+        if *m {
+            for c in 0..3 {
+                let d = rgb[3 * i + c] as f64 - raw[3 * i + c] as f64 / 255.0;
+                se += d * d;
+            }
+            n += 1;
+        }
+    }
+    (-10.0 * (se / (3 * n).max(1) as f64).max(1e-12).log10(), n)
+}
+
+/// Pixels of `view` whose surface point (from its true depth) some training view sees: it projects
+/// inside that view and its depth agrees with the view's depth there within 2 %.
+fn seen_mask(view: &TrainingView, train: &[TrainingView]) -> Vec<bool> {
+    use nalgebra::{Vector2, Vector3};
+    let (w, h) = (view.camera.width, view.camera.height);
+    let depth = view.depth.as_ref().unwrap();
+    let wfc = view.pose.inverse();
+    let mut mask = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let z = depth[y * w + x] as f64;
+            if !(z.is_finite() && z > 0.0) {
+                continue;
+            }
+            let pc = view
+                .camera
+                .unproject(&Vector2::new(x as f64, y as f64), z)
+                .unwrap();
+            let pw: Vector3<f64> = wfc.transform_point(&pc);
+            mask[y * w + x] = train.iter().any(|t| {
+                let q = t.pose.transform_point(&pw);
+                let Some(uv) = t.camera.project(&q) else {
+                    return false;
+                };
+                // any of the 3x3 pixels around the projection (depth edges are not misses)
+                let (u, v) = (uv.x.round() as i64, uv.y.round() as i64);
+                let (tw, th) = (t.camera.width as i64, t.camera.height as i64);
+                (-1..=1).any(|dy| {
+                    (-1..=1).any(|dx| {
+                        let (uu, vv) = (u + dx, v + dy);
+                        if uu < 0 || vv < 0 || uu >= tw || vv >= th {
+                            return false;
+                        }
+                        let d = t.depth.as_ref().unwrap()[(vv * tw + uu) as usize] as f64;
+                        d.is_finite() && (d - q.z).abs() < 0.02 * q.z
+                    })
+                })
+            });
+        }
+    }
+    mask
+}
+
+/// Where the held-out error comes from, for a model trained by `tune_room` with `NERF_SAVE=DIR`
+/// (or any `nerf train` output on the room at 160x120): held-out PSNR over the pixels some training
+/// view sees and over the rest, the same for the RGB-D point re-projection renderer (the ceiling
+/// without training), and the PSNR of the training views themselves rendered by the renderer, for
+/// rendering march steps 256 / 512 / 1024:
+/// `NERF_MODEL=DIR cargo test --release --test nerf_tune heldout_analysis -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn heldout_analysis() {
+    use descsynth::nerf::NerfModel;
+    use descsynth::pipeline::renderer::{PointSplatRenderer, SourceView, ViewRenderer};
+    let dir = std::path::PathBuf::from(std::env::var("NERF_MODEL").expect("NERF_MODEL=DIR"));
+    let mut model = NerfModel::<f32>::load(&dir).unwrap();
+    let train = views(20, 160, 120, false);
+    let test = views(5, 160, 120, true);
+    let src: Vec<SourceView> = train
+        .iter()
+        .map(|v| SourceView {
+            color: v.image.clone(),
+            depth: v.depth.clone().unwrap(),
+            camera: v.camera,
+            pose: v.pose,
+        })
+        .collect();
+    let points = PointSplatRenderer::new(&src, 1);
+    let base_steps = model.meta.sampler.march_steps;
+    if let Some(v) = env::<usize>("NERF_RENDER_STEPS") {
+        model.meta.sampler.render_steps = v;
+    }
+    for (i, t) in test.iter().enumerate() {
+        let seen = seen_mask(t, &train);
+        let unseen: Vec<bool> = seen.iter().map(|s| !s).collect();
+        let all = vec![true; seen.len()];
+        let r = model.render(&t.camera, &t.pose).unwrap();
+        let p = points.render(&t.camera, &t.pose);
+        let prgb: Vec<f32> = p.color.as_raw().iter().map(|v| *v as f32 / 255.0).collect();
+        if let Ok(out) = std::env::var("NERF_ANALYSIS_PNG") {
+            // render | truth | unseen pixels in red, 3x nearest upscaling
+            let (w, h) = (t.camera.width as u32, t.camera.height as u32);
+            let mut img = image::RgbImage::new(9 * w, 3 * h);
+            for y in 0..3 * h {
+                for x in 0..9 * w {
+                    let (px, py) = ((x / 3) % w, y / 3);
+                    let k = (py * w + px) as usize;
+                    let c = match x / (3 * w) {
+                        0 => *r.image.get_pixel(px, py),
+                        1 => *t.image.get_pixel(px, py),
+                        _ if unseen[k] => image::Rgb([255, 0, 0]),
+                        _ => *t.image.get_pixel(px, py),
+                    };
+                    img.put_pixel(x, y, c);
+                }
+            }
+            img.save(format!("{out}_{i}.png")).unwrap();
+        }
+        let (a, _) = masked_psnr(&r.rgb, &t.image, &all);
+        let (s, ns) = masked_psnr(&r.rgb, &t.image, &seen);
+        let (u, nu) = masked_psnr(&r.rgb, &t.image, &unseen);
+        let (pa, _) = masked_psnr(&prgb, &t.image, &all);
+        let (ps, _) = masked_psnr(&prgb, &t.image, &seen);
+        let (pu, _) = masked_psnr(&prgb, &t.image, &unseen);
+        // depth error on seen pixels
+        let td = t.depth.as_ref().unwrap();
+        let mut derr = Vec::new();
+        for k in 0..seen.len() {
+            if seen[k] && r.depth[k].is_finite() {
+                derr.push((r.depth[k] - td[k]).abs());
+            }
+        }
+        derr.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let med = derr.get(derr.len() / 2).copied().unwrap_or(f32::NAN);
+        let p90 = derr.get(derr.len() * 9 / 10).copied().unwrap_or(f32::NAN);
+        eprintln!(
+            "test {i}: nerf {a:.2} dB (seen {s:.2} on {ns} px, unseen {u:.2} on {nu} px), points {pa:.2} (seen {ps:.2}, unseen {pu:.2}); nerf |depth error| on seen px median {:.1} mm, p90 {:.1} mm",
+            med * 1e3,
+            p90 * 1e3
+        );
+    }
+    for steps in [base_steps, 2 * base_steps, 4 * base_steps] {
+        model.meta.sampler.render_steps = steps;
+        let t0 = Instant::now();
+        let tr: f64 = train
+            .iter()
+            .step_by(4)
+            .map(|v| {
+                descsynth::nerf::train::psnr_against(
+                    &model.render(&v.camera, &v.pose).unwrap().rgb,
+                    &v.image,
+                )
+            })
+            .sum::<f64>()
+            / 5.0;
+        let te: f64 = test
+            .iter()
+            .map(|v| {
+                descsynth::nerf::train::psnr_against(
+                    &model.render(&v.camera, &v.pose).unwrap().rgb,
+                    &v.image,
+                )
+            })
+            .sum::<f64>()
+            / 5.0;
+        eprintln!(
+            "render march steps {steps}: training views (every 4th) {tr:.2} dB, held-out {te:.2} dB ({:.1} s for 10 renders)",
+            t0.elapsed().as_secs_f64()
         );
     }
 }

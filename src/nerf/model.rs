@@ -59,8 +59,11 @@ const RENDER_CHUNK: usize = 512;
 const COLOR_WEIGHT_EPS: f64 = 1e-4;
 /// Rendering stops marching a ray once its transmittance is below this (instant-ngp, nerfacc).
 pub const RENDER_EARLY_STOP: f64 = 1e-4;
-/// Occupied marching samples each live ray takes per round of density evaluation.
-const RENDER_WINDOW: usize = 16;
+/// Occupied marching samples each live ray takes in the first round of density evaluation, and in
+/// every later round. A ray's samples past its termination point are evaluated but unused, so a
+/// smaller window wastes fewer evaluations and costs more rounds (each round scans the chunk's
+/// rays once); the result does not depend on the window.
+const RENDER_WINDOW: (usize, usize) = (8, 4);
 
 /// World-frame rays (origin, unit direction, z per unit of ray distance) of every pixel.
 pub(crate) fn pixel_ray(
@@ -109,10 +112,12 @@ impl<T: Real> NerfModel<T> {
 
     /// Renders one chunk of rays by progressive marching with early termination (instant-ngp /
     /// nerfacc `OccGridEstimator` at inference): every ray that is still alive takes its next
-    /// [`RENDER_WINDOW`] occupied marching samples (the same cell-centre samples `sample_ray`
-    /// places without jitter: `t = t_near + (i + 1/2) dt`, interval `[t - dt/2, t + dt/2]`), their
+    /// [`RENDER_WINDOW`] (8, then 4) occupied marching samples (cell-centre samples as `sample_ray` places them
+    /// without jitter, at the rendering step `dt = SamplerConfig::render_dt`:
+    /// `t = t_near + (i + 1/2) dt`, interval `[t - dt/2, t + dt/2]`), their
     /// densities are evaluated together, the weights `w_i = (1 - e^{-dt sigma_i}) T_i` are
-    /// accumulated (`T_{i+1} = T_i e^{-dt sigma_i}`), and a ray stops once `T < RENDER_EARLY_STOP`. The colour network runs only
+    /// accumulated (`T_{i+1} = T_i e^{-dt sigma_i}`), and a ray stops once `T < RENDER_EARLY_STOP`.
+    /// The colour network runs only
     /// for samples with `w > COLOR_WEIGHT_EPS`, on the encodings of the density pass. Colour
     /// `sum w c + bg (1 - sum w)`, expected depth `sum w t / (sum w + 1e-10)` clipped to the
     /// evaluated range (nerfstudio's renderers).
@@ -124,7 +129,7 @@ impl<T: Real> NerfModel<T> {
         let n = origins.len();
         let scene = &self.meta.scene;
         let cfg = &self.meta.sampler;
-        let dt = 3f64.sqrt() * scene.size / cfg.march_steps.max(1) as f64;
+        let dt = cfg.render_dt(scene);
         let dim = self.field.grid.config.out_dim();
         // per ray: next t, exit t, optical depth so far, alive, weight sum, sum w t, lo, hi
         let mut t_next = vec![0.0f64; n];
@@ -151,7 +156,14 @@ impl<T: Real> NerfModel<T> {
         let mut col_w: Vec<f64> = Vec::new();
         let mut col_enc: Vec<T> = Vec::new();
         let mut col_dir: Vec<T> = Vec::new();
+        let mut round = 0usize;
         loop {
+            let window = if round == 0 {
+                RENDER_WINDOW.0
+            } else {
+                RENDER_WINDOW.1
+            };
+            round += 1;
             pos.clear();
             ts.clear();
             ray_of.clear();
@@ -162,7 +174,7 @@ impl<T: Real> NerfModel<T> {
                 let (o, d) = (&origins[r], &dirs[r]);
                 let mut t = t_next[r];
                 let mut taken = 0;
-                while t < t_exit[r] && taken < RENDER_WINDOW {
+                while t < t_exit[r] && taken < window {
                     let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
                     let q = scene.normalise(&p);
                     if self.occupancy.is_occupied(&q) {

@@ -66,6 +66,24 @@ pub struct SamplerConfig {
     pub depth_band_steps: f64,
     /// Closest distance to the camera.
     pub near: f64,
+    /// Marching steps across the cube diagonal when rendering (0: `march_steps`). Training places
+    /// the depth-guided samples `2 depth_band_steps dt / depth_samples` apart around the surface, so
+    /// the field learns surfaces about that thin; rendering at the training `dt` steps over them
+    /// (measured on the room: 1.65 dB lower held-out PSNR at 256 than at 512 steps).
+    #[serde(default)]
+    pub render_steps: usize,
+}
+
+impl SamplerConfig {
+    /// The rendering step `dt = sqrt(3) size / render_steps` (`march_steps` when `render_steps` is 0).
+    pub fn render_dt(&self, scene: &SceneBox) -> f64 {
+        let steps = if self.render_steps > 0 {
+            self.render_steps
+        } else {
+            self.march_steps
+        };
+        3f64.sqrt() * scene.size / steps.max(1) as f64
+    }
 }
 
 /// One ray's samples: interval starts / ends and sample distances (world units along a unit
@@ -177,6 +195,7 @@ mod tests {
             depth_samples: 8,
             depth_band_steps: 2.0,
             near: 0.05,
+            render_steps: 0,
         };
         let mut rng = Rng::new(1);
         let mut s = RaySamples::default();

@@ -140,7 +140,11 @@ impl TrainOptions {
         // 160x120 pixel is about 1.5 cm at 2 m in the room, 512 cells over its 4.4 m cube are
         // 0.9 cm), 256 marching steps (3 cm) so that rendering resolves surfaces, and an occupancy
         // grid of 64^3 refreshed every 32 steps (a refresh costs as many density evaluations as
-        // about five training steps).
+        // about five training steps). Rendering marches at twice the training steps, i.e. at the
+        // spacing of the depth-guided samples (`2 * 2 dt / 8 = dt / 2`): the field learns surfaces
+        // that thin, and at the training step the renderer steps over them (room, 1000 steps:
+        // held-out 21.97 dB at 256 rendering steps, 23.22 at 512, 23.35 at 1024; training views
+        // 24.66 / 27.26 / 27.57 dB; docs/components/nerf.md).
         let (g, iters, rays, steps, occ, occ_every) = match p {
             Preset::Ci => (grid(8, 256.0, 15), 300, 1024, 96, 32, 16),
             Preset::Laptop => (grid(16, 512.0, 16), 3000, 2048, 256, 64, 32),
@@ -162,6 +166,7 @@ impl TrainOptions {
                 depth_samples: 8,
                 depth_band_steps: 2.0,
                 near: 0.05,
+                render_steps: 2 * steps,
             },
             occupancy_res: occ,
             occupancy_every: occ_every,
@@ -723,10 +728,28 @@ struct AdamConsts<T> {
     eps: T,
 }
 
-/// The learning rate at step `t` of `total`.
+/// The learning rate at step `t` of `opts.iterations`: `lr0 (lr1 / lr0)^(t / T)`.
 pub fn learning_rate(opts: &TrainOptions, t: usize) -> f64 {
-    let frac = t as f64 / opts.iterations.max(1) as f64;
-    opts.lr * (opts.lr_final / opts.lr).powf(frac.min(1.0))
+    learning_rate_at(opts, t as f64 / opts.iterations.max(1) as f64)
+}
+
+/// The learning rate after the fraction `frac` (clamped to [0, 1]) of the schedule:
+/// `lr0 (lr1 / lr0)^frac`.
+pub fn learning_rate_at(opts: &TrainOptions, frac: f64) -> f64 {
+    opts.lr * (opts.lr_final / opts.lr).powf(frac.clamp(0.0, 1.0))
+}
+
+/// The fraction of the schedule done at step `t` after `secs` seconds of training: `t / T`, or,
+/// with a time budget, the larger of that and `secs / budget`, so that a run that its budget stops
+/// before `T` steps still decays to `lr_final` (on the shared 2-core machine the laptop preset gets
+/// 1,800 of its 3,000 steps into 5 minutes, and stopped at `lr = 2.5e-3`). Without a time budget
+/// the schedule depends on the step alone (bit-identical runs for a seed).
+pub fn schedule_fraction(opts: &TrainOptions, t: usize, secs: f64) -> f64 {
+    let by_step = t as f64 / opts.iterations.max(1) as f64;
+    match opts.time_budget_s {
+        Some(b) if b > 0.0 => by_step.max(secs / b),
+        _ => by_step,
+    }
 }
 
 /// A freshly initialised model for `views` (scene cube from the views, all-occupied grid).
@@ -919,7 +942,10 @@ pub fn train_with_eval<T: Real>(
             b2: T::of(opts.beta2),
             bc1: T::of(1.0 - opts.beta1.powi(t as i32)),
             bc2: T::of(1.0 - opts.beta2.powi(t as i32)),
-            lr: T::of(learning_rate(opts, step)),
+            lr: T::of(learning_rate_at(
+                opts,
+                schedule_fraction(opts, step, t0.elapsed().as_secs_f64() - eval_secs),
+            )),
             eps: T::of(opts.eps),
         };
         // sparse table update, levels in parallel
