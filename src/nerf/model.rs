@@ -26,6 +26,8 @@ pub struct ModelMeta {
     pub scene: SceneBox,
     pub sampler: SamplerConfig,
     pub occupancy_res: usize,
+    /// Density threshold of the occupancy grid (a cell is occupied when its density exceeds the
+    /// smaller of this and the mean; see `train::occupancy_density_threshold`).
     pub occupancy_threshold: f32,
     pub background: [f64; 3],
     /// Training step the parameters belong to.

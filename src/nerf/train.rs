@@ -95,6 +95,9 @@ pub struct TrainOptions {
     pub occupancy_every: usize,
     pub occupancy_warmup: usize,
     pub occupancy_decay: f32,
+    /// Occupancy threshold on the opacity of one marching step, `sigma dt` (nerfacc's `occ_thre`
+    /// applied to `density * render_step_size`); the grid compares densities with
+    /// `occupancy_threshold / dt` ([`occupancy_density_threshold`]).
     pub occupancy_threshold: f32,
     /// Seed the occupancy grid from the depth maps (when there are any).
     #[serde(default)]
@@ -752,6 +755,16 @@ pub fn schedule_fraction(opts: &TrainOptions, t: usize, secs: f64) -> f64 {
     }
 }
 
+/// The density threshold of the occupancy grid: `occupancy_threshold / dt` with the training
+/// marching step `dt = sqrt(3) size / march_steps`, i.e. nerfacc's rule `sigma dt > occ_thre`.
+/// (Compared with the density itself, 0.01 was 33 times stricter at the laptop preset's 3 cm step:
+/// without depth maps the room's grid stayed 100 % occupied for the whole 5-minute run, 104
+/// samples per ray.)
+pub fn occupancy_density_threshold(opts: &TrainOptions, scene: &SceneBox) -> f32 {
+    let dt = 3f64.sqrt() * scene.size / opts.sampler.march_steps.max(1) as f64;
+    (opts.occupancy_threshold as f64 / dt) as f32
+}
+
 /// A freshly initialised model for `views` (scene cube from the views, all-occupied grid).
 pub fn init_model<T: Real>(
     views: &[TrainingView],
@@ -770,6 +783,7 @@ pub fn init_model<T: Real>(
         fcfg.num_images = 0;
     }
     let scene = scene_box(views)?;
+    let occ_thr = occupancy_density_threshold(opts, &scene);
     let mut rng = Rng::new(opts.seed);
     let field = NerfField::<T>::new(fcfg, &mut rng)?;
     let meta = ModelMeta {
@@ -777,7 +791,7 @@ pub fn init_model<T: Real>(
         scene,
         sampler: opts.sampler,
         occupancy_res: opts.occupancy_res,
-        occupancy_threshold: opts.occupancy_threshold,
+        occupancy_threshold: occ_thr,
         background: opts.background,
         step: 0,
         camera: Some(views[0].camera),
@@ -786,13 +800,7 @@ pub fn init_model<T: Real>(
     let occupancy = if points.is_empty() || !opts.occupancy_from_depth {
         OccupancyGrid::new(opts.occupancy_res)
     } else {
-        OccupancyGrid::from_points(
-            opts.occupancy_res,
-            &points,
-            1,
-            1.0,
-            opts.occupancy_threshold,
-        )
+        OccupancyGrid::from_points(opts.occupancy_res, &points, 1, 1.0, occ_thr)
     };
     let model = NerfModel {
         meta,
@@ -915,7 +923,7 @@ pub fn train_with_eval<T: Real>(
                 &model.field,
                 &occ_rng,
                 opts.occupancy_decay,
-                opts.occupancy_threshold,
+                model.meta.occupancy_threshold,
             );
         }
         let rays = draw_rays(views, opts.rays_per_batch, opts.seed, step);
