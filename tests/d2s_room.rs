@@ -321,21 +321,25 @@ fn room_ci_recipe_learns_beyond_the_scene_mean() {
 /// Bound of [`room_ci_recipe_learns_beyond_the_scene_mean`] (see its docs).
 const ROOM_CI_FACTOR: f64 = 0.9;
 
-/// The CPU-budget recipe localises the room's test frames (30 training / 10 test frames at
-/// 320x240, 512 keypoints, L = 2, 300 iterations; ~15 min on 2 loaded cores, so ignored):
-/// measured median 56 cm / 23 deg (upstream's initialisation and schedule at the same budget:
-/// all 10 queries failed with r >= 0.6). Run:
+/// The CPU-budget recipe localises the room's test frames to the target (30 training / 10
+/// test frames at 320x240, 512 XFeat keypoints, L = 2, 4500 iterations, PnP-RANSAC 12 px,
+/// r >= 0.6). Measured: median 3.89 cm / 1.32 deg (test keypoints' coordinate median 15.6 cm);
+/// 2000 iterations give 6.29 cm / 1.81 deg and 3000 give 5.60 cm / 1.59 deg
+/// (docs/components/d2s.md). It takes ~8 minutes on 2 idle cores (27 min under load), so it is
+/// ignored; run:
 /// `cargo test --release --test d2s_room -- --ignored room_recipe_localises --nocapture`.
 #[test]
 #[ignore]
 fn room_recipe_localises_test_frames() {
     let cfg = TrainConfig {
-        iterations: 300,
-        checkpoint_every: 300,
+        iterations: 4500,
+        checkpoint_every: 4500,
         num_layers: 2,
         ..Preset::Ci.config()
     };
     let (c, r, e) = room_run(&cfg, (30, 10), (320, 240), 512);
-    assert!(e < 1.0, "test coordinate median {e} m");
-    assert!(c < 85.0 && r < 35.0, "pose median {c} cm {r} deg");
+    assert!(e < 0.25, "test coordinate median {e} m");
+    // the target; measured 3.89 cm / 1.32 deg, the bound leaves 1.1 cm / 0.7 deg for
+    // float-rounding differences between CPUs (the run is deterministic on one machine)
+    assert!(c < 5.0 && r < 2.0, "pose median {c} cm {r} deg");
 }
