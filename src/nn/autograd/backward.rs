@@ -235,66 +235,39 @@ impl<T: Real> Tape<T> {
                 let mut dq = vec![T::zero(); h * d * n];
                 let mut dk = vec![T::zero(); h * d * m];
                 let mut dv = vec![T::zero(); h * d * m];
-                let mut ds = vec![T::zero(); n * m];
-                for hh in 0..h {
-                    let go = &gs[hh * d * n..(hh + 1) * d * n];
-                    let p = &pv[hh * n * m..(hh + 1) * n * m];
-                    let qh = &qv[hh * d * n..(hh + 1) * d * n];
-                    let kh = &kv[hh * d * m..(hh + 1) * d * m];
-                    let vh = &vv[hh * d * m..(hh + 1) * d * m];
-                    // dV = dO P  (d x M)
-                    T::gemm(
-                        d,
-                        m,
-                        n,
-                        T::one(),
-                        go,
-                        false,
-                        p,
-                        false,
-                        false,
-                        &mut dv[hh * d * m..(hh + 1) * d * m],
-                        true,
-                    );
-                    // dP = dO^T V  (N x M)
-                    T::gemm(n, m, d, T::one(), go, true, vh, false, false, &mut ds, true);
-                    // dS = P * (dP - rowsum(dP * P))
-                    ds.par_chunks_mut(m.max(1))
-                        .zip(p.par_chunks(m.max(1)))
-                        .for_each(|(dr, pr)| {
-                            let dot = dr.iter().zip(pr).fold(T::zero(), |a, (&x, &y)| a + x * y);
-                            dr.iter_mut()
-                                .zip(pr)
-                                .for_each(|(x, &y)| *x = y * (*x - dot));
-                        });
-                    // dQ = scale K dS^T (d x N), dK = scale Q dS (d x M)
-                    T::gemm(
-                        d,
-                        n,
-                        m,
-                        s,
-                        kh,
-                        false,
-                        &ds,
-                        true,
-                        false,
-                        &mut dq[hh * d * n..(hh + 1) * d * n],
-                        true,
-                    );
-                    T::gemm(
-                        d,
-                        m,
-                        n,
-                        s,
-                        qh,
-                        false,
-                        &ds,
-                        false,
-                        false,
-                        &mut dk[hh * d * m..(hh + 1) * d * m],
-                        true,
-                    );
-                }
+                // one N x M scratch per head; heads in parallel with single-threaded GEMMs
+                // (each head's gradients depend only on its own data: deterministic)
+                let mut ds = vec![T::zero(); h * n * m];
+                let (qv, kv, vv, pv, gs) = (&qv[..], &kv[..], &vv[..], &pv[..], &gs[..]);
+                dq.par_chunks_mut((d * n).max(1))
+                    .zip(dk.par_chunks_mut((d * m).max(1)))
+                    .zip(dv.par_chunks_mut((d * m).max(1)))
+                    .zip(ds.par_chunks_mut((n * m).max(1)))
+                    .enumerate()
+                    .for_each(|(hh, (((dqh, dkh), dvh), dsh))| {
+                        let go = &gs[hh * d * n..(hh + 1) * d * n];
+                        let p = &pv[hh * n * m..(hh + 1) * n * m];
+                        let qh = &qv[hh * d * n..(hh + 1) * d * n];
+                        let kh = &kv[hh * d * m..(hh + 1) * d * m];
+                        let vh = &vv[hh * d * m..(hh + 1) * d * m];
+                        // dV = dO P  (d x M)
+                        T::gemm(d, m, n, T::one(), go, false, p, false, false, dvh, false);
+                        // dP = dO^T V  (N x M)
+                        T::gemm(n, m, d, T::one(), go, true, vh, false, false, dsh, false);
+                        // dS = P * (dP - rowsum(dP * P))
+                        dsh.chunks_mut(m.max(1))
+                            .zip(p.chunks(m.max(1)))
+                            .for_each(|(dr, pr)| {
+                                let dot =
+                                    dr.iter().zip(pr).fold(T::zero(), |a, (&x, &y)| a + x * y);
+                                dr.iter_mut()
+                                    .zip(pr)
+                                    .for_each(|(x, &y)| *x = y * (*x - dot));
+                            });
+                        // dQ = scale K dS^T (d x N), dK = scale Q dS (d x M)
+                        T::gemm(d, n, m, s, kh, false, dsh, true, false, dqh, false);
+                        T::gemm(d, m, n, s, qh, false, dsh, false, false, dkh, false);
+                    });
                 if self.wants(*q) {
                     accumulate(
                         grads,

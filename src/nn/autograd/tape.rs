@@ -344,14 +344,24 @@ impl<T: Real> Tape<T> {
             ));
         }
         let (h, d, n, m) = (sq[0], sq[1], sq[2], sk[2]);
-        let mut probs = vec![T::zero(); h * n * m];
+        let needs = self.needs(q) || self.needs(k) || self.needs(v);
+        // the probabilities of every head are kept only when the backward pass needs them; an
+        // inference tape uses one N x M scratch per head task instead (smaller allocations that
+        // the allocator reuses across layers, not a fresh H x N x M mapping per layer)
+        let mut probs = if needs {
+            vec![T::zero(); h * n * m]
+        } else {
+            Vec::new()
+        };
         let mut out = vec![T::zero(); h * d * n];
         {
             let qv = contiguous(self.value(q));
             let kv = contiguous(self.value(k));
             let vv = contiguous(self.value(v));
-            for hh in 0..h {
-                let p = &mut probs[hh * n * m..(hh + 1) * n * m];
+            // heads in parallel, each with single-threaded GEMMs: no thread-team barriers inside
+            // the products, and every head's result depends only on its own data (deterministic)
+            let (qv, kv, vv) = (&qv[..], &kv[..], &vv[..]);
+            let head = |hh: usize, p: &mut [T], o: &mut [T]| {
                 T::gemm(
                     n,
                     m,
@@ -363,9 +373,9 @@ impl<T: Real> Tape<T> {
                     false,
                     false,
                     p,
-                    true,
+                    false,
                 );
-                p.par_chunks_mut(m.max(1)).for_each(softmax_row);
+                p.chunks_mut(m.max(1)).for_each(softmax_row);
                 T::gemm(
                     d,
                     n,
@@ -376,14 +386,24 @@ impl<T: Real> Tape<T> {
                     p,
                     true,
                     false,
-                    &mut out[hh * d * n..(hh + 1) * d * n],
-                    true,
+                    o,
+                    false,
                 );
+            };
+            if needs {
+                probs
+                    .par_chunks_mut((n * m).max(1))
+                    .zip(out.par_chunks_mut((d * n).max(1)))
+                    .enumerate()
+                    .for_each(|(hh, (p, o))| head(hh, p, o));
+            } else {
+                out.par_chunks_mut((d * n).max(1))
+                    .enumerate()
+                    .for_each(|(hh, o)| head(hh, &mut vec![T::zero(); n * m], o));
             }
         }
         let value =
             ArrayD::from_shape_vec(IxDyn(&[h, d, n]), out).map_err(shape_err("attention"))?;
-        let needs = self.needs(q) || self.needs(k) || self.needs(v);
         let var = self.push(value, Op::Attention { q, k, v, scale }, needs);
         if needs {
             self.nodes[var.0].aux = Some(
@@ -654,13 +674,12 @@ impl<T: Real> Tape<T> {
 }
 
 /// Softmax of one contiguous row in place (max-shifted, sequential sum).
+/// `row <- softmax(row)`: the maximum and `exp(x - max)` with its sum from `nn::dense::simd`
+/// (16-lane vectorised exp within 1 ulp for f32; for f64 the platform `exp` summed in order, as
+/// before), then one multiplication by the reciprocal of the sum.
 pub(crate) fn softmax_row<T: Real>(row: &mut [T]) {
-    let mx = row.iter().fold(T::neg_infinity(), |a, &v| a.max(v));
-    let mut s = T::zero();
-    for v in row.iter_mut() {
-        *v = (*v - mx).exp();
-        s += *v;
-    }
+    let mx = crate::nn::dense::simd::row_max(row);
+    let s = crate::nn::dense::simd::exp_sub_sum(row, mx);
     let inv = T::one() / s;
     for v in row.iter_mut() {
         *v *= inv;
