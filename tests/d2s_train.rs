@@ -445,3 +445,42 @@ fn shuffling_visits_every_image_once_per_epoch() {
     let e1: Vec<usize> = (7..14).map(|it| image_at(3, 7, it)).collect();
     assert_ne!(e0, e1, "each epoch has its own order");
 }
+
+/// The inference tape's attention (query blocks of 256, no kept probabilities) computes the same
+/// forward as the training tape's (whole N x M scores per head): N = 3 (under one block) and
+/// N = 600 (two full blocks and a partial one), f64 and f32.
+#[test]
+fn inference_forward_equals_training_forward() {
+    use descsynth::nn::autograd::Tape;
+    fn check<T: descsynth::Real>(n: usize, tol: f64) {
+        let cfg = descsynth::d2s::D2sConfig {
+            descriptor_dim: 32,
+            num_layers: 2,
+            num_heads: 4,
+        };
+        let model = descsynth::d2s::D2s::<T>::new_random(cfg, 5).unwrap();
+        let mut rng = descsynth::util::rng::Rng::new(9);
+        let desc = ndarray::Array2::from_shape_fn((32, n), |_| T::of(rng.normal() * 0.3));
+        let pred = model.predict(&desc).unwrap();
+        let mut tape = Tape::new();
+        let dv = tape.input(desc.clone().into_dyn());
+        let fwd = model.forward(&mut tape, dv).unwrap();
+        let full = tape.value(fwd.points);
+        let mut worst = 0.0f64;
+        for k in 0..3 {
+            for i in 0..n {
+                let a = pred.xyz[[k, i]].to_f64_lossless();
+                let b = full[[k, i]].to_f64_lossless();
+                worst = worst.max((a - b).abs() / b.abs().max(1.0));
+            }
+        }
+        assert!(
+            worst < tol,
+            "n = {n}: inference vs training forward {worst:e}"
+        );
+    }
+    for n in [3, 600] {
+        check::<f64>(n, 1e-12);
+        check::<f32>(n, 1e-5);
+    }
+}

@@ -397,9 +397,47 @@ impl<T: Real> Tape<T> {
                     .enumerate()
                     .for_each(|(hh, (p, o))| head(hh, p, o));
             } else {
+                // inference: blocks of QUERY_BLOCK query rows, so the scores of a head never
+                // exist in full (a 256 x M scratch that stays in cache instead of N x M)
                 out.par_chunks_mut((d * n).max(1))
                     .enumerate()
-                    .for_each(|(hh, o)| head(hh, &mut vec![T::zero(); n * m], o));
+                    .for_each(|(hh, o)| {
+                        let qh = &qv[hh * d * n..(hh + 1) * d * n];
+                        let kh = &kv[hh * d * m..(hh + 1) * d * m];
+                        let vh = &vv[hh * d * m..(hh + 1) * d * m];
+                        // Q_h^T (N x d), so that a block of queries is contiguous rows
+                        let mut qt = vec![T::zero(); n * d];
+                        for (c, row) in qh.chunks(n.max(1)).enumerate() {
+                            for (i, &x) in row.iter().enumerate() {
+                                qt[i * d + c] = x;
+                            }
+                        }
+                        let mut sc = vec![T::zero(); QUERY_BLOCK.min(n) * m];
+                        let mut ob = vec![T::zero(); d * QUERY_BLOCK.min(n)];
+                        for b in (0..n).step_by(QUERY_BLOCK) {
+                            let rows = QUERY_BLOCK.min(n - b);
+                            let s = &mut sc[..rows * m];
+                            T::gemm(
+                                rows,
+                                m,
+                                d,
+                                T::of(scale),
+                                &qt[b * d..(b + rows) * d],
+                                false,
+                                kh,
+                                false,
+                                false,
+                                s,
+                                false,
+                            );
+                            s.chunks_mut(m.max(1)).for_each(softmax_row);
+                            let t = &mut ob[..d * rows];
+                            T::gemm(d, rows, m, T::one(), vh, false, s, true, false, t, false);
+                            for (c, trow) in t.chunks(rows).enumerate() {
+                                o[c * n + b..c * n + b + rows].copy_from_slice(trow);
+                            }
+                        }
+                    });
             }
         }
         let value =
@@ -674,6 +712,9 @@ impl<T: Real> Tape<T> {
 }
 
 /// Softmax of one contiguous row in place (max-shifted, sequential sum).
+/// Query rows per block of an inference tape's attention.
+const QUERY_BLOCK: usize = 256;
+
 /// `row <- softmax(row)`: the maximum and `exp(x - max)` with its sum from `nn::dense::simd`
 /// (16-lane vectorised exp within 1 ulp for f32; for f64 the platform `exp` summed in order, as
 /// before), then one multiplication by the reciprocal of the sum.
