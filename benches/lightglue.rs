@@ -8,12 +8,12 @@
 //! gives the single-core comparison, which a loaded machine distorts least.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use descsynth::features::lightglue::{GlueInput, LightGlue, LightGlueConfig};
+use descsynth::features::lightglue::{LightGlue, LightGlueConfig};
 use descsynth::features::XFEAT_LIGHTERGLUE_WEIGHTS;
 use descsynth::io::weights::Weights;
 use descsynth::oracle::export::{lightglue_weights, GlueShape};
 use descsynth::util::rng::Rng;
-use descsynth::util::workloads::glue_side;
+use descsynth::util::workloads::{glue_input, glue_side};
 
 /// Seeded random weights under upstream names for a LightGlue of this configuration.
 fn bench(c: &mut Criterion) {
@@ -48,18 +48,7 @@ fn bench(c: &mut Criterion) {
     ] {
         let (k0, d0) = glue_side(&mut rng, k, d);
         let (k1, d1) = glue_side(&mut rng, k, d);
-        let in0 = GlueInput {
-            keypoints: k0.view(),
-            descriptors: d0.view(),
-            image_size: [640.0, 480.0],
-            scales_oris: None,
-            f32_keypoints: true,
-        };
-        let in1 = GlueInput {
-            keypoints: k1.view(),
-            descriptors: d1.view(),
-            ..in0.clone()
-        };
+        let (in0, in1) = (glue_input(&k0, &d0), glue_input(&k1, &d1));
         c.bench_function(&format!("lightglue/{name}_f32_{threads}threads"), |b| {
             b.iter(|| pool.install(|| net.forward(&in0, &in1).unwrap()))
         });

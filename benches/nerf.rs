@@ -3,39 +3,20 @@
 //!
 //! `cargo bench --bench nerf -- --warm-up-time 1 --measurement-time 3`
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use descsynth::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
+use descsynth::nerf::hashgrid::HashVariant;
 use descsynth::nerf::train::{batch_gradients, draw_rays, init_model, train_with_report};
 use descsynth::nerf::{Preset, TrainOptions, TrainingView};
 use descsynth::scene::{training_path, Room};
-use descsynth::util::rng::Rng;
+use descsynth::util::workloads::HashGridWorkload;
 
 fn hashgrid(c: &mut Criterion) {
-    let n = 1 << 16;
     for variant in [HashVariant::Tcnn, HashVariant::Nerfstudio] {
-        let cfg = HashGridConfig {
-            variant,
-            levels: 16,
-            min_res: 16.0,
-            max_res: 2048.0,
-            log2_table: 19,
-            features: 2,
-        };
-        let mut rng = Rng::new(0);
-        let grid = HashGrid::<f32>::new(cfg, 1e-4, &mut rng).unwrap();
-        let pos: Vec<f32> = (0..3 * n).map(|_| rng.uniform() as f32).collect();
-        let up: Vec<f32> = (0..n * 32).map(|_| rng.normal() as f32).collect();
-        let mut enc = vec![0.0f32; n * 32];
-        let mut gt = vec![0.0f32; grid.table.len()];
-        let mut gp = vec![0.0f32; 3 * n];
+        let mut w = HashGridWorkload::new(variant).unwrap();
         let mut g = c.benchmark_group("nerf/hashgrid");
-        g.throughput(Throughput::Elements(n as u64));
+        g.throughput(Throughput::Elements(HashGridWorkload::POINTS as u64));
         g.sample_size(10);
         g.bench_function(format!("{variant:?}/fwd+bwd/2^16"), |b| {
-            b.iter(|| {
-                grid.forward(&pos, &mut enc);
-                grid.backward_table(&pos, &up, &mut gt, None);
-                grid.backward_positions(&pos, &up, &mut gp);
-            })
+            b.iter(|| w.forward_backward())
         });
         g.finish();
     }

@@ -212,33 +212,16 @@ fn tune_room() {
 #[test]
 #[ignore]
 fn hashgrid_throughput() {
-    use descsynth::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
-    use descsynth::util::rng::Rng;
-    let n = 1 << 16;
+    use descsynth::nerf::hashgrid::HashVariant;
+    use descsynth::util::workloads::HashGridWorkload;
     let repeats: usize = env("NERF_REPEATS").unwrap_or(5);
     for variant in [HashVariant::Nerfstudio, HashVariant::Tcnn] {
-        let cfg = HashGridConfig {
-            variant,
-            levels: 16,
-            min_res: 16.0,
-            max_res: 2048.0,
-            log2_table: 19,
-            features: 2,
-        };
-        let mut rng = Rng::new(0);
-        let grid = HashGrid::<f32>::new(cfg, 1e-4, &mut rng).unwrap();
-        let pos: Vec<f32> = (0..3 * n).map(|_| rng.uniform() as f32).collect();
-        let up: Vec<f32> = (0..n * 32).map(|_| rng.normal() as f32).collect();
-        let mut enc = vec![0.0f32; n * 32];
-        let mut gt = vec![0.0f32; grid.table.len()];
-        let mut gp = vec![0.0f32; 3 * n];
+        let mut w = HashGridWorkload::new(variant).unwrap();
         let mut times = Vec::new();
         for i in 0..=repeats {
-            gt.iter_mut().for_each(|v| *v = 0.0);
+            w.grad_table.fill(0.0);
             let t = Instant::now();
-            grid.forward(&pos, &mut enc);
-            grid.backward_table(&pos, &up, &mut gt, None);
-            grid.backward_positions(&pos, &up, &mut gp);
+            w.forward_backward();
             if i > 0 {
                 times.push(t.elapsed().as_secs_f64());
             }
@@ -249,7 +232,7 @@ fn hashgrid_throughput() {
             "descsynth {variant:?} hash encoding fwd+bwd, batch 2^16, {} threads: median {:.1} ms, {:.3e} samples/s",
             rayon::current_num_threads(),
             med * 1e3,
-            n as f64 / med
+            HashGridWorkload::POINTS as f64 / med
         );
     }
 }

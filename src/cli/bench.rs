@@ -9,18 +9,18 @@
 use anyhow::Context;
 use descsynth::d2s::train::{train_step, TrainState};
 use descsynth::d2s::{D2s, D2sConfig, Preset};
-use descsynth::features::lightglue::{GlueInput, LightGlue, LightGlueConfig};
+use descsynth::features::lightglue::{LightGlue, LightGlueConfig};
 use descsynth::features::superpoint::{SuperPoint, SuperPointConfig};
 use descsynth::features::xfeat::{XFeat, XFeatConfig};
 use descsynth::features::{XFEAT_LIGHTERGLUE_WEIGHTS, XFEAT_WEIGHTS};
 use descsynth::geometry::camera::Camera;
 use descsynth::io::weights::Weights;
-use descsynth::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
+use descsynth::nerf::hashgrid::HashVariant;
 use descsynth::nn::optim::Adam;
 use descsynth::oracle::export::{self, GlueShape, PinholeSpec};
 use descsynth::pnp::{estimate_absolute_pose, RansacOptions};
 use descsynth::util::rng::Rng;
-use descsynth::util::workloads::{d2s_image, glue_side, test_image};
+use descsynth::util::workloads::{d2s_image, glue_input, glue_side, test_image, HashGridWorkload};
 use nalgebra::{Vector2, Vector3};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -156,33 +156,11 @@ fn measure(repeats: usize, mut f: impl FnMut() -> anyhow::Result<()>) -> anyhow:
     Ok(s)
 }
 
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(|a, b| a.total_cmp(b));
-    let n = s.len();
-    if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    }
-}
-
 fn time_glue(net: &LightGlue<f32>, k: usize, d: usize, repeats: usize) -> anyhow::Result<Vec<f64>> {
     let mut rng = Rng::new(0);
     let (k0, d0) = glue_side(&mut rng, k, d);
     let (k1, d1) = glue_side(&mut rng, k, d);
-    let in0 = GlueInput {
-        keypoints: k0.view(),
-        descriptors: d0.view(),
-        image_size: [640.0, 480.0],
-        scales_oris: None,
-        f32_keypoints: true,
-    };
-    let in1 = GlueInput {
-        keypoints: k1.view(),
-        descriptors: d1.view(),
-        ..in0.clone()
-    };
+    let (in0, in1) = (glue_input(&k0, &d0), glue_input(&k1, &d1));
     measure(repeats, || {
         std::hint::black_box(net.forward(&in0, &in1)?);
         Ok(())
@@ -278,26 +256,9 @@ fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
             }
         }
         Component::Hashgrid => {
-            let n = 1usize << 16;
-            let cfg = HashGridConfig {
-                variant: HashVariant::Tcnn,
-                levels: 16,
-                min_res: 16.0,
-                max_res: 2048.0,
-                log2_table: 19,
-                features: 2,
-            };
-            let mut rng = Rng::new(0);
-            let grid = HashGrid::<f32>::new(cfg, 1e-4, &mut rng)?;
-            let pos: Vec<f32> = (0..3 * n).map(|_| rng.uniform() as f32).collect();
-            let up: Vec<f32> = (0..n * 32).map(|_| rng.normal() as f32).collect();
-            let mut enc = vec![0.0f32; n * 32];
-            let mut gt = vec![0.0f32; grid.table.len()];
-            let mut gp = vec![0.0f32; 3 * n];
+            let mut w = HashGridWorkload::new(HashVariant::Tcnn)?;
             let s = measure(r, || {
-                grid.forward(&pos, &mut enc);
-                grid.backward_table(&pos, &up, &mut gt, None);
-                grid.backward_positions(&pos, &up, &mut gp);
+                w.forward_backward();
                 Ok(())
             })?;
             (
@@ -334,7 +295,7 @@ fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
     Ok(Timing {
         component: c,
         workload,
-        median_seconds: median(&seconds),
+        median_seconds: descsynth::pnp::metrics::median(&seconds).unwrap_or(f64::NAN),
         seconds,
     })
 }

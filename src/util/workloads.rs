@@ -2,7 +2,10 @@
 //! both time the same work at the sizes the issues benchmark (docs/PERFORMANCE.md).
 
 use crate::d2s::{D2sError, TrainingImage};
+use crate::features::lightglue::GlueInput;
 use crate::geometry::pose::CamFromWorld;
+use crate::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
+use crate::nerf::NerfError;
 use crate::util::rng::Rng;
 use ndarray::{Array2, Array4};
 
@@ -36,6 +39,71 @@ pub fn glue_side(rng: &mut Rng, k: usize, d: usize) -> (Array2<f32>, Array2<f32>
         row.mapv_inplace(|x| x / n);
     }
     (kp, desc)
+}
+
+/// The matcher input of one side from [`glue_side`]'s arrays: a 640 x 480 image, float32
+/// keypoints (as XFeat emits them), no scales / orientations.
+pub fn glue_input<'a>(
+    keypoints: &'a Array2<f32>,
+    descriptors: &'a Array2<f32>,
+) -> GlueInput<'a, f32> {
+    GlueInput {
+        keypoints: keypoints.view(),
+        descriptors: descriptors.view(),
+        image_size: [WIDTH as f32, HEIGHT as f32],
+        scales_oris: None,
+        f32_keypoints: true,
+    }
+}
+
+/// The hash-encoding benchmark of issue 7: nerfacto's grid ([`HashGridConfig::default`]: 16
+/// levels, 16 -> 2048, T = 2^19, F = 2) in `variant`, table `U(-1e-4, 1e-4)`, 2^16 positions
+/// uniform in [0, 1]^3 and a `N(0, 1)` upstream gradient, all from `Rng::new(0)`, with the output
+/// buffers of one forward + backward.
+pub struct HashGridWorkload {
+    pub grid: HashGrid<f32>,
+    pub positions: Vec<f32>,
+    pub upstream: Vec<f32>,
+    pub encoded: Vec<f32>,
+    pub grad_table: Vec<f32>,
+    pub grad_positions: Vec<f32>,
+}
+
+impl HashGridWorkload {
+    /// Points per batch (2^16).
+    pub const POINTS: usize = 1 << 16;
+
+    pub fn new(variant: HashVariant) -> Result<Self, NerfError> {
+        let n = Self::POINTS;
+        let cfg = HashGridConfig {
+            variant,
+            ..HashGridConfig::default()
+        };
+        let width = cfg.levels * cfg.features;
+        let mut rng = Rng::new(0);
+        let grid = HashGrid::<f32>::new(cfg, 1e-4, &mut rng)?;
+        let positions = (0..3 * n).map(|_| rng.uniform() as f32).collect();
+        let upstream = (0..n * width).map(|_| rng.normal() as f32).collect();
+        let grad_table = vec![0.0; grid.table.len()];
+        Ok(HashGridWorkload {
+            grid,
+            positions,
+            upstream,
+            encoded: vec![0.0; n * width],
+            grad_table,
+            grad_positions: vec![0.0; 3 * n],
+        })
+    }
+
+    /// One forward, then the backward to the table (accumulated into `grad_table`) and to the
+    /// positions.
+    pub fn forward_backward(&mut self) {
+        self.grid.forward(&self.positions, &mut self.encoded);
+        self.grid
+            .backward_table(&self.positions, &self.upstream, &mut self.grad_table, None);
+        self.grid
+            .backward_positions(&self.positions, &self.upstream, &mut self.grad_positions);
+    }
 }
 
 /// A D2S training image of `n` keypoints with D = 256 descriptors `N(0, 1/16^2)`, keypoints
