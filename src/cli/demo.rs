@@ -22,13 +22,11 @@ pub struct Args {
 
 /// Runs the demo.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let (train_frames, test_frames, mut width, mut height) = match args.preset {
-        PipelinePreset::Ci => (8, 6, 320, 240),
-        PipelinePreset::Laptop => (20, 20, 320, 240),
+    let (train_frames, test_frames, preset_size) = match args.preset {
+        PipelinePreset::Ci => (8, 6, (320, 240)),
+        PipelinePreset::Laptop => (20, 20, (320, 240)),
     };
-    if let Some((w, h)) = args.common.size {
-        (width, height) = (w, h);
-    }
+    let (width, height) = args.common.size.unwrap_or(preset_size);
     let source = DataSource::Synthetic {
         seed: args.scene_seed,
         train_frames,

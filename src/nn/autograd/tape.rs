@@ -346,8 +346,8 @@ impl<T: Real> Tape<T> {
         let (h, d, n, m) = (sq[0], sq[1], sq[2], sk[2]);
         let needs = self.needs(q) || self.needs(k) || self.needs(v);
         // the probabilities of every head are kept only when the backward pass needs them; an
-        // inference tape uses one N x M scratch per head task instead (smaller allocations that
-        // the allocator reuses across layers, not a fresh H x N x M mapping per layer)
+        // inference tape computes each head in blocks of QUERY_BLOCK queries with a
+        // QUERY_BLOCK x M scratch instead (below)
         let mut probs = if needs {
             vec![T::zero(); h * n * m]
         } else {
