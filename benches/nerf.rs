@@ -5,9 +5,8 @@
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use descsynth::nerf::hashgrid::HashVariant;
 use descsynth::nerf::train::{batch_gradients, draw_rays, init_model, train_with_report};
-use descsynth::nerf::{Preset, TrainOptions, TrainingView};
-use descsynth::scene::{training_path, Room};
-use descsynth::util::workloads::HashGridWorkload;
+use descsynth::nerf::{Preset, TrainOptions};
+use descsynth::util::workloads::{room_views, HashGridWorkload, RoomPath};
 
 fn hashgrid(c: &mut Criterion) {
     for variant in [HashVariant::Tcnn, HashVariant::Nerfstudio] {
@@ -22,25 +21,8 @@ fn hashgrid(c: &mut Criterion) {
     }
 }
 
-fn room_views(n: usize, w: usize, h: usize) -> Vec<TrainingView> {
-    let room = Room::new(0);
-    let camera = descsynth::scene::scene_camera(w, h).unwrap();
-    training_path(&room, n)
-        .into_iter()
-        .map(|pose| {
-            let (image, depth) = room.render(&camera, &pose);
-            TrainingView {
-                image,
-                depth: Some(depth),
-                camera,
-                pose,
-            }
-        })
-        .collect()
-}
-
 fn training_and_render(c: &mut Criterion) {
-    let views = room_views(20, 160, 120);
+    let views = room_views(RoomPath::Training, 20, 20, 160, 120).unwrap();
     let mut opts = TrainOptions::preset(Preset::Laptop);
     opts.progress = false;
     // a short run so that the occupancy grid has pruned empty space

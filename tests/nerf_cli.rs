@@ -18,6 +18,7 @@ fn train_render_eval_on_a_generated_room() {
             seed: 0,
             train_frames: 4,
             test_frames: 2,
+            synthesis_frames: 0,
             width: 64,
             height: 48,
         },

@@ -10,28 +10,16 @@ use descsynth::nerf::hashgrid::{HashGridConfig, HashVariant};
 use descsynth::nerf::sh::ShConvention;
 use descsynth::nerf::train::{batch_gradients, draw_rays, init_model, train_with_report};
 use descsynth::nerf::{NerfModel, Preset, TrainOptions, TrainingView};
-use descsynth::scene::{test_path, training_path, Room};
+use descsynth::util::workloads::{room_views, RoomPath};
 
+/// `n` views of the room: the training scan, or with `test` the test path of a scan of `n_train`.
 fn views(n: usize, w: usize, h: usize, test: bool) -> Vec<TrainingView> {
-    let room = Room::new(0);
-    let camera = descsynth::scene::scene_camera(w, h).unwrap();
-    let poses = if test {
-        test_path(&room, n, n)
+    let path = if test {
+        RoomPath::Test
     } else {
-        training_path(&room, n)
+        RoomPath::Training
     };
-    poses
-        .into_iter()
-        .map(|pose| {
-            let (image, depth) = room.render(&camera, &pose);
-            TrainingView {
-                image,
-                depth: Some(depth),
-                camera,
-                pose,
-            }
-        })
-        .collect()
+    room_views(path, n, n, w, h).unwrap()
 }
 
 fn tiny_options() -> TrainOptions {
@@ -223,10 +211,12 @@ fn learns_the_room_from_a_few_views() {
     );
     let mut ps = Vec::new();
     for t in &test {
-        ps.push(psnr(
-            &model.render(&t.camera, &t.pose).unwrap().rgb,
-            &t.image,
-        ));
+        let r = model.render(&t.camera, &t.pose).unwrap();
+        // the counts of field evaluations: one ray per pixel, colour only for weighted samples
+        assert_eq!(r.counts.rays, 40 * 30);
+        assert!(r.counts.density_samples > r.counts.rays, "{:?}", r.counts);
+        assert!(r.counts.color_samples <= r.counts.density_samples);
+        ps.push(psnr(&r.rgb, &t.image));
     }
     eprintln!(
         "held-out PSNR {ps:?} (untrained {p0:.2}); train PSNR {:.2}, {:.0} rays/s, {:.1} samples/ray",
@@ -257,7 +247,10 @@ fn bad_input_is_a_typed_error() {
 #[ignore]
 fn five_minute_room_target() {
     let train = views(20, 160, 120, false);
-    let test = views(5, 160, 120, true);
+    // held out: the synthesis test path (halfway between consecutive training poses, where the
+    // pipeline renders); the test path (further out, higher) is reported at the end
+    let test = room_views(RoomPath::Synthesis, 5, 20, 160, 120).unwrap();
+    let offset = room_views(RoomPath::Test, 5, 20, 160, 120).unwrap();
     for depth in [true, false] {
         let mut opts = TrainOptions::preset(Preset::Laptop);
         // NERF_BUDGET_S overrides the 300 s budget (wall time per run)
@@ -299,11 +292,16 @@ fn five_minute_room_target() {
             .iter()
             .map(|t| psnr(&model.render(&t.camera, &t.pose).unwrap().rgb, &t.image))
             .collect();
+        let po: Vec<f64> = offset
+            .iter()
+            .map(|t| psnr(&model.render(&t.camera, &t.pose).unwrap().rgb, &t.image))
+            .collect();
         eprintln!(
-            "depth {depth}: {:.0} s, {:.0} rays/s, held-out PSNR mean {:.2} {ps:?}",
+            "depth {depth}: {:.0} s, {:.0} rays/s, held-out PSNR mean {:.2} {ps:?} (synthesis path), {:.2} {po:?} (test path)",
             report.seconds,
             report.rays_per_second,
-            ps.iter().sum::<f64>() / ps.len() as f64
+            ps.iter().sum::<f64>() / ps.len() as f64,
+            po.iter().sum::<f64>() / po.len() as f64
         );
     }
 }

@@ -11,30 +11,45 @@
 
 use descsynth::nerf::train::{batch_gradients, draw_rays, init_model, train_with_eval};
 use descsynth::nerf::{Preset, TrainOptions, TrainingView};
-use descsynth::scene::{test_path, training_path, Room};
+use descsynth::util::workloads::{room_views, RoomPath};
 use std::time::Instant;
 
-fn views(n: usize, w: usize, h: usize, test: bool) -> Vec<TrainingView> {
-    let room = Room::new(0);
-    let camera = descsynth::scene::scene_camera(w, h).unwrap();
-    // the same split as `descsynth scene generate --train-frames 20 --test-frames 5`
-    let poses = if test {
-        test_path(&room, n, 20)
-    } else {
-        training_path(&room, n)
-    };
-    poses
-        .into_iter()
-        .map(|pose| {
-            let (image, depth) = room.render(&camera, &pose);
-            TrainingView {
-                image,
-                depth: Some(depth),
-                camera,
-                pose,
-            }
+/// `n` views of the room along `path` (training scan of 20 views), at `w x h`.
+fn views(n: usize, w: usize, h: usize, path: RoomPath) -> Vec<TrainingView> {
+    room_views(path, n, 20, w, h).unwrap()
+}
+
+/// The held-out split of the harnesses: `NERF_SPLIT=test` for the test path, else the synthesis
+/// test path.
+fn heldout_split() -> RoomPath {
+    match std::env::var("NERF_SPLIT").as_deref() {
+        Ok("test") => RoomPath::Test,
+        _ => RoomPath::Synthesis,
+    }
+}
+
+/// Field evaluations per ray of a render.
+fn per_ray(c: &descsynth::nerf::model::RenderCounts) -> String {
+    let r = c.rays.max(1) as f64;
+    format!(
+        "{:.1} density and {:.1} colour samples per ray",
+        c.density_samples as f64 / r,
+        c.color_samples as f64 / r
+    )
+}
+
+/// Mean PSNR of the model's renders of `views`.
+fn mean_psnr(model: &descsynth::nerf::NerfModel<f32>, views: &[TrainingView]) -> f64 {
+    views
+        .iter()
+        .map(|v| {
+            descsynth::nerf::train::psnr_against(
+                &model.render(&v.camera, &v.pose).unwrap().rgb,
+                &v.image,
+            )
         })
-        .collect()
+        .sum::<f64>()
+        / views.len() as f64
 }
 
 fn env<T: std::str::FromStr>(name: &str) -> Option<T> {
@@ -106,8 +121,8 @@ fn options() -> TrainOptions {
 #[test]
 #[ignore]
 fn tune_room() {
-    let train = views(20, 160, 120, false);
-    let test = views(5, 160, 120, true);
+    let train = views(20, 160, 120, RoomPath::Training);
+    let test = views(5, 160, 120, heldout_split());
     let mut opts = options();
     let depth = env::<u32>("NERF_DEPTH").unwrap_or(1) == 1;
     let mut tv = train.clone();
@@ -176,10 +191,20 @@ fn tune_room() {
         t_table,
         g.samples as f64 / rays.len() as f64
     );
+    for split in [RoomPath::Synthesis, RoomPath::Test] {
+        eprintln!(
+            "final held-out PSNR on the {split:?} split: {:.2} dB",
+            mean_psnr(&model, &views(5, 160, 120, split))
+        );
+    }
     let big = test[0].camera.scaled(640, 480);
     let t = Instant::now();
-    let _ = model.render(&big, &test[0].pose).unwrap();
-    eprintln!("640x480 render: {:.2} s", t.elapsed().as_secs_f64());
+    let r = model.render(&big, &test[0].pose).unwrap();
+    eprintln!(
+        "640x480 render: {:.2} s, {}",
+        t.elapsed().as_secs_f64(),
+        per_ray(&r.counts)
+    );
     if let Ok(dir) = std::env::var("NERF_SAVE") {
         let dir = std::path::PathBuf::from(dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -296,6 +321,77 @@ fn seen_mask(view: &TrainingView, train: &[TrainingView]) -> Vec<bool> {
     mask
 }
 
+/// The held-out view re-projected from the training views with its true geometry: each pixel's
+/// surface point (true depth) is projected into the training views by distance of camera centres,
+/// and the first one that sees it (depth within 2 %) gives its colour by bilinear interpolation.
+/// The PSNR of this image (on the pixels some view sees) measures what resampling 160x120 training
+/// images costs with perfect geometry; returns the colours (`H x W x 3`) and the seen mask.
+fn warp_from_training(view: &TrainingView, train: &[TrainingView]) -> (Vec<f32>, Vec<bool>) {
+    use nalgebra::{Vector2, Vector3};
+    let (w, h) = (view.camera.width, view.camera.height);
+    let depth = view.depth.as_ref().unwrap();
+    let wfc = view.pose.inverse();
+    let mut order: Vec<usize> = (0..train.len()).collect();
+    order.sort_by(|a, b| {
+        let da = (train[*a].pose.center() - view.pose.center()).norm();
+        let db = (train[*b].pose.center() - view.pose.center()).norm();
+        da.partial_cmp(&db).unwrap()
+    });
+    let mut rgb = vec![0.0f32; 3 * w * h];
+    let mut seen = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let z = depth[y * w + x] as f64;
+            if !(z.is_finite() && z > 0.0) {
+                continue;
+            }
+            let pc = view
+                .camera
+                .unproject(&Vector2::new(x as f64, y as f64), z)
+                .unwrap();
+            let pw: Vector3<f64> = wfc.transform_point(&pc);
+            for &j in &order {
+                let t = &train[j];
+                let q = t.pose.transform_point(&pw);
+                let Some(uv) = t.camera.project(&q) else {
+                    continue;
+                };
+                let (tw, th) = (t.camera.width, t.camera.height);
+                if !(uv.x >= 0.0
+                    && uv.y >= 0.0
+                    && uv.x <= (tw - 1) as f64
+                    && uv.y <= (th - 1) as f64)
+                {
+                    continue;
+                }
+                let (u0, v0) = (uv.x.floor() as usize, uv.y.floor() as usize);
+                let (u1, v1) = ((u0 + 1).min(tw - 1), (v0 + 1).min(th - 1));
+                let td = t.depth.as_ref().unwrap();
+                let near = [(u0, v0), (u1, v0), (u0, v1), (u1, v1)]
+                    .iter()
+                    .any(|(u, v)| {
+                        let d = td[v * tw + u] as f64;
+                        d.is_finite() && (d - q.z).abs() < 0.02 * q.z
+                    });
+                if !near {
+                    continue;
+                }
+                let (fx, fy) = (uv.x - u0 as f64, uv.y - v0 as f64);
+                let img = t.image.as_raw();
+                for c in 0..3 {
+                    let g = |u: usize, v: usize| img[3 * (v * tw + u) + c] as f64 / 255.0;
+                    let val = (1.0 - fy) * ((1.0 - fx) * g(u0, v0) + fx * g(u1, v0))
+                        + fy * ((1.0 - fx) * g(u0, v1) + fx * g(u1, v1));
+                    rgb[3 * (y * w + x) + c] = val as f32;
+                }
+                seen[y * w + x] = true;
+                break;
+            }
+        }
+    }
+    (rgb, seen)
+}
+
 /// Where the held-out error comes from, for a model trained by `tune_room` with `NERF_SAVE=DIR`
 /// (or any `nerf train` output on the room at 160x120): held-out PSNR over the pixels some training
 /// view sees and over the rest, the same for the RGB-D point re-projection renderer (the ceiling
@@ -309,8 +405,8 @@ fn heldout_analysis() {
     use descsynth::pipeline::renderer::{PointSplatRenderer, SourceView, ViewRenderer};
     let dir = std::path::PathBuf::from(std::env::var("NERF_MODEL").expect("NERF_MODEL=DIR"));
     let mut model = NerfModel::<f32>::load(&dir).unwrap();
-    let train = views(20, 160, 120, false);
-    let test = views(5, 160, 120, true);
+    let train = views(20, 160, 120, RoomPath::Training);
+    let test = views(5, 160, 120, heldout_split());
     let src: Vec<SourceView> = train
         .iter()
         .map(|v| SourceView {
@@ -354,6 +450,12 @@ fn heldout_analysis() {
         let (a, _) = masked_psnr(&r.rgb, &t.image, &all);
         let (s, ns) = masked_psnr(&r.rgb, &t.image, &seen);
         let (u, nu) = masked_psnr(&r.rgb, &t.image, &unseen);
+        let (wrgb, wseen) = warp_from_training(t, &train);
+        let (wp, wn) = masked_psnr(&wrgb, &t.image, &wseen);
+        let (np, _) = masked_psnr(&r.rgb, &t.image, &wseen);
+        eprintln!(
+            "test {i}: true-geometry bilinear re-projection {wp:.2} dB on {wn} px (nerf {np:.2} dB on the same pixels)"
+        );
         let (pa, _) = masked_psnr(&prgb, &t.image, &all);
         let (ps, _) = masked_psnr(&prgb, &t.image, &seen);
         let (pu, _) = masked_psnr(&prgb, &t.image, &unseen);
@@ -401,6 +503,29 @@ fn heldout_analysis() {
         eprintln!(
             "render march steps {steps}: training views (every 4th) {tr:.2} dB, held-out {te:.2} dB ({:.1} s for 10 renders)",
             t0.elapsed().as_secs_f64()
+        );
+    }
+}
+
+/// Time of a 640x480 render of the first held-out view with the model in `NERF_MODEL`.
+/// `NERF_MODEL=DIR cargo test --release --test nerf_tune render_speed -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn render_speed() {
+    let Ok(dir) = std::env::var("NERF_MODEL") else {
+        eprintln!("NERF_MODEL unset: skipped");
+        return;
+    };
+    let model = descsynth::nerf::model::NerfModel::<f32>::load(std::path::Path::new(&dir)).unwrap();
+    let test = views(5, 160, 120, heldout_split());
+    let big = test[0].camera.scaled(640, 480);
+    for _ in 0..env("NERF_REPEATS").unwrap_or(2) {
+        let t = Instant::now();
+        let r = model.render(&big, &test[0].pose).unwrap();
+        eprintln!(
+            "640x480 render: {:.2} s, {}",
+            t.elapsed().as_secs_f64(),
+            per_ray(&r.counts)
         );
     }
 }

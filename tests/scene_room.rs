@@ -14,6 +14,7 @@ fn opts(seed: u64) -> GenerateOptions {
         seed,
         train_frames: 4,
         test_frames: 2,
+        synthesis_frames: 2,
         width: 96,
         height: 72,
     }
@@ -21,7 +22,7 @@ fn opts(seed: u64) -> GenerateOptions {
 
 fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();
-    for seq in ["", "seq-01", "seq-02"] {
+    for seq in ["", "seq-01", "seq-02", "seq-03"] {
         let d = dir.join(seq);
         let mut names: Vec<_> = std::fs::read_dir(&d)
             .unwrap()
@@ -52,7 +53,7 @@ fn same_seed_gives_identical_bytes_for_any_thread_count() {
     two.install(|| generate(&b, &opts(5))).unwrap();
     two.install(|| generate(&c, &opts(6))).unwrap();
     let (fa, fb, fc) = (files(&a), files(&b), files(&c));
-    assert_eq!(fa.len(), 3 + 3 * 6);
+    assert_eq!(fa.len(), 3 + 3 * 8);
     assert_eq!(fa, fb, "same seed, different thread counts");
     assert_ne!(fa, fc, "different seeds differ");
     for d in [a, b, c] {
@@ -65,7 +66,8 @@ fn loader_reads_the_generated_layout() {
     let dir = tmp("load");
     let cam = generate(&dir, &opts(1)).unwrap();
     let all = open_7scenes(&dir, &SevenScenesOptions::default()).unwrap();
-    assert_eq!(all.len(), 6);
+    // every sequence folder: training (4), test (2) and synthesis test path (2)
+    assert_eq!(all.len(), 8);
     assert_eq!(all.colour_camera, cam);
     assert!(all.depth_from_colour.is_identity());
     let train = open_7scenes(

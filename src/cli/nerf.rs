@@ -303,8 +303,11 @@ fn render(a: RenderArgs) -> anyhow::Result<()> {
     let cam = model_camera(&model, a.size.as_deref())?;
     let poses = read_pose_list(&a.poses)?;
     let pb = progress::bar(poses.len() as u64, "nerf render");
+    let t0 = std::time::Instant::now();
+    let mut counts = descsynth::nerf::model::RenderCounts::default();
     for p in &poses {
         let r = model.render(&cam, &p.pose)?;
+        counts.add(&r.counts);
         let base = a.out.join(stem(&p.name));
         let with = |ext: &str| PathBuf::from(format!("{}{ext}", base.display()));
         write_rgb(&with(".color.png"), &r.image)?;
@@ -314,9 +317,15 @@ fn render(a: RenderArgs) -> anyhow::Result<()> {
         pb.inc(1);
     }
     pb.finish_and_clear();
+    let rays = counts.rays.max(1) as f64;
     progress::status(&format!(
-        "nerf render: {} views -> {}",
+        "nerf render: {} views ({}x{}) in {:.1} s, {:.1} density / {:.1} colour samples per ray -> {}",
         poses.len(),
+        cam.width,
+        cam.height,
+        t0.elapsed().as_secs_f64(),
+        counts.density_samples as f64 / rays,
+        counts.color_samples as f64 / rays,
         a.out.display()
     ));
     Ok(())

@@ -28,6 +28,10 @@ pub enum SceneCommand {
         /// Frames of the test path.
         #[arg(long, default_value_t = 20)]
         test_frames: usize,
+        /// Frames of the synthesis test path (seq-03: halfway between consecutive training
+        /// poses, the NeRF's held-out split); 0 writes none.
+        #[arg(long, default_value_t = 0)]
+        synthesis_frames: usize,
         /// Image size WxH.
         #[arg(long, default_value = "640x480", value_parser = parse_size)]
         size: (usize, usize),
@@ -54,12 +58,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             seed,
             train_frames,
             test_frames,
+            synthesis_frames,
             size,
         } => {
             let opts = GenerateOptions {
                 seed,
                 train_frames,
                 test_frames,
+                synthesis_frames,
                 width: size.0,
                 height: size.1,
             };
@@ -67,9 +73,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             generate(&out, &opts)
                 .with_context(|| format!("generating the room in {}", out.display()))?;
             descsynth::util::progress::status(&format!(
-                "wrote {} training and {} test frames of the room (seed {seed}, {}x{}) to {} in {:.1} s",
+                "wrote {} training, {} test and {} synthesis-path frames of the room (seed {seed}, {}x{}) to {} in {:.1} s",
                 train_frames,
                 test_frames,
+                synthesis_frames,
                 size.0,
                 size.1,
                 out.display(),

@@ -20,7 +20,6 @@
 //! i.e. k N = 40, not the defaults k = 3, N = 40 (4800).
 
 use super::pose::CamFromWorld;
-use super::quaternion::Quat;
 use super::slerp::slerp;
 use super::GeometryError;
 use nalgebra::{RealField, Vector3};
@@ -75,6 +74,26 @@ fn position<T: RealField + Copy>(p: &CamFromWorld<T>, space: InterpolationSpace)
         InterpolationSpace::Extrinsic => p.translation,
         InterpolationSpace::Center => p.center(),
     }
+}
+
+/// The pose a fraction `delta` of the way from `a` to `b` (the module doc's equations):
+/// `t = t_a + delta (t_b - t_a)` (or the same on the camera centres with
+/// [`InterpolationSpace::Center`], then `t = -R C`) and `q = slerp(q_a, q_b, delta)`.
+pub fn interpolate_pose<T: RealField + Copy>(
+    a: &CamFromWorld<T>,
+    b: &CamFromWorld<T>,
+    delta: T,
+    space: InterpolationSpace,
+) -> CamFromWorld<T> {
+    let q = slerp(&a.quat(), &b.quat(), delta);
+    let r = q.to_rotation_matrix();
+    let (pa, pb) = (position(a, space), position(b, space));
+    let p = pa + (pb - pa) * delta;
+    let t = match space {
+        InterpolationSpace::Extrinsic => p,
+        InterpolationSpace::Center => -(r * p),
+    };
+    CamFromWorld::new(r, t)
 }
 
 /// The k nearest other poses of each pose by distance of positions (ascending; ties by index).
@@ -142,8 +161,6 @@ pub fn synthesize_poses<T: RealField + Copy>(
             )));
         }
     }
-    let quats: Vec<Quat<T>> = poses.iter().map(|p| p.quat()).collect();
-    let pos: Vec<Vector3<T>> = poses.iter().map(|p| position(p, opts.space)).collect();
     let nn = nearest_neighbours(poses, opts.k, opts.space);
     let denom = T::from_subset(&((opts.n + 1) as f64));
     let mut out = Vec::with_capacity(synthesis_count(&nn, opts.n, opts.dedup));
@@ -154,15 +171,8 @@ pub fn synthesize_poses<T: RealField + Copy>(
             }
             for n in 1..=opts.n {
                 let delta = T::from_subset(&(n as f64)) / denom;
-                let q = slerp(&quats[i], &quats[j], delta);
-                let r = q.to_rotation_matrix();
-                let p = pos[i] + (pos[j] - pos[i]) * delta;
-                let t = match opts.space {
-                    InterpolationSpace::Extrinsic => p,
-                    InterpolationSpace::Center => -(r * p),
-                };
                 out.push(SynthPose {
-                    pose: CamFromWorld::new(r, t),
+                    pose: interpolate_pose(&poses[i], &poses[j], delta, opts.space),
                     ref_i: i,
                     ref_j: j,
                     delta,
@@ -176,6 +186,7 @@ pub fn synthesize_poses<T: RealField + Copy>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::geometry::quaternion::Quat;
 
     fn line_poses(p: usize) -> Vec<CamFromWorld<f64>> {
         (0..p)

@@ -53,6 +53,38 @@ pub struct RenderOutput {
     pub depth: Vec<f32>,
     /// Linear colours in [0, 1] (`H x W x 3`).
     pub rgb: Vec<f32>,
+    /// Field evaluations the view cost.
+    pub counts: RenderCounts,
+}
+
+/// Rendered rays ([`NerfModel::render_rays`]): linear RGB (`n x 3`), ray distance of the expected
+/// depth (NaN where the accumulation is below 0.5) and accumulation per ray.
+#[derive(Clone, Debug, Default)]
+pub struct RenderedRays {
+    pub color: Vec<f64>,
+    pub distance: Vec<f64>,
+    pub accumulation: Vec<f64>,
+    pub counts: RenderCounts,
+}
+
+/// Field evaluations of a render: density-network samples (every occupied marching sample a ray
+/// reached before it stopped, plus the rest of its last window) and colour-network samples (those
+/// with weight above `COLOR_WEIGHT_EPS`). Per ray, they are what a render costs; compare them with
+/// another renderer's samples per ray.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct RenderCounts {
+    pub rays: usize,
+    pub density_samples: usize,
+    pub color_samples: usize,
+}
+
+impl RenderCounts {
+    /// Adds another render's counts (e.g. to total a pose list).
+    pub fn add(&mut self, o: &RenderCounts) {
+        self.rays += o.rays;
+        self.density_samples += o.density_samples;
+        self.color_samples += o.color_samples;
+    }
 }
 
 /// Rays rendered per parallel work item.
@@ -85,13 +117,9 @@ pub(crate) fn pixel_ray(
 impl<T: Real> NerfModel<T> {
     /// Renders colour and depth of a batch of rays (parallel over fixed chunks of rays). Returns
     /// linear RGB (`n x 3`), ray distance of the expected depth and accumulation per ray.
-    pub fn render_rays(
-        &self,
-        origins: &[[f64; 3]],
-        dirs: &[[f64; 3]],
-    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    pub fn render_rays(&self, origins: &[[f64; 3]], dirs: &[[f64; 3]]) -> RenderedRays {
         let n = origins.len();
-        let parts: Vec<(Vec<f64>, Vec<f64>, Vec<f64>)> = (0..n.div_ceil(RENDER_CHUNK))
+        let parts: Vec<RenderedRays> = (0..n.div_ceil(RENDER_CHUNK))
             .into_par_iter()
             .map(|ch| {
                 let lo = ch * RENDER_CHUNK;
@@ -104,12 +132,19 @@ impl<T: Real> NerfModel<T> {
             Vec::with_capacity(n),
             Vec::with_capacity(n),
         );
-        for (pc, pd, pa) in parts {
-            c.extend(pc);
-            d.extend(pd);
-            a.extend(pa);
+        let mut counts = RenderCounts::default();
+        for p in parts {
+            c.extend(p.color);
+            d.extend(p.distance);
+            a.extend(p.accumulation);
+            counts.add(&p.counts);
         }
-        (c, d, a)
+        RenderedRays {
+            color: c,
+            distance: d,
+            accumulation: a,
+            counts,
+        }
     }
 
     /// Renders one chunk of rays by progressive marching with early termination (instant-ngp /
@@ -123,12 +158,12 @@ impl<T: Real> NerfModel<T> {
     /// for samples with `w > COLOR_WEIGHT_EPS`, on the encodings of the density pass. Colour
     /// `sum w c + bg (1 - sum w)`, expected depth `sum w t / (sum w + 1e-10)` clipped to the
     /// evaluated range (nerfstudio's renderers).
-    fn render_chunk(
-        &self,
-        origins: &[[f64; 3]],
-        dirs: &[[f64; 3]],
-    ) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    fn render_chunk(&self, origins: &[[f64; 3]], dirs: &[[f64; 3]]) -> RenderedRays {
         let n = origins.len();
+        let mut counts = RenderCounts {
+            rays: n,
+            ..RenderCounts::default()
+        };
         let scene = &self.meta.scene;
         let cfg = &self.meta.sampler;
         let dt = cfg.render_dt(scene);
@@ -195,6 +230,7 @@ impl<T: Real> NerfModel<T> {
             if ts.is_empty() {
                 break;
             }
+            counts.density_samples += ts.len();
             sigma.resize(ts.len(), T::zero());
             self.field.density_only(&pos, &mut cache, &mut sigma);
             let mut stopped = usize::MAX;
@@ -225,6 +261,7 @@ impl<T: Real> NerfModel<T> {
             }
         }
         let mut color = vec![0.0; 3 * n];
+        counts.color_samples += col_ray.len();
         if !col_ray.is_empty() {
             let k = col_ray.len();
             cache.enc = col_enc;
@@ -249,7 +286,12 @@ impl<T: Real> NerfModel<T> {
                 depth[r] = (wt[r] / (wsum[r] + render::DEPTH_EPS)).clamp(lo[r], hi[r]);
             }
         }
-        (color, depth, wsum)
+        RenderedRays {
+            color,
+            distance: depth,
+            accumulation: wsum,
+            counts,
+        }
     }
 
     /// Renders a whole view: colour and z-depth (metres, NaN where the accumulated opacity is
@@ -274,7 +316,12 @@ impl<T: Real> NerfModel<T> {
                 zs.push(dz);
             }
         }
-        let (c, d, _) = self.render_rays(&origins, &dirs);
+        let RenderedRays {
+            color: c,
+            distance: d,
+            counts,
+            ..
+        } = self.render_rays(&origins, &dirs);
         let mut image = image::RgbImage::new(w as u32, h as u32);
         for (i, px) in image.pixels_mut().enumerate() {
             for k in 0..3 {
@@ -286,6 +333,7 @@ impl<T: Real> NerfModel<T> {
             image,
             depth,
             rgb: c.iter().map(|v| *v as f32).collect(),
+            counts,
         })
     }
 

@@ -205,6 +205,7 @@ fn open_dataset(
                         seed: *seed,
                         train_frames: *train_frames,
                         test_frames: *test_frames,
+                        synthesis_frames: 0,
                         width: *width,
                         height: *height,
                     },

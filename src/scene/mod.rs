@@ -5,7 +5,7 @@ pub mod path;
 pub mod room;
 pub mod texture;
 
-pub use path::{look_at, test_path, training_path};
+pub use path::{look_at, synthesis_test_path, test_path, training_path};
 pub use room::{Aabb, Hit, Room};
 
 use crate::dataset::sevenscenes::{default_colour_camera, write_intrinsics_file};
@@ -36,6 +36,10 @@ pub struct GenerateOptions {
     pub seed: u64,
     pub train_frames: usize,
     pub test_frames: usize,
+    /// Frames of the synthesis test path (`seq-03`, halfway between consecutive training poses;
+    /// [`synthesis_test_path`]); 0 writes none. Not part of `TestSplit.txt`: it is the NeRF's
+    /// held-out split (docs/components/nerf.md), not a localisation test sequence.
+    pub synthesis_frames: usize,
     pub width: usize,
     pub height: usize,
 }
@@ -46,6 +50,7 @@ impl Default for GenerateOptions {
             seed: 0,
             train_frames: 60,
             test_frames: 20,
+            synthesis_frames: 0,
             width: 640,
             height: 480,
         }
@@ -64,7 +69,8 @@ pub fn scene_camera(width: usize, height: usize) -> Result<Camera, SceneError> {
 }
 
 /// Writes the room of `opts.seed` in the 7-Scenes layout under `out`: `seq-01` (training scan,
-/// `train_frames`), `seq-02` (test path, `test_frames`), each frame `frame-XXXXXX.color.png`,
+/// `train_frames`), `seq-02` (test path, `test_frames`), `seq-03` when `synthesis_frames > 0`
+/// (synthesis test path), each frame `frame-XXXXXX.color.png`,
 /// `.depth.png` (mm) and `.pose.txt` (world-from-camera); `TrainSplit.txt` (`sequence1`),
 /// `TestSplit.txt` (`sequence2`) and `intrinsics.txt`. Shows a progress bar; returns the camera.
 pub fn generate(out: &Path, opts: &GenerateOptions) -> Result<Camera, SceneError> {
@@ -77,6 +83,7 @@ pub fn generate(out: &Path, opts: &GenerateOptions) -> Result<Camera, SceneError
     let room = Room::new(opts.seed);
     let train = training_path(&room, opts.train_frames);
     let test = test_path(&room, opts.test_frames, opts.train_frames);
+    let synth = synthesis_test_path(&room, opts.synthesis_frames, opts.train_frames);
     let io = |path: &Path| {
         let path = path.to_path_buf();
         move |cause| SceneError::Io { path, cause }
@@ -87,8 +94,12 @@ pub fn generate(out: &Path, opts: &GenerateOptions) -> Result<Camera, SceneError
         .map_err(io(out))?;
     crate::util::atomic::write_atomic(&out.join("TestSplit.txt"), b"sequence2\n")
         .map_err(io(out))?;
-    let bar = crate::util::progress::bar((train.len() + test.len()) as u64, "rendering");
-    for (seq, poses) in [("seq-01", &train), ("seq-02", &test)] {
+    let bar =
+        crate::util::progress::bar((train.len() + test.len() + synth.len()) as u64, "rendering");
+    for (seq, poses) in [("seq-01", &train), ("seq-02", &test), ("seq-03", &synth)] {
+        if poses.is_empty() && seq == "seq-03" {
+            continue;
+        }
         let dir = out.join(seq);
         std::fs::create_dir_all(&dir).map_err(io(&dir))?;
         for (i, pose) in poses.iter().enumerate() {

@@ -8,6 +8,7 @@
 
 use super::room::Room;
 use crate::geometry::pose::{CamFromWorld, WorldFromCam};
+use crate::geometry::synthesis::{interpolate_pose, InterpolationSpace};
 use crate::util::rng::Rng;
 use nalgebra::{Matrix3, Vector3};
 use std::f64::consts::TAU;
@@ -87,6 +88,29 @@ pub fn test_path(room: &Room, m: usize, n_train: usize) -> Vec<CamFromWorld<f64>
         .collect()
 }
 
+/// The synthesis test path: `m` poses halfway between consecutive training poses `i` and `i + 1`
+/// (`i = floor(k n_train / m)`, `k = 0..m`), interpolated as the method synthesises its novel
+/// poses ([`interpolate_pose`] with `delta = 1/2` in the paper's extrinsic space, section III-B:
+/// the rotation is halfway, the centre near but not at the pair's midpoint; the farthest a
+/// synthesised pose gets from both references). This is where the pipeline asks the NeRF for views, so it is
+/// the held-out split for the NeRF's quality; [`test_path`] (further out, higher) also shows
+/// surfaces no training view sees.
+pub fn synthesis_test_path(room: &Room, m: usize, n_train: usize) -> Vec<CamFromWorld<f64>> {
+    let train = training_path(room, n_train.max(2));
+    let n = train.len();
+    (0..m)
+        .map(|k| {
+            let i = (k * n / m.max(1)) % n;
+            interpolate_pose(
+                &train[i],
+                &train[(i + 1) % n],
+                0.5,
+                InterpolationSpace::Extrinsic,
+            )
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,6 +143,27 @@ mod tests {
             assert!(step < 0.2, "{step}");
             let rot = crate::geometry::pose::rotation_error(&w[0], &w[1]).to_degrees();
             assert!(rot < 15.0, "{rot}");
+        }
+        // the synthesis test path: rotations halfway between consecutive training poses
+        let mid = synthesis_test_path(&room, 5, 20);
+        let tr20 = training_path(&room, 20);
+        for (k, p) in mid.iter().enumerate() {
+            let i = k * 4;
+            let (a, b) = (&tr20[i], &tr20[i + 1]);
+            let (da, db) = (
+                (p.center() - a.center()).norm(),
+                (p.center() - b.center()).norm(),
+            );
+            // interpolating t = -R C with a slerped R (the paper's extrinsic space) keeps the
+            // centre near the pair but not at its midpoint
+            let ab = (a.center() - b.center()).norm();
+            assert!(da < ab && db < ab, "{da} {db} {ab}");
+            assert!(room.is_free(&p.center(), 0.2), "{:?}", p.center());
+            let (ra, rb) = (
+                crate::geometry::pose::rotation_error(p, a),
+                crate::geometry::pose::rotation_error(p, b),
+            );
+            assert!((ra - rb).abs() < 1e-9, "{ra} {rb}");
         }
         // every test pose is near some training pose
         for p in &te {

@@ -5,7 +5,8 @@ use crate::d2s::{D2sError, TrainingImage};
 use crate::features::lightglue::GlueInput;
 use crate::geometry::pose::CamFromWorld;
 use crate::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
-use crate::nerf::NerfError;
+use crate::nerf::{NerfError, TrainingView};
+use crate::scene::{scene_camera, synthesis_test_path, test_path, training_path, Room, SceneError};
 use crate::util::rng::Rng;
 use ndarray::{Array2, Array4};
 
@@ -159,4 +160,47 @@ mod tests {
         assert!(k.column(0).iter().all(|&x| (0.0..640.0).contains(&x)));
         assert_eq!(test_image(3).dim(), (1, 3, 480, 640));
     }
+}
+
+/// Which camera path of the procedural room ([`room_views`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RoomPath {
+    /// The training scan ([`crate::scene::training_path`]).
+    Training,
+    /// The test path, further out and higher ([`crate::scene::test_path`]).
+    Test,
+    /// Halfway between consecutive training poses ([`crate::scene::synthesis_test_path`]).
+    Synthesis,
+}
+
+/// `n` views of the room of seed 0 along `path` at `w x h` with their true depth, for a training
+/// scan of `n_train` poses: what `descsynth scene generate --train-frames n_train --test-frames n
+/// --synthesis-frames n --size WxH` writes. The NeRF tests, the tuning harness and the NeRF bench
+/// use these views.
+pub fn room_views(
+    path: RoomPath,
+    n: usize,
+    n_train: usize,
+    w: usize,
+    h: usize,
+) -> Result<Vec<TrainingView>, SceneError> {
+    let room = Room::new(0);
+    let camera = scene_camera(w, h)?;
+    let poses = match path {
+        RoomPath::Training => training_path(&room, n),
+        RoomPath::Test => test_path(&room, n, n_train),
+        RoomPath::Synthesis => synthesis_test_path(&room, n, n_train),
+    };
+    Ok(poses
+        .into_iter()
+        .map(|pose| {
+            let (image, depth) = room.render(&camera, &pose);
+            TrainingView {
+                image,
+                depth: Some(depth),
+                camera,
+                pose,
+            }
+        })
+        .collect())
 }
