@@ -33,6 +33,25 @@ fn train_render_eval_on_a_generated_room() {
     )
     .unwrap();
     let model = root.join("model");
+    // a size that is not WxH in 1..=8192 is refused before any work, with the reason
+    for bad in ["0x24", "32", "32x9000"] {
+        let out = bin()
+            .args(["--quiet", "nerf", "train", "--size", bad])
+            .arg("--scene")
+            .arg(&scene)
+            .arg("--frames")
+            .arg(&frames)
+            .arg("--out")
+            .arg(&model)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("--size"),
+            "{bad}: {err}"
+        );
+        assert!(!model.exists(), "{bad}");
+    }
     let out = bin()
         .args([
             "--quiet",

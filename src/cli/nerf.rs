@@ -44,8 +44,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Training resolution WxH (default: the scene's).
-    #[arg(long)]
-    pub size: Option<String>,
+    #[arg(long, value_parser = super::scene::parse_size)]
+    pub size: Option<(usize, usize)>,
     /// ci | laptop | quality.
     #[arg(long, default_value = "laptop")]
     pub preset: String,
@@ -85,8 +85,8 @@ pub struct RenderArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Render size WxH (default: the training size).
-    #[arg(long)]
-    pub size: Option<String>,
+    #[arg(long, value_parser = super::scene::parse_size)]
+    pub size: Option<(usize, usize)>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -112,18 +112,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Cmd::Render(a) => render(a),
         Cmd::Eval(a) => eval(a),
     }
-}
-
-fn parse_size(s: &str) -> anyhow::Result<(usize, usize)> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .with_context(|| format!("--size must be WxH, got '{s}'"))?;
-    let w: usize = w.parse().with_context(|| format!("bad width in '{s}'"))?;
-    let h: usize = h.parse().with_context(|| format!("bad height in '{s}'"))?;
-    if w < 4 || h < 4 || w > 8192 || h > 8192 {
-        bail!("--size {w}x{h} outside 4..8192");
-    }
-    Ok((w, h))
 }
 
 fn read_frame_names(path: &Path) -> anyhow::Result<Vec<String>> {
@@ -211,8 +199,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     opts.progress = !progress::is_quiet();
     let ds = open_7scenes(&a.scene, &SevenScenesOptions::default())?;
     let names = read_frame_names(&a.frames)?;
-    let size = a.size.as_deref().map(parse_size).transpose()?;
-    let views = load_views(&ds, &names, size, !a.no_depth)?;
+    let views = load_views(&ds, &names, a.size, !a.no_depth)?;
     progress::status(&format!(
         "nerf train: {} views at {}x{}, preset {}, {} iterations",
         views.len(),
@@ -276,12 +263,12 @@ pub fn psnr_plot(report: &TrainReport, path: &Path) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-fn model_camera(model: &NerfModel<f32>, size: Option<&str>) -> anyhow::Result<Camera> {
+fn model_camera(model: &NerfModel<f32>, size: Option<(usize, usize)>) -> anyhow::Result<Camera> {
     let cam = model
         .meta
         .camera
         .context("the model stores no camera; it was not written by `nerf train`")?;
-    Ok(match size.map(parse_size).transpose()? {
+    Ok(match size {
         Some((w, h)) => cam.scaled(w, h),
         None => cam,
     })
@@ -300,7 +287,7 @@ fn stem(name: &str) -> String {
 
 fn render(a: RenderArgs) -> anyhow::Result<()> {
     let model = NerfModel::<f32>::load(&a.model)?;
-    let cam = model_camera(&model, a.size.as_deref())?;
+    let cam = model_camera(&model, a.size)?;
     let poses = read_pose_list(&a.poses)?;
     let pb = progress::bar(poses.len() as u64, "nerf render");
     let t0 = std::time::Instant::now();

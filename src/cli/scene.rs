@@ -38,14 +38,14 @@ pub enum SceneCommand {
     },
 }
 
-/// Parses `WxH` (both positive).
+/// Parses `WxH` (each in 1..=8192), the `--size` of every command.
 pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("expected WxH, got '{s}'"))?;
     let p = |v: &str| match v.trim().parse::<usize>() {
-        Ok(n) if n > 0 => Ok(n),
-        _ => Err(format!("'{v}' in '{s}' is not a positive size")),
+        Ok(n) if (1..=8192).contains(&n) => Ok(n),
+        _ => Err(format!("'{v}' in '{s}' is not a size in 1..=8192")),
     };
     Ok((p(w)?, p(h)?))
 }
