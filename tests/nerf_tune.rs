@@ -529,3 +529,47 @@ fn render_speed() {
         );
     }
 }
+
+/// RedKitchen held-out frames (400-490, every 10th) re-projected from the RGB-D points of the 8
+/// training frames (every 50th of 0-399) at 640x480 with `PointSplatRenderer`: how much of each
+/// held-out frame the training frames' geometry explains, without any learning (compare with
+/// docs/results/nerf_redkitchen).
+/// `DESCSYNTH_DATA=... cargo test --release --test nerf_tune redkitchen_points -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn redkitchen_points() {
+    use descsynth::dataset::sevenscenes::{open_7scenes, SevenScenesOptions};
+    use descsynth::pipeline::renderer::{PointSplatRenderer, SourceView, ViewRenderer};
+    let Ok(data) = std::env::var("DESCSYNTH_DATA") else {
+        eprintln!("DESCSYNTH_DATA unset: skipped");
+        return;
+    };
+    let root = std::path::Path::new(&data).join("7scenes_redkitchen");
+    let ds = open_7scenes(&root, &SevenScenesOptions::default()).unwrap();
+    let view = |n: usize| {
+        let i = ds
+            .index_of(&format!("seq-01/frame-{n:06}.color.jpg"))
+            .unwrap();
+        let f = ds.frame(i).unwrap();
+        SourceView {
+            color: ds.load_colour(i).unwrap(),
+            depth: ds.load_depth(i).unwrap().metres,
+            camera: f.camera,
+            pose: f.pose.inverse(),
+        }
+    };
+    let train: Vec<SourceView> = (0..8).map(|k| view(50 * k)).collect();
+    let points = PointSplatRenderer::new(&train, 1);
+    for n in (400..500).step_by(10) {
+        let t = view(n);
+        let r = points.render(&t.camera, &t.pose);
+        let rgb: Vec<f32> = r.color.as_raw().iter().map(|v| *v as f32 / 255.0).collect();
+        let covered: Vec<bool> = r.depth.iter().map(|d| d.is_finite() && *d > 0.0).collect();
+        let (all, _) = masked_psnr(&rgb, &t.color, &vec![true; covered.len()]);
+        let (cov, nc) = masked_psnr(&rgb, &t.color, &covered);
+        eprintln!(
+            "frame {n}: points {all:.2} dB, on the {:.0} % of pixels the training points cover {cov:.2} dB",
+            100.0 * nc as f64 / covered.len() as f64
+        );
+    }
+}
