@@ -511,22 +511,15 @@ impl<T: Real> HashGrid<T> {
         }
     }
 
-    /// Forward over a batch, levels outermost (each level's table block stays in cache while all
-    /// points are encoded): the same sums in the same order as [`HashGrid::forward_point`], so the
-    /// results are bit-identical to it. Sequential; `positions` is `n x 3`, `out` is `n x L F`.
+    /// Forward over a batch on the calling thread, levels outermost over the whole batch (each
+    /// level's table block stays in cache while all points are encoded). Every output is the same
+    /// sum in the same order as [`HashGrid::forward_point`], so the results are bit-identical to
+    /// it. `positions` is `n x 3`, `out` is `n x L F`.
     pub fn forward_batch(&self, positions: &[T], out: &mut [T]) {
         let dim = self.config.out_dim();
-        let nf = self.config.features;
         let n = positions.len() / 3;
         assert_eq!(out.len(), n * dim, "hashgrid forward_batch: output size");
-        for l in 0..self.levels.len() {
-            for i in 0..n {
-                let x = [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]];
-                let (rows, w) = self.corner_weights(l, &x);
-                let o = &mut out[i * dim + l * nf..i * dim + (l + 1) * nf];
-                self.accumulate(&rows, &w, o);
-            }
-        }
+        self.forward_chunk(positions, out);
     }
 
     /// `o[f] = sum_k w_k table[row_k, f]` (summed in corner order, starting from zero).
@@ -554,18 +547,16 @@ impl<T: Real> HashGrid<T> {
     }
 
     /// Forward: `out[n, l F + f] = sum_c w_c(x_n) table[row_c, f]` for `n` points (`positions` is
-    /// `n x 3`, `out` is `n x L F`). Parallel over points; no reductions across points.
+    /// `n x 3`, `out` is `n x L F`). Parallel over chunks of points (levels outermost within a
+    /// chunk); no reductions across points, so the result does not depend on the thread count and
+    /// is bit-identical to [`HashGrid::forward_point`].
     pub fn forward(&self, positions: &[T], out: &mut [T]) {
         let dim = self.config.out_dim();
         let n = positions.len() / 3;
         assert_eq!(out.len(), n * dim, "hashgrid forward: output size");
-        out.par_chunks_mut(dim * 256)
-            .zip(positions.par_chunks(3 * 256))
-            .for_each(|(o, p)| {
-                for (oi, pi) in o.chunks_mut(dim).zip(p.chunks(3)) {
-                    self.forward_point(&[pi[0], pi[1], pi[2]], oi);
-                }
-            });
+        out.par_chunks_mut(dim * CHUNK)
+            .zip(positions.par_chunks(3 * CHUNK))
+            .for_each(|(o, p)| self.forward_chunk(p, o));
     }
 
     /// Forward of one point into `out` (`L F` values).
@@ -579,34 +570,15 @@ impl<T: Real> HashGrid<T> {
     }
 
     /// Backward w.r.t. the positions: `grad_pos[n, d] = sum_{l,c,f} g[n, l F + f] table[row_c, f]
-    /// dw_c/dx_d`. `grad_enc` is `n x L F`, `grad_pos` is `n x 3` (overwritten).
+    /// dw_c/dx_d`, summed over levels, then corners, then features, in ascending order.
+    /// `grad_enc` is `n x L F`, `grad_pos` is `n x 3` (overwritten). Parallel over chunks of points.
     pub fn backward_positions(&self, positions: &[T], grad_enc: &[T], grad_pos: &mut [T]) {
         let dim = self.config.out_dim();
-        let nf = self.config.features;
         grad_pos
-            .par_chunks_mut(3 * 256)
-            .zip(positions.par_chunks(3 * 256))
-            .zip(grad_enc.par_chunks(dim * 256))
-            .for_each(|((gp, p), g)| {
-                for ((gpi, pi), gi) in gp.chunks_mut(3).zip(p.chunks(3)).zip(g.chunks(dim)) {
-                    let x = [pi[0], pi[1], pi[2]];
-                    let mut acc = [T::zero(); 3];
-                    for l in 0..self.levels.len() {
-                        let c = self.corners(l, &x);
-                        for k in 0..8 {
-                            let row = c.rows[k] as usize * nf;
-                            let mut dot = T::zero();
-                            for f in 0..nf {
-                                dot += gi[l * nf + f] * self.table[row + f];
-                            }
-                            for d in 0..3 {
-                                acc[d] += dot * c.dweights[k][d];
-                            }
-                        }
-                    }
-                    gpi.copy_from_slice(&acc);
-                }
-            });
+            .par_chunks_mut(3 * CHUNK)
+            .zip(positions.par_chunks(3 * CHUNK))
+            .zip(grad_enc.par_chunks(dim * CHUNK))
+            .for_each(|((gp, p), g)| self.backward_positions_chunk(p, g, gp));
     }
 
     /// Backward w.r.t. the table: `grad_table[row_c, f] += w_c(x_n) g[n, l F + f]`, accumulated in
@@ -620,36 +592,9 @@ impl<T: Real> HashGrid<T> {
         grad_table: &mut [T],
         mut touched: Option<(&mut [Vec<u32>], &mut [bool])>,
     ) {
-        let dim = self.config.out_dim();
         let nf = self.config.features;
         let block = self.config.block();
-        let n = positions.len() / 3;
         assert_eq!(grad_table.len(), self.table.len(), "grad table size");
-        let run = |l: usize, gt: &mut [T], mut tm: Option<(&mut Vec<u32>, &mut [bool])>| {
-            let base = l * block;
-            for i in 0..n {
-                let x = [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]];
-                let (rows, w) = self.corner_weights(l, &x);
-                let g = &grad_enc[i * dim + l * nf..i * dim + (l + 1) * nf];
-                for k in 0..8 {
-                    let local = rows[k] as usize - base;
-                    if nf == 2 {
-                        gt[local * 2] += w[k] * g[0];
-                        gt[local * 2 + 1] += w[k] * g[1];
-                    } else {
-                        for f in 0..nf {
-                            gt[local * nf + f] += w[k] * g[f];
-                        }
-                    }
-                    if let Some((list, mark)) = tm.as_mut() {
-                        if !mark[local] {
-                            mark[local] = true;
-                            list.push(rows[k]);
-                        }
-                    }
-                }
-            }
-        };
         match touched.take() {
             Some((lists, marks)) => {
                 grad_table
@@ -657,15 +602,474 @@ impl<T: Real> HashGrid<T> {
                     .zip(lists.par_iter_mut())
                     .zip(marks.par_chunks_mut(block))
                     .enumerate()
-                    .for_each(|(l, ((gt, list), mark))| run(l, gt, Some((list, mark))));
+                    .for_each(|(l, ((gt, list), mark))| {
+                        self.backward_table_level(l, positions, grad_enc, gt, Some((list, mark)))
+                    });
             }
             None => {
                 grad_table
                     .par_chunks_mut(block * nf)
                     .enumerate()
-                    .for_each(|(l, gt)| run(l, gt, None));
+                    .for_each(|(l, gt)| {
+                        self.backward_table_level(l, positions, grad_enc, gt, None)
+                    });
             }
         }
+    }
+
+    /// Corner rows, weights (and, with `DW`, weight derivatives) of the points of `pos` (at most
+    /// [`LANES`]) at level `l`, in structure-of-arrays form so that the arithmetic runs on vector
+    /// lanes. Every value is the one [`HashGrid::corners`] computes: the same operations in the same
+    /// order, with `fma` / `floor` / `ceil` either the exact software forms (`HW = false`) or the
+    /// hardware instructions (`HW = true`, only where they exist: they round identically). Lanes
+    /// past `pos` are padded with the origin. A block with a coordinate outside `|p| < 2^22` or a
+    /// dense index past the level size (points outside the unit cube) is recomputed lane by lane
+    /// with [`HashGrid::corners`].
+    #[inline(always)]
+    fn block_corners<const HW: bool, const DW: bool>(
+        &self,
+        l: usize,
+        pos: &[T],
+        cb: &mut CornerBlock<T>,
+    ) {
+        let n = pos.len() / 3;
+        let lv = &self.levels[l];
+        let tcnn = self.config.variant == HashVariant::Tcnn;
+        let scale = T::of(lv.scale);
+        let half = T::of(0.5);
+        let one = T::one();
+        let lim = T::of(4_194_304.0);
+        let mut xs = [[T::zero(); LANES]; 3];
+        for i in 0..n {
+            for d in 0..3 {
+                xs[d][i] = pos[3 * i + d];
+            }
+        }
+        // per axis: factor and integer coordinate of the lower (0) and upper (1) corner
+        let mut fac = [[[T::zero(); LANES]; 2]; 3];
+        let mut co = [[[0u32; LANES]; 2]; 3];
+        let mut bad = false;
+        for d in 0..3 {
+            if tcnn {
+                for i in 0..LANES {
+                    let p = if HW {
+                        scale.mul_add(xs[d][i], half)
+                    } else {
+                        fma_exact(scale, xs[d][i], half)
+                    };
+                    let inside = p.abs() < lim; // false for NaN
+                    bad |= !inside;
+                    let fl = if HW { p.floor() } else { floor_exact(p) };
+                    let fr = p - fl;
+                    fac[d][0][i] = one - fr;
+                    fac[d][1][i] = fr;
+                    let g = fl.to_f64_lossless() as i32 as u32;
+                    co[d][0][i] = g;
+                    co[d][1][i] = g.wrapping_add(1);
+                }
+            } else {
+                for i in 0..LANES {
+                    let s = xs[d][i] * scale;
+                    let inside = s.abs() < lim;
+                    bad |= !inside;
+                    let fl = if HW { s.floor() } else { floor_exact(s) };
+                    let ce = if HW { s.ceil() } else { ceil_exact(s) };
+                    let fr = s - fl;
+                    fac[d][0][i] = one - fr;
+                    fac[d][1][i] = fr;
+                    co[d][0][i] = fl.to_f64_lossless() as i32 as u32;
+                    co[d][1][i] = ce.to_f64_lossless() as i32 as u32;
+                }
+            }
+        }
+        // Index terms per axis. nerfstudio's int64 hash modulo 2^T keeps only the low T <= 24 bits,
+        // which depend only on the low 32 bits of each product: the wrapping u32 hash, masked.
+        let dense = lv.dense;
+        let (m1, m2) = if dense {
+            (lv.resolution, lv.resolution.wrapping_mul(lv.resolution))
+        } else {
+            (PRIMES[1] as u32, PRIMES[2] as u32)
+        };
+        let mut ty = [[0u32; LANES]; 2];
+        let mut tz = [[0u32; LANES]; 2];
+        for b in 0..2 {
+            for i in 0..LANES {
+                ty[b][i] = co[1][b][i].wrapping_mul(m1);
+                tz[b][i] = co[2][b][i].wrapping_mul(m2);
+            }
+        }
+        let size = lv.size as u32;
+        let pow2 = size.is_power_of_two();
+        let offset = lv.offset as u32;
+        for k in 0..8 {
+            let (bx, by, bz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
+            for i in 0..LANES {
+                let local = if dense {
+                    co[0][bx][i].wrapping_add(ty[by][i]).wrapping_add(tz[bz][i])
+                } else {
+                    co[0][bx][i] ^ ty[by][i] ^ tz[bz][i]
+                };
+                let local = if pow2 {
+                    local & (size - 1)
+                } else {
+                    bad |= local >= size;
+                    local
+                };
+                cb.rows[k][i] = offset.wrapping_add(local);
+                cb.w[k][i] = fac[0][bx][i] * fac[1][by][i] * fac[2][bz][i];
+            }
+            if DW {
+                let b = [bx, by, bz];
+                for d in 0..3 {
+                    let (e1, e2) = match d {
+                        0 => (1, 2),
+                        1 => (0, 2),
+                        _ => (0, 1),
+                    };
+                    // corners(): g = sign * scale, then g *= fac[e] for the other axes ascending
+                    let s = if b[d] == 0 { -scale } else { scale };
+                    for i in 0..LANES {
+                        cb.dw[d][k][i] = s * fac[e1][b[e1]][i] * fac[e2][b[e2]][i];
+                    }
+                }
+            }
+        }
+        if bad {
+            for i in 0..n {
+                let c = self.corners(l, &[pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]]);
+                for k in 0..8 {
+                    cb.rows[k][i] = c.rows[k];
+                    cb.w[k][i] = c.weights[k];
+                    if DW {
+                        for d in 0..3 {
+                            cb.dw[d][k][i] = c.dweights[k][d];
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Forward of a chunk of points, levels outermost (see [`HashGrid::forward_batch`]).
+    fn forward_chunk(&self, pos: &[T], out: &mut [T]) {
+        match isa() {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => {
+                // SAFETY: `isa()` returned Avx2 only after detecting avx2 and fma on this CPU, the
+                // only requirement of the `#[target_feature]` function beyond its signature.
+                unsafe { x86::forward_chunk_avx2(self, pos, out) }
+            }
+            Isa::Hw => self.forward_chunk_impl::<true>(pos, out),
+            Isa::Soft => self.forward_chunk_impl::<false>(pos, out),
+        }
+    }
+
+    #[inline(always)]
+    fn forward_chunk_impl<const HW: bool>(&self, pos: &[T], out: &mut [T]) {
+        let dim = self.config.out_dim();
+        let nf = self.config.features;
+        let mut cb = CornerBlock::new();
+        for l in 0..self.levels.len() {
+            for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+                self.block_corners::<HW, false>(l, pb, &mut cb);
+                for i in 0..pb.len() / 3 {
+                    let o = (bi * LANES + i) * dim + l * nf;
+                    if nf == 2 {
+                        let (mut a, mut b) = (T::zero(), T::zero());
+                        for k in 0..8 {
+                            let r = cb.rows[k][i] as usize * 2;
+                            let w = cb.w[k][i];
+                            a += w * self.table[r];
+                            b += w * self.table[r + 1];
+                        }
+                        out[o] = a;
+                        out[o + 1] = b;
+                    } else {
+                        let o = &mut out[o..o + nf];
+                        o.iter_mut().for_each(|v| *v = T::zero());
+                        for k in 0..8 {
+                            let row = cb.rows[k][i] as usize * nf;
+                            for f in 0..nf {
+                                o[f] += cb.w[k][i] * self.table[row + f];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Position backward of a chunk of points, levels outermost.
+    fn backward_positions_chunk(&self, pos: &[T], g: &[T], gp: &mut [T]) {
+        match isa() {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => {
+                // SAFETY: as in `forward_chunk`.
+                unsafe { x86::backward_positions_chunk_avx2(self, pos, g, gp) }
+            }
+            Isa::Hw => self.backward_positions_chunk_impl::<true>(pos, g, gp),
+            Isa::Soft => self.backward_positions_chunk_impl::<false>(pos, g, gp),
+        }
+    }
+
+    #[inline(always)]
+    fn backward_positions_chunk_impl<const HW: bool>(&self, pos: &[T], g: &[T], gp: &mut [T]) {
+        let dim = self.config.out_dim();
+        let nf = self.config.features;
+        let mut cb = CornerBlock::new();
+        // as many points as all three slices hold (the zipped chunks of the caller)
+        let n = (pos.len() / 3).min(gp.len() / 3).min(g.len() / dim);
+        let pos = &pos[..3 * n];
+        gp.iter_mut().for_each(|v| *v = T::zero());
+        for l in 0..self.levels.len() {
+            for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+                self.block_corners::<HW, true>(l, pb, &mut cb);
+                for i in 0..pb.len() / 3 {
+                    let p = bi * LANES + i;
+                    let gi = &g[p * dim + l * nf..p * dim + (l + 1) * nf];
+                    let mut acc = [gp[3 * p], gp[3 * p + 1], gp[3 * p + 2]];
+                    for k in 0..8 {
+                        let row = cb.rows[k][i] as usize * nf;
+                        let mut dot = T::zero();
+                        if nf == 2 {
+                            dot += gi[0] * self.table[row];
+                            dot += gi[1] * self.table[row + 1];
+                        } else {
+                            for f in 0..nf {
+                                dot += gi[f] * self.table[row + f];
+                            }
+                        }
+                        for d in 0..3 {
+                            acc[d] += dot * cb.dw[d][k][i];
+                        }
+                    }
+                    gp[3 * p..3 * p + 3].copy_from_slice(&acc);
+                }
+            }
+        }
+    }
+
+    /// Table backward of level `l` into its block `gt` of the gradient (and its touched list and
+    /// marks), points in order.
+    fn backward_table_level(
+        &self,
+        l: usize,
+        pos: &[T],
+        g: &[T],
+        gt: &mut [T],
+        tm: Option<(&mut Vec<u32>, &mut [bool])>,
+    ) {
+        match isa() {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => {
+                // SAFETY: as in `forward_chunk`.
+                unsafe { x86::backward_table_level_avx2(self, l, pos, g, gt, tm) }
+            }
+            Isa::Hw => self.backward_table_level_impl::<true>(l, pos, g, gt, tm),
+            Isa::Soft => self.backward_table_level_impl::<false>(l, pos, g, gt, tm),
+        }
+    }
+
+    #[inline(always)]
+    fn backward_table_level_impl<const HW: bool>(
+        &self,
+        l: usize,
+        pos: &[T],
+        g: &[T],
+        gt: &mut [T],
+        mut tm: Option<(&mut Vec<u32>, &mut [bool])>,
+    ) {
+        let dim = self.config.out_dim();
+        let nf = self.config.features;
+        let base = self.levels[l].offset;
+        let mut cb = CornerBlock::new();
+        for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+            self.block_corners::<HW, false>(l, pb, &mut cb);
+            for i in 0..pb.len() / 3 {
+                let p = bi * LANES + i;
+                let gi = &g[p * dim + l * nf..p * dim + (l + 1) * nf];
+                for k in 0..8 {
+                    let local = cb.rows[k][i] as usize - base;
+                    let w = cb.w[k][i];
+                    if nf == 2 {
+                        gt[local * 2] += w * gi[0];
+                        gt[local * 2 + 1] += w * gi[1];
+                    } else {
+                        for f in 0..nf {
+                            gt[local * nf + f] += w * gi[f];
+                        }
+                    }
+                    if let Some((list, mark)) = tm.as_mut() {
+                        if !mark[local] {
+                            mark[local] = true;
+                            list.push(cb.rows[k][i]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The point-by-point forward (each point through all levels with [`HashGrid::corner_weights`]),
+    /// kept as the reference the blocked kernels are tested against.
+    #[cfg(test)]
+    fn forward_reference(&self, positions: &[T], out: &mut [T]) {
+        let dim = self.config.out_dim();
+        for (oi, pi) in out.chunks_mut(dim).zip(positions.chunks(3)) {
+            self.forward_point(&[pi[0], pi[1], pi[2]], oi);
+        }
+    }
+
+    /// The point-by-point position backward with [`HashGrid::corners`] (reference for tests).
+    #[cfg(test)]
+    fn backward_positions_reference(&self, positions: &[T], grad_enc: &[T], grad_pos: &mut [T]) {
+        let dim = self.config.out_dim();
+        let nf = self.config.features;
+        for ((gpi, pi), gi) in grad_pos
+            .chunks_mut(3)
+            .zip(positions.chunks(3))
+            .zip(grad_enc.chunks(dim))
+        {
+            let x = [pi[0], pi[1], pi[2]];
+            let mut acc = [T::zero(); 3];
+            for l in 0..self.levels.len() {
+                let c = self.corners(l, &x);
+                for k in 0..8 {
+                    let row = c.rows[k] as usize * nf;
+                    let mut dot = T::zero();
+                    for f in 0..nf {
+                        dot += gi[l * nf + f] * self.table[row + f];
+                    }
+                    for d in 0..3 {
+                        acc[d] += dot * c.dweights[k][d];
+                    }
+                }
+            }
+            gpi.copy_from_slice(&acc);
+        }
+    }
+
+    /// The sequential point-order table backward with [`HashGrid::corner_weights`] (reference for
+    /// tests).
+    #[cfg(test)]
+    fn backward_table_reference(
+        &self,
+        positions: &[T],
+        grad_enc: &[T],
+        grad_table: &mut [T],
+        mut touched: Option<(&mut [Vec<u32>], &mut [bool])>,
+    ) {
+        let dim = self.config.out_dim();
+        let nf = self.config.features;
+        let block = self.config.block();
+        for l in 0..self.levels.len() {
+            let base = l * block;
+            for (i, x) in positions.chunks(3).enumerate() {
+                let (rows, w) = self.corner_weights(l, &[x[0], x[1], x[2]]);
+                for k in 0..8 {
+                    let local = rows[k] as usize - base;
+                    for f in 0..nf {
+                        grad_table[rows[k] as usize * nf + f] +=
+                            w[k] * grad_enc[i * dim + l * nf + f];
+                    }
+                    if let Some((lists, marks)) = touched.as_mut() {
+                        if !marks[base + local] {
+                            marks[base + local] = true;
+                            lists[l].push(rows[k]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Points per chunk of the parallel forward and position backward.
+const CHUNK: usize = 1024;
+
+/// Points per block of the structure-of-arrays corner kernels.
+const LANES: usize = 16;
+
+/// Corner data of up to [`LANES`] points at one level, structure of arrays: `rows[k][i]`,
+/// `w[k][i]` and `dw[d][k][i]` are corner `k`'s row, weight and `d w / d x_d` of lane `i`.
+struct CornerBlock<T> {
+    rows: [[u32; LANES]; 8],
+    w: [[T; LANES]; 8],
+    dw: [[[T; LANES]; 8]; 3],
+}
+
+impl<T: Real> CornerBlock<T> {
+    fn new() -> Self {
+        CornerBlock {
+            rows: [[0; LANES]; 8],
+            w: [[T::zero(); LANES]; 8],
+            dw: [[[T::zero(); LANES]; 8]; 3],
+        }
+    }
+}
+
+/// Which build of the blocked kernels runs: x86-64 with AVX2 and FMA (hardware `fma` and `floor`
+/// vectorised), a target whose baseline has both (aarch64), or the exact software forms.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Isa {
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    #[cfg_attr(not(target_arch = "aarch64"), allow(dead_code))]
+    Hw,
+    #[cfg_attr(target_arch = "aarch64", allow(dead_code))]
+    Soft,
+}
+
+/// The kernel build for this CPU (detected once by std, then a cached load).
+fn isa() -> Isa {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return Isa::Avx2;
+        }
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        return Isa::Hw;
+    }
+    #[allow(unreachable_code)]
+    Isa::Soft
+}
+
+/// The AVX2 + FMA builds of the blocked kernels: the generic bodies compiled with those features,
+/// so that `mul_add`, `floor` and `ceil` become single (correctly rounded, hence bit-identical)
+/// instructions and the lane loops vectorise.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use super::HashGrid;
+    use crate::Real;
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn forward_chunk_avx2<T: Real>(g: &HashGrid<T>, pos: &[T], out: &mut [T]) {
+        g.forward_chunk_impl::<true>(pos, out)
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn backward_positions_chunk_avx2<T: Real>(
+        g: &HashGrid<T>,
+        pos: &[T],
+        grad: &[T],
+        gp: &mut [T],
+    ) {
+        g.backward_positions_chunk_impl::<true>(pos, grad, gp)
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) fn backward_table_level_avx2<T: Real>(
+        g: &HashGrid<T>,
+        l: usize,
+        pos: &[T],
+        grad: &[T],
+        gt: &mut [T],
+        tm: Option<(&mut Vec<u32>, &mut [bool])>,
+    ) {
+        g.backward_table_level_impl::<true>(l, pos, grad, gt, tm)
     }
 }
 
@@ -854,6 +1258,134 @@ mod tests {
             grid.forward_batch(&pos, &mut b);
             assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
         }
+    }
+
+    /// Bit patterns of a slice (f32 or f64 through f64, which is exact).
+    fn bits<T: Real>(v: &[T]) -> Vec<u64> {
+        v.iter().map(|x| x.to_f64_lossless().to_bits()).collect()
+    }
+
+    /// The blocked kernels (dispatched build, and both generic builds called directly) against the
+    /// point-by-point reference: forward, table backward with touched lists, position backward,
+    /// bit for bit, for a batch that is not a multiple of the block, with points outside the unit
+    /// cube (negative corners, dense indices past the level size: the per-lane fallback) and one
+    /// far outside (|p| >= 2^22).
+    fn blocked_matches_reference<T: Real>(cfg: HashGridConfig, n: usize, seed: u64) {
+        let mut rng = Rng::new(seed);
+        let grid = HashGrid::<T>::new(cfg, 0.5, &mut rng).unwrap();
+        let dim = cfg.out_dim();
+        let mut pos: Vec<T> = (0..3 * n)
+            .map(|i| {
+                // the first 100 points spread past the cube; the rest inside it
+                let (lo, hi) = if i < 300 { (-0.3, 1.3) } else { (0.0, 1.0) };
+                T::of(rng.uniform_range(lo, hi))
+            })
+            .collect();
+        pos[3 * (n / 2) + 1] = T::of(3.0e5);
+        let up: Vec<T> = (0..n * dim).map(|_| T::of(rng.normal())).collect();
+        let mut want = vec![T::zero(); n * dim];
+        grid.forward_reference(&pos, &mut want);
+        let mut gp_want = vec![T::zero(); 3 * n];
+        grid.backward_positions_reference(&pos, &up, &mut gp_want);
+        let rows = cfg.levels * cfg.block();
+        let mut gt_want = vec![T::zero(); grid.table.len()];
+        let mut lists_want = vec![Vec::new(); cfg.levels];
+        let mut marks_want = vec![false; rows];
+        grid.backward_table_reference(
+            &pos,
+            &up,
+            &mut gt_want,
+            Some((&mut lists_want, &mut marks_want)),
+        );
+        let name = format!("{:?} {} n {n}", cfg.variant, T::NAME);
+
+        let mut got = vec![T::one(); n * dim];
+        grid.forward(&pos, &mut got);
+        assert_eq!(bits(&got), bits(&want), "forward {name}");
+        let mut got = vec![T::one(); n * dim];
+        grid.forward_batch(&pos, &mut got);
+        assert_eq!(bits(&got), bits(&want), "forward_batch {name}");
+        for hw in [false, true] {
+            let mut got = vec![T::one(); n * dim];
+            let mut gp = vec![T::one(); 3 * n];
+            if hw {
+                grid.forward_chunk_impl::<true>(&pos, &mut got);
+                grid.backward_positions_chunk_impl::<true>(&pos, &up, &mut gp);
+            } else {
+                grid.forward_chunk_impl::<false>(&pos, &mut got);
+                grid.backward_positions_chunk_impl::<false>(&pos, &up, &mut gp);
+            }
+            assert_eq!(bits(&got), bits(&want), "forward hw {hw} {name}");
+            assert_eq!(bits(&gp), bits(&gp_want), "positions hw {hw} {name}");
+            let block = cfg.block();
+            let mut gt = vec![T::zero(); grid.table.len()];
+            for l in 0..cfg.levels {
+                let part = &mut gt[l * block * cfg.features..(l + 1) * block * cfg.features];
+                if hw {
+                    grid.backward_table_level_impl::<true>(l, &pos, &up, part, None);
+                } else {
+                    grid.backward_table_level_impl::<false>(l, &pos, &up, part, None);
+                }
+            }
+            assert_eq!(bits(&gt), bits(&gt_want), "table hw {hw} {name}");
+        }
+        let mut gp = vec![T::one(); 3 * n];
+        grid.backward_positions(&pos, &up, &mut gp);
+        assert_eq!(bits(&gp), bits(&gp_want), "backward_positions {name}");
+        let mut gt = vec![T::zero(); grid.table.len()];
+        let mut lists = vec![Vec::new(); cfg.levels];
+        let mut marks = vec![false; rows];
+        grid.backward_table(&pos, &up, &mut gt, Some((&mut lists, &mut marks)));
+        assert_eq!(bits(&gt), bits(&gt_want), "backward_table {name}");
+        assert_eq!(lists, lists_want, "touched lists {name}");
+        assert_eq!(marks, marks_want, "marks {name}");
+    }
+
+    #[test]
+    fn blocked_kernels_are_bit_identical_to_the_point_by_point_reference() {
+        for variant in [HashVariant::Tcnn, HashVariant::Nerfstudio] {
+            blocked_matches_reference::<f32>(small(variant), 1000, 11);
+            blocked_matches_reference::<f64>(small(variant), 333, 12);
+            let f3 = HashGridConfig {
+                features: 3,
+                log2_table: 9,
+                ..small(variant)
+            };
+            blocked_matches_reference::<f32>(f3, 517, 13);
+            let nerfacto = HashGridConfig {
+                variant,
+                ..HashGridConfig::default()
+            };
+            blocked_matches_reference::<f32>(nerfacto, 2100, 14);
+        }
+    }
+
+    #[test]
+    fn blocked_kernels_give_the_same_bits_on_one_and_two_threads() {
+        let cfg = HashGridConfig::default();
+        let mut rng = Rng::new(21);
+        let grid = HashGrid::<f32>::new(cfg, 1e-2, &mut rng).unwrap();
+        let n = 5000;
+        let pos: Vec<f32> = (0..3 * n).map(|_| rng.uniform() as f32).collect();
+        let up: Vec<f32> = (0..n * cfg.out_dim())
+            .map(|_| rng.normal() as f32)
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut enc = vec![0.0f32; n * cfg.out_dim()];
+                grid.forward(&pos, &mut enc);
+                let mut gt = vec![0.0f32; grid.table.len()];
+                grid.backward_table(&pos, &up, &mut gt, None);
+                let mut gp = vec![0.0f32; 3 * n];
+                grid.backward_positions(&pos, &up, &mut gp);
+                (bits(&enc), bits(&gt), bits(&gp))
+            })
+        };
+        assert!(run(1) == run(2));
     }
 
     proptest::proptest! {
