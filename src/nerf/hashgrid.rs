@@ -547,16 +547,20 @@ impl<T: Real> HashGrid<T> {
     }
 
     /// Forward: `out[n, l F + f] = sum_c w_c(x_n) table[row_c, f]` for `n` points (`positions` is
-    /// `n x 3`, `out` is `n x L F`). Parallel over chunks of points (levels outermost within a
-    /// chunk); no reductions across points, so the result does not depend on the thread count and
-    /// is bit-identical to [`HashGrid::forward_point`].
+    /// `n x 3`, `out` is `n x L F`). Levels outermost over the whole batch, each level parallel over
+    /// chunks of points: one level's table block (4 MB at T = 19, F = 2) is the working set of both
+    /// cores at a time instead of all `L` blocks. No reductions across points, so the result does
+    /// not depend on the thread count and is bit-identical to [`HashGrid::forward_point`].
     pub fn forward(&self, positions: &[T], out: &mut [T]) {
         let dim = self.config.out_dim();
+        let nf = self.config.features;
         let n = positions.len() / 3;
         assert_eq!(out.len(), n * dim, "hashgrid forward: output size");
-        out.par_chunks_mut(dim * CHUNK)
-            .zip(positions.par_chunks(3 * CHUNK))
-            .for_each(|(o, p)| self.forward_chunk(p, o));
+        for l in 0..self.levels.len() {
+            out.par_chunks_mut(dim * CHUNK)
+                .zip(positions.par_chunks(3 * CHUNK))
+                .for_each(|(o, p)| self.forward_level(l, p, o, dim, l * nf));
+        }
     }
 
     /// Forward of one point into `out` (`L F` values).
@@ -571,14 +575,24 @@ impl<T: Real> HashGrid<T> {
 
     /// Backward w.r.t. the positions: `grad_pos[n, d] = sum_{l,c,f} g[n, l F + f] table[row_c, f]
     /// dw_c/dx_d`, summed over levels, then corners, then features, in ascending order.
-    /// `grad_enc` is `n x L F`, `grad_pos` is `n x 3` (overwritten). Parallel over chunks of points.
+    /// `grad_enc` is `n x L F`, `grad_pos` is `n x 3` (overwritten). Levels outermost over the
+    /// whole batch (as [`HashGrid::forward`]), each level parallel over chunks of points.
     pub fn backward_positions(&self, positions: &[T], grad_enc: &[T], grad_pos: &mut [T]) {
         let dim = self.config.out_dim();
-        grad_pos
-            .par_chunks_mut(3 * CHUNK)
-            .zip(positions.par_chunks(3 * CHUNK))
-            .zip(grad_enc.par_chunks(dim * CHUNK))
-            .for_each(|((gp, p), g)| self.backward_positions_chunk(p, g, gp));
+        let nf = self.config.features;
+        // as many points as all three slices hold
+        let n = (positions.len() / 3)
+            .min(grad_pos.len() / 3)
+            .min(grad_enc.len() / dim);
+        let (positions, grad_pos) = (&positions[..3 * n], &mut grad_pos[..3 * n]);
+        grad_pos.iter_mut().for_each(|v| *v = T::zero());
+        for l in 0..self.levels.len() {
+            grad_pos
+                .par_chunks_mut(3 * CHUNK)
+                .zip(positions.par_chunks(3 * CHUNK))
+                .zip(grad_enc.par_chunks(dim * CHUNK))
+                .for_each(|((gp, p), g)| self.backward_positions_level(l, p, g, dim, l * nf, gp));
+        }
     }
 
     /// Backward w.r.t. the table: `grad_table[row_c, f] += w_c(x_n) g[n, l F + f]`, accumulated in
@@ -752,46 +766,61 @@ impl<T: Real> HashGrid<T> {
 
     /// Forward of a chunk of points, levels outermost (see [`HashGrid::forward_batch`]).
     fn forward_chunk(&self, pos: &[T], out: &mut [T]) {
+        let (dim, nf) = (self.config.out_dim(), self.config.features);
+        for l in 0..self.levels.len() {
+            self.forward_level(l, pos, out, dim, l * nf);
+        }
+    }
+
+    /// Level `l` of the forward for the points of `pos`: `out[p stride + off + f]`.
+    fn forward_level(&self, l: usize, pos: &[T], out: &mut [T], stride: usize, off: usize) {
         match isa() {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => {
                 // SAFETY: `isa()` returned Avx2 only after detecting avx2 and fma on this CPU, the
                 // only requirement of the `#[target_feature]` function beyond its signature.
-                unsafe { x86::forward_chunk_avx2(self, pos, out) }
+                unsafe { x86::forward_level_avx2(self, l, pos, out, stride, off) }
             }
-            Isa::Hw => self.forward_chunk_impl::<true>(pos, out),
-            Isa::Soft => self.forward_chunk_impl::<false>(pos, out),
+            Isa::Hw => self.forward_level_impl::<true>(l, pos, out, stride, off),
+            Isa::Soft => self.forward_level_impl::<false>(l, pos, out, stride, off),
         }
     }
 
     #[inline(always)]
-    fn forward_chunk_impl<const HW: bool>(&self, pos: &[T], out: &mut [T]) {
-        let dim = self.config.out_dim();
+    fn forward_level_impl<const HW: bool>(
+        &self,
+        l: usize,
+        pos: &[T],
+        out: &mut [T],
+        stride: usize,
+        off: usize,
+    ) {
         let nf = self.config.features;
+        if nf == 2 {
+            return self.forward_level_f2::<HW>(l, pos, out, stride, off);
+        }
         let mut cb = CornerBlock::new();
-        for l in 0..self.levels.len() {
-            for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
-                self.block_corners::<HW, false>(l, pb, &mut cb);
-                for i in 0..pb.len() / 3 {
-                    let o = (bi * LANES + i) * dim + l * nf;
-                    if nf == 2 {
-                        let (mut a, mut b) = (T::zero(), T::zero());
-                        for k in 0..8 {
-                            let r = cb.rows[k][i] as usize * 2;
-                            let w = cb.w[k][i];
-                            a += w * self.table[r];
-                            b += w * self.table[r + 1];
-                        }
-                        out[o] = a;
-                        out[o + 1] = b;
-                    } else {
-                        let o = &mut out[o..o + nf];
-                        o.iter_mut().for_each(|v| *v = T::zero());
-                        for k in 0..8 {
-                            let row = cb.rows[k][i] as usize * nf;
-                            for f in 0..nf {
-                                o[f] += cb.w[k][i] * self.table[row + f];
-                            }
+        for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+            self.block_corners::<HW, false>(l, pb, &mut cb);
+            for i in 0..pb.len() / 3 {
+                let o = (bi * LANES + i) * stride + off;
+                if nf == 2 {
+                    let (mut a, mut b) = (T::zero(), T::zero());
+                    for k in 0..8 {
+                        let r = cb.rows[k][i] as usize * 2;
+                        let w = cb.w[k][i];
+                        a += w * self.table[r];
+                        b += w * self.table[r + 1];
+                    }
+                    out[o] = a;
+                    out[o + 1] = b;
+                } else {
+                    let o = &mut out[o..o + nf];
+                    o.iter_mut().for_each(|v| *v = T::zero());
+                    for k in 0..8 {
+                        let row = cb.rows[k][i] as usize * nf;
+                        for f in 0..nf {
+                            o[f] += cb.w[k][i] * self.table[row + f];
                         }
                     }
                 }
@@ -799,52 +828,159 @@ impl<T: Real> HashGrid<T> {
         }
     }
 
-    /// Position backward of a chunk of points, levels outermost.
-    fn backward_positions_chunk(&self, pos: &[T], g: &[T], gp: &mut [T]) {
+    /// [`HashGrid::forward_level_impl`] for two features: the 16 table values of each lane
+    /// gathered first (loads only), then the sums on vector lanes (the same order per lane).
+    #[inline(always)]
+    fn forward_level_f2<const HW: bool>(
+        &self,
+        l: usize,
+        pos: &[T],
+        out: &mut [T],
+        stride: usize,
+        off: usize,
+    ) {
+        let mut cb = CornerBlock::new();
+        let mut tv = [[[T::zero(); LANES]; 8]; 2];
+        for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+            self.block_corners::<HW, false>(l, pb, &mut cb);
+            let m = pb.len() / 3;
+            for k in 0..8 {
+                for i in 0..m {
+                    let r = cb.rows[k][i] as usize * 2;
+                    let t = &self.table[r..r + 2];
+                    tv[0][k][i] = t[0];
+                    tv[1][k][i] = t[1];
+                }
+            }
+            let mut a = [T::zero(); LANES];
+            let mut b = [T::zero(); LANES];
+            for k in 0..8 {
+                for i in 0..LANES {
+                    a[i] += cb.w[k][i] * tv[0][k][i];
+                    b[i] += cb.w[k][i] * tv[1][k][i];
+                }
+            }
+            for i in 0..m {
+                let o = (bi * LANES + i) * stride + off;
+                out[o] = a[i];
+                out[o + 1] = b[i];
+            }
+        }
+    }
+
+    /// [`HashGrid::backward_positions_level_impl`] for two features, gathering first.
+    #[inline(always)]
+    fn backward_positions_level_f2<const HW: bool>(
+        &self,
+        l: usize,
+        pos: &[T],
+        g: &[T],
+        stride: usize,
+        off: usize,
+        gp: &mut [T],
+    ) {
+        let mut cb = CornerBlock::new();
+        let mut tv = [[[T::zero(); LANES]; 8]; 2];
+        for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+            self.block_corners::<HW, true>(l, pb, &mut cb);
+            let m = pb.len() / 3;
+            let mut g0 = [T::zero(); LANES];
+            let mut g1 = [T::zero(); LANES];
+            let mut acc = [[T::zero(); LANES]; 3];
+            for i in 0..m {
+                let p = bi * LANES + i;
+                g0[i] = g[p * stride + off];
+                g1[i] = g[p * stride + off + 1];
+                for d in 0..3 {
+                    acc[d][i] = gp[3 * p + d];
+                }
+            }
+            for k in 0..8 {
+                for i in 0..m {
+                    let r = cb.rows[k][i] as usize * 2;
+                    let t = &self.table[r..r + 2];
+                    tv[0][k][i] = t[0];
+                    tv[1][k][i] = t[1];
+                }
+            }
+            for k in 0..8 {
+                for i in 0..LANES {
+                    let mut dot = T::zero();
+                    dot += g0[i] * tv[0][k][i];
+                    dot += g1[i] * tv[1][k][i];
+                    for d in 0..3 {
+                        acc[d][i] += dot * cb.dw[d][k][i];
+                    }
+                }
+            }
+            for i in 0..m {
+                let p = bi * LANES + i;
+                for d in 0..3 {
+                    gp[3 * p + d] = acc[d][i];
+                }
+            }
+        }
+    }
+
+    /// Level `l` of the position backward: adds the level's terms to `gp` (`3` per point of
+    /// `pos`), reading point `p`'s upstream gradient at `g[p stride + off + f]`.
+    fn backward_positions_level(
+        &self,
+        l: usize,
+        pos: &[T],
+        g: &[T],
+        stride: usize,
+        off: usize,
+        gp: &mut [T],
+    ) {
         match isa() {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => {
-                // SAFETY: as in `forward_chunk`.
-                unsafe { x86::backward_positions_chunk_avx2(self, pos, g, gp) }
+                // SAFETY: as in `forward_level`.
+                unsafe { x86::backward_positions_level_avx2(self, l, pos, g, stride, off, gp) }
             }
-            Isa::Hw => self.backward_positions_chunk_impl::<true>(pos, g, gp),
-            Isa::Soft => self.backward_positions_chunk_impl::<false>(pos, g, gp),
+            Isa::Hw => self.backward_positions_level_impl::<true>(l, pos, g, stride, off, gp),
+            Isa::Soft => self.backward_positions_level_impl::<false>(l, pos, g, stride, off, gp),
         }
     }
 
     #[inline(always)]
-    fn backward_positions_chunk_impl<const HW: bool>(&self, pos: &[T], g: &[T], gp: &mut [T]) {
-        let dim = self.config.out_dim();
+    fn backward_positions_level_impl<const HW: bool>(
+        &self,
+        l: usize,
+        pos: &[T],
+        g: &[T],
+        stride: usize,
+        off: usize,
+        gp: &mut [T],
+    ) {
         let nf = self.config.features;
+        if nf == 2 {
+            return self.backward_positions_level_f2::<HW>(l, pos, g, stride, off, gp);
+        }
         let mut cb = CornerBlock::new();
-        // as many points as all three slices hold (the zipped chunks of the caller)
-        let n = (pos.len() / 3).min(gp.len() / 3).min(g.len() / dim);
-        let pos = &pos[..3 * n];
-        gp.iter_mut().for_each(|v| *v = T::zero());
-        for l in 0..self.levels.len() {
-            for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
-                self.block_corners::<HW, true>(l, pb, &mut cb);
-                for i in 0..pb.len() / 3 {
-                    let p = bi * LANES + i;
-                    let gi = &g[p * dim + l * nf..p * dim + (l + 1) * nf];
-                    let mut acc = [gp[3 * p], gp[3 * p + 1], gp[3 * p + 2]];
-                    for k in 0..8 {
-                        let row = cb.rows[k][i] as usize * nf;
-                        let mut dot = T::zero();
-                        if nf == 2 {
-                            dot += gi[0] * self.table[row];
-                            dot += gi[1] * self.table[row + 1];
-                        } else {
-                            for f in 0..nf {
-                                dot += gi[f] * self.table[row + f];
-                            }
-                        }
-                        for d in 0..3 {
-                            acc[d] += dot * cb.dw[d][k][i];
+        for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+            self.block_corners::<HW, true>(l, pb, &mut cb);
+            for i in 0..pb.len() / 3 {
+                let p = bi * LANES + i;
+                let gi = &g[p * stride + off..p * stride + off + nf];
+                let mut acc = [gp[3 * p], gp[3 * p + 1], gp[3 * p + 2]];
+                for k in 0..8 {
+                    let row = cb.rows[k][i] as usize * nf;
+                    let mut dot = T::zero();
+                    if nf == 2 {
+                        dot += gi[0] * self.table[row];
+                        dot += gi[1] * self.table[row + 1];
+                    } else {
+                        for f in 0..nf {
+                            dot += gi[f] * self.table[row + f];
                         }
                     }
-                    gp[3 * p..3 * p + 3].copy_from_slice(&acc);
+                    for d in 0..3 {
+                        acc[d] += dot * cb.dw[d][k][i];
+                    }
                 }
+                gp[3 * p..3 * p + 3].copy_from_slice(&acc);
             }
         }
     }
@@ -984,8 +1120,8 @@ impl<T: Real> HashGrid<T> {
     }
 }
 
-/// Points per chunk of the parallel forward and position backward.
-const CHUNK: usize = 1024;
+/// Points per parallel task of one level of the forward and of the position backward.
+const CHUNK: usize = 2048;
 
 /// Points per block of the structure-of-arrays corner kernels.
 const LANES: usize = 16;
@@ -1046,18 +1182,28 @@ mod x86 {
     use crate::Real;
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) fn forward_chunk_avx2<T: Real>(g: &HashGrid<T>, pos: &[T], out: &mut [T]) {
-        g.forward_chunk_impl::<true>(pos, out)
+    pub(super) fn forward_level_avx2<T: Real>(
+        g: &HashGrid<T>,
+        l: usize,
+        pos: &[T],
+        out: &mut [T],
+        stride: usize,
+        off: usize,
+    ) {
+        g.forward_level_impl::<true>(l, pos, out, stride, off)
     }
 
     #[target_feature(enable = "avx2,fma")]
-    pub(super) fn backward_positions_chunk_avx2<T: Real>(
+    pub(super) fn backward_positions_level_avx2<T: Real>(
         g: &HashGrid<T>,
+        l: usize,
         pos: &[T],
         grad: &[T],
+        stride: usize,
+        off: usize,
         gp: &mut [T],
     ) {
-        g.backward_positions_chunk_impl::<true>(pos, grad, gp)
+        g.backward_positions_level_impl::<true>(l, pos, grad, stride, off, gp)
     }
 
     #[target_feature(enable = "avx2,fma")]
@@ -1307,13 +1453,16 @@ mod tests {
         assert_eq!(bits(&got), bits(&want), "forward_batch {name}");
         for hw in [false, true] {
             let mut got = vec![T::one(); n * dim];
-            let mut gp = vec![T::one(); 3 * n];
-            if hw {
-                grid.forward_chunk_impl::<true>(&pos, &mut got);
-                grid.backward_positions_chunk_impl::<true>(&pos, &up, &mut gp);
-            } else {
-                grid.forward_chunk_impl::<false>(&pos, &mut got);
-                grid.backward_positions_chunk_impl::<false>(&pos, &up, &mut gp);
+            let mut gp = vec![T::zero(); 3 * n];
+            let nf = cfg.features;
+            for l in 0..cfg.levels {
+                if hw {
+                    grid.forward_level_impl::<true>(l, &pos, &mut got, dim, l * nf);
+                    grid.backward_positions_level_impl::<true>(l, &pos, &up, dim, l * nf, &mut gp);
+                } else {
+                    grid.forward_level_impl::<false>(l, &pos, &mut got, dim, l * nf);
+                    grid.backward_positions_level_impl::<false>(l, &pos, &up, dim, l * nf, &mut gp);
+                }
             }
             assert_eq!(bits(&got), bits(&want), "forward hw {hw} {name}");
             assert_eq!(bits(&gp), bits(&gp_want), "positions hw {hw} {name}");
