@@ -609,26 +609,32 @@ impl<T: Real> HashGrid<T> {
         let nf = self.config.features;
         let block = self.config.block();
         assert_eq!(grad_table.len(), self.table.len(), "grad table size");
-        match touched.take() {
-            Some((lists, marks)) => {
-                grad_table
-                    .par_chunks_mut(block * nf)
-                    .zip(lists.par_iter_mut())
-                    .zip(marks.par_chunks_mut(block))
-                    .enumerate()
-                    .for_each(|(l, ((gt, list), mark))| {
-                        self.backward_table_level(l, positions, grad_enc, gt, Some((list, mark)))
-                    });
-            }
-            None => {
-                grad_table
-                    .par_chunks_mut(block * nf)
-                    .enumerate()
-                    .for_each(|(l, gt)| {
-                        self.backward_table_level(l, positions, grad_enc, gt, None)
-                    });
-            }
-        }
+        // One task per level, the large (hashed) levels first, so that the two threads finish
+        // together (a hashed 2^19-row level costs about three dense coarse ones).
+        type Task<'a, T> = (
+            usize,
+            &'a mut [T],
+            Option<(&'a mut Vec<u32>, &'a mut [bool])>,
+        );
+        let mut tasks: Vec<Task<'_, T>> = match touched.take() {
+            Some((lists, marks)) => grad_table
+                .chunks_mut(block * nf)
+                .zip(lists.iter_mut())
+                .zip(marks.chunks_mut(block))
+                .enumerate()
+                .map(|(l, ((gt, list), mark))| (l, gt, Some((list, mark))))
+                .collect(),
+            None => grad_table
+                .chunks_mut(block * nf)
+                .enumerate()
+                .map(|(l, gt)| (l, gt, None))
+                .collect(),
+        };
+        tasks.sort_by_key(|t| std::cmp::Reverse(self.levels[t.0].size));
+        tasks
+            .into_par_iter()
+            .with_max_len(1)
+            .for_each(|(l, gt, tm)| self.backward_table_level(l, positions, grad_enc, gt, tm));
     }
 
     /// Corner rows, weights (and, with `DW`, weight derivatives) of the points of `pos` (at most
@@ -637,8 +643,8 @@ impl<T: Real> HashGrid<T> {
     /// order, with `fma` / `floor` / `ceil` either the exact software forms (`HW = false`) or the
     /// hardware instructions (`HW = true`, only where they exist: they round identically). Lanes
     /// past `pos` are padded with the origin. A block with a coordinate outside `|p| < 2^22` or a
-    /// dense index past the level size (points outside the unit cube) is recomputed lane by lane
-    /// with [`HashGrid::corners`].
+    /// dense index past twice the level size (only points outside the unit cube) is recomputed
+    /// lane by lane with [`HashGrid::corners`].
     #[inline(always)]
     fn block_corners<const HW: bool, const DW: bool>(
         &self,
@@ -723,11 +729,17 @@ impl<T: Real> HashGrid<T> {
                 } else {
                     co[0][bx][i] ^ ty[by][i] ^ tz[bz][i]
                 };
+                // `local % size` without a division: exact whenever local < 2 size (always for
+                // points in the unit cube: local <= res + res^2 + res^3 < 2 res^3 <= 2 size)
                 let local = if pow2 {
                     local & (size - 1)
                 } else {
-                    bad |= local >= size;
-                    local
+                    bad |= local >= 2 * size;
+                    if local >= size {
+                        local - size
+                    } else {
+                        local
+                    }
                 };
                 cb.rows[k][i] = offset.wrapping_add(local);
                 cb.w[k][i] = fac[0][bx][i] * fac[1][by][i] * fac[2][bz][i];
@@ -998,7 +1010,7 @@ impl<T: Real> HashGrid<T> {
         match isa() {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => {
-                // SAFETY: as in `forward_chunk`.
+                // SAFETY: as in `forward_level`.
                 unsafe { x86::backward_table_level_avx2(self, l, pos, g, gt, tm) }
             }
             Isa::Hw => self.backward_table_level_impl::<true>(l, pos, g, gt, tm),
@@ -1019,6 +1031,42 @@ impl<T: Real> HashGrid<T> {
         let nf = self.config.features;
         let base = self.levels[l].offset;
         let mut cb = CornerBlock::new();
+        if nf == 2 {
+            // the products w g on vector lanes, then only the read-modify-writes per corner
+            let mut prod = [[[T::zero(); LANES]; 8]; 2];
+            for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
+                self.block_corners::<HW, false>(l, pb, &mut cb);
+                let m = pb.len() / 3;
+                let mut g0 = [T::zero(); LANES];
+                let mut g1 = [T::zero(); LANES];
+                for i in 0..m {
+                    let o = (bi * LANES + i) * dim + l * 2;
+                    g0[i] = g[o];
+                    g1[i] = g[o + 1];
+                }
+                for k in 0..8 {
+                    for i in 0..LANES {
+                        prod[0][k][i] = cb.w[k][i] * g0[i];
+                        prod[1][k][i] = cb.w[k][i] * g1[i];
+                    }
+                }
+                for i in 0..m {
+                    for k in 0..8 {
+                        let local = cb.rows[k][i] as usize - base;
+                        let cell = &mut gt[2 * local..2 * local + 2];
+                        cell[0] += prod[0][k][i];
+                        cell[1] += prod[1][k][i];
+                        if let Some((list, mark)) = tm.as_mut() {
+                            if !mark[local] {
+                                mark[local] = true;
+                                list.push(cb.rows[k][i]);
+                            }
+                        }
+                    }
+                }
+            }
+            return;
+        }
         for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
             self.block_corners::<HW, false>(l, pb, &mut cb);
             for i in 0..pb.len() / 3 {
@@ -1173,50 +1221,61 @@ fn isa() -> Isa {
     Isa::Soft
 }
 
-/// The AVX2 + FMA builds of the blocked kernels: the generic bodies compiled with those features,
-/// so that `mul_add`, `floor` and `ceil` become single (correctly rounded, hence bit-identical)
-/// instructions and the lane loops vectorise.
+/// The AVX2 + FMA builds of the blocked kernels: the generic bodies compiled with
+/// those features, so that `mul_add`, `floor` and `ceil` become single (correctly rounded, hence
+/// bit-identical) instructions and the lane loops vectorise.
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     use super::HashGrid;
     use crate::Real;
 
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn forward_level_avx2<T: Real>(
-        g: &HashGrid<T>,
-        l: usize,
-        pos: &[T],
-        out: &mut [T],
-        stride: usize,
-        off: usize,
-    ) {
-        g.forward_level_impl::<true>(l, pos, out, stride, off)
+    macro_rules! builds {
+        ($features:literal, $fwd:ident, $pos:ident, $tab:ident) => {
+            #[target_feature(enable = $features)]
+            pub(super) fn $fwd<T: Real>(
+                g: &HashGrid<T>,
+                l: usize,
+                pos: &[T],
+                out: &mut [T],
+                stride: usize,
+                off: usize,
+            ) {
+                g.forward_level_impl::<true>(l, pos, out, stride, off)
+            }
+
+            #[target_feature(enable = $features)]
+            pub(super) fn $pos<T: Real>(
+                g: &HashGrid<T>,
+                l: usize,
+                pos: &[T],
+                grad: &[T],
+                stride: usize,
+                off: usize,
+                gp: &mut [T],
+            ) {
+                g.backward_positions_level_impl::<true>(l, pos, grad, stride, off, gp)
+            }
+
+            #[target_feature(enable = $features)]
+            pub(super) fn $tab<T: Real>(
+                g: &HashGrid<T>,
+                l: usize,
+                pos: &[T],
+                grad: &[T],
+                gt: &mut [T],
+                tm: Option<(&mut Vec<u32>, &mut [bool])>,
+            ) {
+                g.backward_table_level_impl::<true>(l, pos, grad, gt, tm)
+            }
+        };
     }
 
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn backward_positions_level_avx2<T: Real>(
-        g: &HashGrid<T>,
-        l: usize,
-        pos: &[T],
-        grad: &[T],
-        stride: usize,
-        off: usize,
-        gp: &mut [T],
-    ) {
-        g.backward_positions_level_impl::<true>(l, pos, grad, stride, off, gp)
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn backward_table_level_avx2<T: Real>(
-        g: &HashGrid<T>,
-        l: usize,
-        pos: &[T],
-        grad: &[T],
-        gt: &mut [T],
-        tm: Option<(&mut Vec<u32>, &mut [bool])>,
-    ) {
-        g.backward_table_level_impl::<true>(l, pos, grad, gt, tm)
-    }
+    builds!(
+        "avx2,fma",
+        forward_level_avx2,
+        backward_positions_level_avx2,
+        backward_table_level_avx2
+    );
 }
 
 #[cfg(test)]
