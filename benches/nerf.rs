@@ -18,6 +18,22 @@ fn hashgrid(c: &mut Criterion) {
         g.bench_function(format!("{variant:?}/fwd+bwd/2^16"), |b| {
             b.iter(|| w.forward_backward())
         });
+        // the three parts of fwd+bwd on their own
+        g.bench_function(format!("{variant:?}/forward/2^16"), |b| {
+            b.iter(|| w.grid.forward(&w.positions, &mut w.encoded))
+        });
+        g.bench_function(format!("{variant:?}/backward_table/2^16"), |b| {
+            b.iter(|| {
+                w.grid
+                    .backward_table(&w.positions, &w.upstream, &mut w.grad_table, None)
+            })
+        });
+        g.bench_function(format!("{variant:?}/backward_positions/2^16"), |b| {
+            b.iter(|| {
+                w.grid
+                    .backward_positions(&w.positions, &w.upstream, &mut w.grad_positions)
+            })
+        });
         g.finish();
     }
 }

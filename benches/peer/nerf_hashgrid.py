@@ -1,6 +1,7 @@
 """Peer for benches/nerf.rs `nerf/hashgrid`: nerfstudio's pure-torch HashEncoding
 (field_components/encodings.py, implementation="torch"), re-defined here in a few lines of PyTorch,
-forward + backward on the CPU: 16 levels, T = 2^19, F = 2, batch 2^16.
+forward + backward on the CPU: 16 levels, T = 2^19, F = 2, batch 2^16. Prints the median of
+`--repeats` runs after one warm-up, and the forward's share of it.
 
     /work/venv/bin/python benches/peer/nerf_hashgrid.py [--threads 2]
 """
@@ -59,19 +60,22 @@ def main():
     n = 2**16
     x = torch.rand(n, 3, requires_grad=True)
     up = torch.randn(n, 32)
-    times = []
+    times, fwd_times = [], []
     for i in range(a.repeats + 1):
         enc.table.grad = None
         x.grad = None
         t0 = time.perf_counter()
         y = enc(x)
+        t1 = time.perf_counter()
         (y * up).sum().backward()
         dt = time.perf_counter() - t0
         if i > 0:
             times.append(dt)
+            fwd_times.append(t1 - t0)
     med = float(np.median(times))
     print(f"nerfstudio torch HashEncoding fwd+bwd, batch 2^16, {a.threads} threads: "
-          f"median {med * 1e3:.1f} ms, {n / med:.3e} samples/s")
+          f"median {med * 1e3:.1f} ms, {n / med:.3e} samples/s "
+          f"(forward alone {float(np.median(fwd_times)) * 1e3:.1f} ms)")
 
 
 if __name__ == "__main__":

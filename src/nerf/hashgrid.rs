@@ -556,6 +556,9 @@ impl<T: Real> HashGrid<T> {
         let nf = self.config.features;
         let n = positions.len() / 3;
         assert_eq!(out.len(), n * dim, "hashgrid forward: output size");
+        if n <= CHUNK {
+            return self.forward_chunk(positions, out);
+        }
         for l in 0..self.levels.len() {
             out.par_chunks_mut(dim * CHUNK)
                 .zip(positions.par_chunks(3 * CHUNK))
@@ -586,6 +589,12 @@ impl<T: Real> HashGrid<T> {
             .min(grad_enc.len() / dim);
         let (positions, grad_pos) = (&positions[..3 * n], &mut grad_pos[..3 * n]);
         grad_pos.iter_mut().for_each(|v| *v = T::zero());
+        if n <= CHUNK {
+            for l in 0..self.levels.len() {
+                self.backward_positions_level(l, positions, grad_enc, dim, l * nf, grad_pos);
+            }
+            return;
+        }
         for l in 0..self.levels.len() {
             grad_pos
                 .par_chunks_mut(3 * CHUNK)
