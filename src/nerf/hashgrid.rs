@@ -161,6 +161,16 @@ pub fn ceil_exact<T: Real>(p: T) -> T {
     p.ceil()
 }
 
+/// `v as i32 as u32` for an integer-valued `v` with `|v| < 2^31`, on vector lanes: `v + 1.5 2^52`
+/// is exact in `f64` (an integer in `[2^52, 2^53)`, where the spacing is 1), so its low 32
+/// mantissa bits are `(2^51 + v) mod 2^32 = v mod 2^32`. (The saturating `as` cast compiles to
+/// one scalar conversion per lane.) Other inputs give an unspecified value; the blocked kernels
+/// only use lanes with `|v| < 2^22`.
+#[inline(always)]
+fn int_bits<T: Real>(v: T) -> u32 {
+    (v.to_f64_lossless() + 6_755_399_441_055_744.0).to_bits() as u32
+}
+
 /// tiny-cuda-nn `next_multiple(v, 8)`.
 fn next_multiple_8(v: u64) -> u64 {
     v.div_ceil(8) * 8
@@ -692,7 +702,7 @@ impl<T: Real> HashGrid<T> {
                     let fr = p - fl;
                     fac[d][0][i] = one - fr;
                     fac[d][1][i] = fr;
-                    let g = fl.to_f64_lossless() as i32 as u32;
+                    let g = int_bits(fl);
                     co[d][0][i] = g;
                     co[d][1][i] = g.wrapping_add(1);
                 }
@@ -706,8 +716,8 @@ impl<T: Real> HashGrid<T> {
                     let fr = s - fl;
                     fac[d][0][i] = one - fr;
                     fac[d][1][i] = fr;
-                    co[d][0][i] = fl.to_f64_lossless() as i32 as u32;
-                    co[d][1][i] = ce.to_f64_lossless() as i32 as u32;
+                    co[d][0][i] = int_bits(fl);
+                    co[d][1][i] = int_bits(ce);
                 }
             }
         }
