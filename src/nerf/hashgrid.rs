@@ -593,11 +593,17 @@ impl<T: Real> HashGrid<T> {
     pub fn backward_positions(&self, positions: &[T], grad_enc: &[T], grad_pos: &mut [T]) {
         let dim = self.config.out_dim();
         let nf = self.config.features;
-        // as many points as all three slices hold
-        let n = (positions.len() / 3)
-            .min(grad_pos.len() / 3)
-            .min(grad_enc.len() / dim);
-        let (positions, grad_pos) = (&positions[..3 * n], &mut grad_pos[..3 * n]);
+        let n = positions.len() / 3;
+        assert_eq!(
+            grad_pos.len(),
+            3 * n,
+            "hashgrid backward_positions: grad_pos size"
+        );
+        assert_eq!(
+            grad_enc.len(),
+            n * dim,
+            "hashgrid backward_positions: grad_enc size"
+        );
         grad_pos.iter_mut().for_each(|v| *v = T::zero());
         if n <= CHUNK {
             for l in 0..self.levels.len() {
@@ -628,6 +634,11 @@ impl<T: Real> HashGrid<T> {
         let nf = self.config.features;
         let block = self.config.block();
         assert_eq!(grad_table.len(), self.table.len(), "grad table size");
+        assert_eq!(
+            grad_enc.len(),
+            positions.len() / 3 * self.config.out_dim(),
+            "hashgrid backward_table: grad_enc size"
+        );
         // One task per level, the large (hashed) levels first, so that the two threads finish
         // together (a hashed 2^19-row level costs about three dense coarse ones).
         type Task<'a, T> = (
