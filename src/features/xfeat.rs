@@ -26,8 +26,7 @@ use super::{Extractor, KeypointSet};
 use crate::io::weights::Weights;
 use crate::nn::spatial::{
     avg_pool2d, instance_norm2d, interpolate_bilinear, l2_normalize_channels, l2_normalize_rows,
-    max_pool2d, pixel_shuffle, pixel_unshuffle, sample_points, Activation, BatchNorm, Conv2d,
-    GridMode, Pool2d,
+    max_pool2d, pixel_unshuffle, sample_points, Activation, BatchNorm, Conv2d, GridMode, Pool2d,
 };
 use crate::nn::{NnError, NnResult};
 use crate::Real;
@@ -441,9 +440,17 @@ impl<T: Real> XFeat<T> {
 }
 
 /// `get_kpts_heatmap`: channel softmax of the 65 logits, first 64 channels, depth-to-space 8:
-/// `1 x 1 x 8h x 8w`.
+/// `1 x 1 x 8h x 8w`, `heat[8 y + i, 8 x + j] = softmax(logits[:, y, x])[8 i + j]`.
+///
+/// Per pixel the same operations as `torch.softmax` over the channels (maximum, `exp(l - max)`
+/// summed in channel order, division), evaluated a logits row at a time across its pixels and
+/// written straight to the 8 heatmap rows it covers; float32 takes the vectorised
+/// [`crate::nn::dense::simd::exp_sub_cols_into`] exponential, float64 the platform `exp`. Rows run
+/// in parallel; each value has one fixed order.
 pub fn heatmap<T: Real>(logits: &Array4<T>) -> NnResult<Array4<T>> {
-    let (n, c, _, _) = logits.dim();
+    use crate::nn::dense::simd::{exp_sub_cols_into, max_cols};
+    use rayon::prelude::*;
+    let (n, c, h, w) = logits.dim();
     if n != 1 || c != 65 {
         return Err(NnError::BadShape {
             op: "xfeat.heatmap",
@@ -451,8 +458,48 @@ pub fn heatmap<T: Real>(logits: &Array4<T>) -> NnResult<Array4<T>> {
             why: "expected 1 x 65 x h x w logits".into(),
         });
     }
-    let p = crate::nn::dense::softmax::softmax(logits, 1)?;
-    pixel_shuffle(&p.slice(s![.., ..64, .., ..]).to_owned(), 8)
+    let ls = logits.as_standard_layout();
+    let lf = ls
+        .as_slice()
+        .ok_or_else(|| NnError::Input("xfeat.heatmap: layout".into()))?;
+    let plane = h * w;
+    let mut out = Array4::<T>::zeros((1, 1, 8 * h, 8 * w));
+    let of = out
+        .as_slice_mut()
+        .ok_or_else(|| NnError::Input("xfeat.heatmap: layout".into()))?;
+    if plane == 0 {
+        return Ok(out);
+    }
+    of.par_chunks_mut(64 * w).enumerate().for_each_init(
+        || {
+            (
+                vec![T::zero(); 65 * w],
+                vec![T::zero(); w],
+                vec![T::zero(); w],
+            )
+        },
+        |(e, mx, sum), (y, dst)| {
+            let row = |k: usize| &lf[k * plane + y * w..k * plane + (y + 1) * w];
+            mx.fill(T::neg_infinity());
+            for k in 0..65 {
+                max_cols(row(k), mx);
+            }
+            sum.fill(T::zero());
+            for k in 0..65 {
+                exp_sub_cols_into(row(k), mx, &mut e[k * w..(k + 1) * w], sum);
+            }
+            for i in 0..8 {
+                let orow = &mut dst[i * 8 * w..(i + 1) * 8 * w];
+                for j in 0..8 {
+                    let ek = &e[(8 * i + j) * w..(8 * i + j + 1) * w];
+                    for (x, (&v, &s)) in ek.iter().zip(sum.iter()).enumerate() {
+                        orow[8 * x + j] = v / s;
+                    }
+                }
+            }
+        },
+    );
+    Ok(out)
 }
 
 /// `1 x 3 x H x W` with the RGB values as floats in [0, 255] (upstream `parse_input` /

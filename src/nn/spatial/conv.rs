@@ -28,7 +28,7 @@ pub enum Activation {
 
 impl Activation {
     #[inline(always)]
-    fn apply<T: Real>(self, v: T) -> T {
+    pub(crate) fn apply<T: Real>(self, v: T) -> T {
         match self {
             Activation::Identity => v,
             Activation::Relu => {
@@ -244,7 +244,43 @@ impl<T: Real> Conv2d<T> {
                 finish_channels(yout, plane, &alpha, &beta, act);
                 continue;
             }
-            if winograd_applies::<T>(kh, kw, self.stride, self.dilation, ci, co, ho, wo) {
+            let wino = winograd_applies::<T>(kh, kw, self.stride, self.dilation, ci, co, ho, wo);
+            if direct_applies::<T>(self.dilation, wino, ci, co, ho, wo) {
+                if let (Some(xf), Some(wf), Some(af), Some(bf), Some(yf)) = (
+                    super::direct::as_f32(xin),
+                    super::direct::as_f32(wflat),
+                    super::direct::as_f32(&alpha),
+                    super::direct::as_f32(&beta),
+                    super::direct::as_f32_mut(yout),
+                ) {
+                    let g = super::direct::DirectShape {
+                        ci,
+                        h,
+                        w,
+                        co,
+                        kh,
+                        kw,
+                        stride: self.stride,
+                        padding: self.padding,
+                        ho,
+                        wo,
+                    };
+                    let ov = ndarray::ArrayViewMut3::from_shape((co, ho, wo), yf)
+                        .map_err(|e| NnError::Input(format!("conv2d: {e}")))?;
+                    super::direct::conv_direct_f32(
+                        xf,
+                        &g,
+                        wf,
+                        ov,
+                        af,
+                        bf,
+                        act,
+                        super::direct::Isa::detect(),
+                    );
+                    continue;
+                }
+            }
+            if wino {
                 let u = winograd_filter(wflat, co, ci);
                 let ov = ndarray::ArrayViewMut3::from_shape((co, ho, wo), yout)
                     .map_err(|e| NnError::Input(format!("conv2d: {e}")))?;
@@ -316,6 +352,22 @@ impl<T: Real> Conv2d<T> {
         }
         Ok(out)
     }
+}
+
+/// Whether the float32 direct convolution ([`super::direct`]) runs: dilation 1, not a 1x1
+/// stride-1 unpadded layer (those are one GEMM), and either not a Winograd layer or a small one
+/// (`ci co ho wo <= 40M`: XFeat's 3x3 layers, where the direct kernel measured 1.3-1.7x faster
+/// than Winograd; SuperPoint's, 150M and more, stay on Winograd, which needs 2.25x fewer
+/// multiplications). Float64 always takes im2col + GEMM.
+fn direct_applies<T: Real>(
+    dilation: (usize, usize),
+    winograd: bool,
+    ci: usize,
+    co: usize,
+    ho: usize,
+    wo: usize,
+) -> bool {
+    T::NAME == "f32" && dilation == (1, 1) && (!winograd || ci * co * ho * wo <= 40_000_000)
 }
 
 /// Whether the float32 Winograd path runs: a 3x3 kernel, stride 1, dilation 1, at least 16 input
@@ -649,6 +701,33 @@ mod tests {
     use super::*;
     use crate::util::rng::Rng;
 
+    /// The Winograd path of `c` on `x` whatever [`direct_applies`] picks.
+    fn winograd_forward(c: &Conv2d<f32>, x: &Array4<f32>, act: Activation) -> Array4<f32> {
+        let (_, ci, h, w) = x.dim();
+        let co = c.out_channels();
+        let (ho, wo) = c.output_size(h, w).unwrap();
+        let (alpha, beta) = epilogue(c.bias.as_ref(), None, co);
+        let u = winograd_filter(c.weight.as_slice().unwrap(), co, ci);
+        let mut out = Array4::<f32>::zeros((1, co, ho, wo));
+        let xs = x.as_standard_layout();
+        let ov =
+            ndarray::ArrayViewMut3::from_shape((co, ho, wo), out.as_slice_mut().unwrap()).unwrap();
+        winograd_f23(
+            xs.as_slice().unwrap(),
+            ci,
+            h,
+            w,
+            c.padding,
+            &u,
+            co,
+            ov,
+            &alpha,
+            &beta,
+            act,
+        );
+        out
+    }
+
     /// Float32 Winograd against the float64 im2col path (the direct definition's order), for
     /// odd sizes, paddings 0-2, bias, batch norm and ReLU epilogues.
     #[test]
@@ -685,13 +764,19 @@ mod tests {
             ));
             for act in [Activation::Identity, Activation::Relu] {
                 let want = c64.forward(&x, act).unwrap();
-                let got = c32.forward(&x.mapv(|v| v as f32), act).unwrap();
+                let got = winograd_forward(&c32, &x.mapv(|v| v as f32), act);
+                let direct = c32.forward(&x.mapv(|v| v as f32), act).unwrap();
+                assert_eq!(direct.dim(), want.dim());
                 assert_eq!(got.dim(), want.dim());
                 let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                for (g, e) in got.iter().zip(want.iter()) {
+                for ((g, d), e) in got.iter().zip(direct.iter()).zip(want.iter()) {
                     assert!(
                         (*g as f64 - e).abs() <= 2e-6 * scale,
                         "{ci}->{co} {h}x{w} pad {pad}: {g} vs {e}"
+                    );
+                    assert!(
+                        (*d as f64 - e).abs() <= 2e-6 * scale,
+                        "direct {ci}->{co} {h}x{w} pad {pad}: {d} vs {e}"
                     );
                 }
             }
@@ -709,7 +794,7 @@ mod tests {
                 .num_threads(t)
                 .build()
                 .unwrap()
-                .install(|| c.forward(&x, Activation::Relu).unwrap())
+                .install(|| winograd_forward(&c, &x, Activation::Relu))
         };
         let (a, b) = (run(1), run(2));
         assert!(a

@@ -14,6 +14,7 @@
 //! fixed summation order, so results are bit-identical for any thread count.
 
 pub mod conv;
+mod direct;
 pub mod norm;
 pub mod pool;
 pub mod resample;

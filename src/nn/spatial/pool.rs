@@ -56,7 +56,9 @@ fn max_nan<T: Real>(m: T, v: T) -> T {
 }
 
 /// `F.max_pool2d(x, kernel, stride, padding)`; computed separably (row maxima, then column
-/// maxima), which picks the same value as torch's row-major scan.
+/// maxima), which picks the same value as torch's row-major scan (the first of equal maxima,
+/// NaN wins). Planes are split into bands of output rows so that a single plane (a heatmap's
+/// NMS) also runs on every thread; each band computes the row maxima of the input rows it needs.
 pub fn max_pool2d<T: Real>(x: &Array4<T>, pool: Pool2d) -> NnResult<Array4<T>> {
     let (n, c, h, w) = x.dim();
     let (ho, wo) = pool.out_size("max_pool2d", h, w)?;
@@ -74,38 +76,96 @@ pub fn max_pool2d<T: Real>(x: &Array4<T>, pool: Pool2d) -> NnResult<Array4<T>> {
     if h * w == 0 || ho * wo == 0 {
         return Ok(out);
     }
+    // bands of output rows: enough for every thread even with one plane
+    let planes = n * c;
+    let want = (4 * rayon::current_num_threads()).div_ceil(planes).max(1);
+    let band = ho.div_ceil(want).max(1);
+    // input rows [a, b) of output row i
+    let rows_of = |i: usize| {
+        let s = i as isize * sh as isize - ph;
+        let a = s.max(0) as usize;
+        let b = ((s + kh as isize).min(h as isize)).max(0) as usize;
+        (a, b.max(a))
+    };
+    // output columns j whose window [s_w j - p_w, + k_w) lies inside [0, w)
+    let inner = |j: usize| {
+        let s = j as isize * sw as isize - pw;
+        s >= 0 && s + kw as isize <= w as isize
+    };
+    let (j_lo, j_hi) = {
+        let lo = (0..wo).find(|&j| inner(j)).unwrap_or(wo);
+        let hi = (lo..wo)
+            .take_while(|&j| inner(j))
+            .last()
+            .map_or(lo, |j| j + 1);
+        (lo, hi)
+    };
     dst.par_chunks_mut(ho * wo)
-        .zip(src.par_chunks(h * w))
-        .for_each(|(o, p)| {
-            // horizontal pass: h x wo
-            let mut rows = vec![T::zero(); h * wo];
-            for i in 0..h {
-                let line = &p[i * w..(i + 1) * w];
-                for j in 0..wo {
-                    let s = j as isize * sw as isize - pw;
-                    let a = s.max(0) as usize;
-                    let b = ((s + kw as isize).min(w as isize)) as usize;
-                    let mut m = T::neg_infinity();
-                    for &v in &line[a..b] {
-                        m = max_nan(m, v);
+        .enumerate()
+        .flat_map(|(pl, plane)| {
+            plane
+                .par_chunks_mut(band * wo)
+                .enumerate()
+                .map(move |(k, o)| (pl, k * band, o))
+        })
+        .for_each_init(Vec::new, |rows, (pl, b0, o)| {
+            let p = &src[pl * h * w..(pl + 1) * h * w];
+            let nrows = o.len() / wo;
+            let (ra, _) = rows_of(b0);
+            let (_, rb) = rows_of(b0 + nrows - 1);
+            // horizontal pass over input rows ra..rb: (rb - ra) x wo
+            rows.clear();
+            rows.resize((rb - ra) * wo, T::neg_infinity());
+            for (r, m) in rows.chunks_exact_mut(wo).enumerate() {
+                let line = &p[(ra + r) * w..(ra + r + 1) * w];
+                for (j, mj) in m.iter_mut().enumerate().take(j_lo) {
+                    *mj = window_max(line, j, sw, pw, kw);
+                }
+                for (j, mj) in m.iter_mut().enumerate().skip(j_hi) {
+                    *mj = window_max(line, j, sw, pw, kw);
+                }
+                if j_lo < j_hi {
+                    let s0 = (j_lo as isize * sw as isize - pw) as usize;
+                    let mid = &mut m[j_lo..j_hi];
+                    for q in 0..kw {
+                        if sw == 1 {
+                            let seg = &line[s0 + q..s0 + q + mid.len()];
+                            for (d, &v) in mid.iter_mut().zip(seg) {
+                                *d = max_nan(*d, v);
+                            }
+                        } else {
+                            for (t, d) in mid.iter_mut().enumerate() {
+                                *d = max_nan(*d, line[s0 + q + t * sw]);
+                            }
+                        }
                     }
-                    rows[i * wo + j] = m;
                 }
             }
-            for i in 0..ho {
-                let s = i as isize * sh as isize - ph;
-                let a = s.max(0) as usize;
-                let b = ((s + kh as isize).min(h as isize)) as usize;
-                let orow = &mut o[i * wo..(i + 1) * wo];
+            for (r, orow) in o.chunks_exact_mut(wo).enumerate() {
+                let (a, b) = rows_of(b0 + r);
                 orow.fill(T::neg_infinity());
-                for r in a..b {
-                    for (d, &v) in orow.iter_mut().zip(&rows[r * wo..(r + 1) * wo]) {
+                for rr in a..b {
+                    let m = &rows[(rr - ra) * wo..(rr - ra + 1) * wo];
+                    for (d, &v) in orow.iter_mut().zip(m) {
                         *d = max_nan(*d, v);
                     }
                 }
             }
         });
     Ok(out)
+}
+
+/// Maximum of `line[s_w j - p_w .. + k_w]` clipped to the line, scanned left to right.
+#[inline]
+fn window_max<T: Real>(line: &[T], j: usize, sw: usize, pw: isize, kw: usize) -> T {
+    let s = j as isize * sw as isize - pw;
+    let a = s.max(0) as usize;
+    let b = ((s + kw as isize).min(line.len() as isize)).max(0) as usize;
+    let mut m = T::neg_infinity();
+    for &v in &line[a.min(b)..b] {
+        m = max_nan(m, v);
+    }
+    m
 }
 
 /// `F.avg_pool2d(x, kernel, stride, padding)` with `count_include_pad=True`: the sum over the valid

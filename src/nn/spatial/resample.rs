@@ -154,6 +154,10 @@ pub fn sample_points<T: Real>(
     let dst = out
         .as_slice_mut()
         .ok_or_else(|| NnError::Input("grid_sample: layout".into()))?;
+    if mode == GridMode::Bicubic && c >= 8 && grid.len() >= 64 {
+        bicubic_channels_last(flat, c, h, w, grid, align_corners, dst);
+        return Ok(out);
+    }
     dst.par_chunks_mut(c)
         .zip(grid.par_iter())
         .for_each(|(row, g)| {
@@ -162,6 +166,66 @@ pub fn sample_points<T: Real>(
             sample_one(flat, c, h, w, u, v, mode, |ci, val| row[ci] = val);
         });
     Ok(out)
+}
+
+/// Bicubic [`sample_points`] through a channels-last copy of the map: the 16 taps of a point are
+/// then contiguous `C`-vectors and the channel loop vectorises. Every channel is computed by the
+/// same operations in the same order as [`sample_one`] (`sum_q tap * c_x[q]` per tap row, then
+/// `sum_p row_p * c_y[p]`, zero for taps outside), so the results are identical.
+fn bicubic_channels_last<T: Real>(
+    x: &[T],
+    c: usize,
+    h: usize,
+    w: usize,
+    grid: &[[T; 2]],
+    align_corners: bool,
+    dst: &mut [T],
+) {
+    let plane = h * w;
+    let mut hwc = vec![T::zero(); plane * c];
+    hwc.par_chunks_mut(w * c).enumerate().for_each(|(y, row)| {
+        for (xx, px) in row.chunks_exact_mut(c).enumerate() {
+            for (ci, v) in px.iter_mut().enumerate() {
+                *v = x[ci * plane + y * w + xx];
+            }
+        }
+    });
+    let zeros = vec![T::zero(); c];
+    let (hwc, zeros) = (&hwc[..], &zeros[..]);
+    dst.par_chunks_mut(c)
+        .zip(grid.par_iter())
+        .for_each(|(row, g)| {
+            let u = unnormalize(g[0], w, align_corners);
+            let v = unnormalize(g[1], h, align_corners);
+            let x0 = u.floor();
+            let y0 = v.floor();
+            let cx = cubic_coefficients(u - x0);
+            let cy = cubic_coefficients(v - y0);
+            let (xi, yi) = (
+                x0.to_i64().unwrap_or(i64::MIN / 2),
+                y0.to_i64().unwrap_or(i64::MIN / 2),
+            );
+            let tap = |yy: i64, xx: i64| -> &[T] {
+                if yy >= 0 && xx >= 0 && (yy as usize) < h && (xx as usize) < w {
+                    let o = (yy as usize * w + xx as usize) * c;
+                    &hwc[o..o + c]
+                } else {
+                    zeros
+                }
+            };
+            let t: [[&[T]; 4]; 4] = std::array::from_fn(|i| {
+                std::array::from_fn(|q| tap(yi - 1 + i as i64, xi - 1 + q as i64))
+            });
+            let r = |i: usize, ci: usize| {
+                t[i][0][ci] * cx[0]
+                    + t[i][1][ci] * cx[1]
+                    + t[i][2][ci] * cx[2]
+                    + t[i][3][ci] * cx[3]
+            };
+            for (ci, o) in row.iter_mut().enumerate() {
+                *o = r(0, ci) * cy[0] + r(1, ci) * cy[1] + r(2, ci) * cy[2] + r(3, ci) * cy[3];
+            }
+        });
 }
 
 /// `F.grid_sample(x, grid, mode, padding_mode="zeros", align_corners)`: `x` is `N x C x H x W`,

@@ -1,0 +1,514 @@
+//! Direct float32 convolution for the layers where im2col + GEMM and Winograd are overhead-bound:
+//! few input or output channels (XFeat's 1 -> 4 -> 8 -> 24 stem), strided layers and 1x1 layers on
+//! small maps.
+//!
+//! `y[o, i, j] = act(alpha[o] sum_{c, p, q} w[o, c, p, q] x[c, s_h i - p_h + p, s_w j - p_w + q]
+//! + beta[o])` (dilation 1, zeros outside), computed without a column matrix:
+//! 1. the input is copied once into zero-padded rows split into the `s_w` column phases
+//!    (`phase_r[t] = x_pad[s_w t + r]`), so that the taps `q` of a strided row are contiguous
+//!    (`x_pad[s_w j + q] = phase_{q mod s_w}[j + q / s_w]`);
+//! 2. every output row is a sum over the taps `(c, p, q)` in this fixed order of
+//!    `w[o, c, p, q] * phase row`, accumulated in registers for a block of `OB` output channels by
+//!    `16 NV` columns (taps whose input row lies in the padding are skipped: they add zero);
+//! 3. the epilogue `act(acc alpha + beta)` writes the block.
+//!
+//! Output rows run in parallel on rayon; each output element is one sum of fixed order, so the
+//! result does not depend on the thread count. On CPUs with AVX-512F the accumulation uses
+//! AVX-512 fused multiply-adds (intrinsics), with AVX2 + FMA the same loop compiled for it with
+//! `mul_add`, elsewhere a plain multiply and add: the first two give bit-identical results
+//! (tested), the third differs by float32 rounding only.
+
+use super::conv::Activation;
+use ndarray::{ArrayViewMut3, Axis};
+use rayon::prelude::*;
+
+/// Shape of one direct convolution (input `ci x h x w`, weight `co x ci x kh x kw`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct DirectShape {
+    pub ci: usize,
+    pub h: usize,
+    pub w: usize,
+    pub co: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub stride: (usize, usize),
+    pub padding: (usize, usize),
+    pub ho: usize,
+    pub wo: usize,
+}
+
+/// Which accumulation kernel runs (chosen from the CPU at run time; [`Isa::Generic`] and
+/// [`Isa::GenericFma`] are also selectable in tests).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Isa {
+    /// AVX-512F intrinsics with fused multiply-adds.
+    Avx512,
+    /// The portable loop compiled for AVX2 + FMA, with `mul_add`.
+    Avx2Fma,
+    /// The portable loop with `mul_add` on the baseline target (slow, software fma: tests only).
+    #[cfg_attr(not(test), allow(dead_code))]
+    GenericFma,
+    /// The portable loop with a separate multiply and add (the x86-64 baseline).
+    Generic,
+}
+
+impl Isa {
+    /// The fastest kernel this CPU runs.
+    pub(crate) fn detect() -> Isa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Isa::Avx2Fma;
+            }
+        }
+        Isa::Generic
+    }
+}
+
+/// Register blocking `(OB, NV)`: `OB` output channels by `NV` vectors of 16 columns, 16
+/// accumulator vectors in all. Chosen to waste the fewest multiply-adds on the padding of the
+/// last channel block and the last column strip; ties go to wider strips (fewer broadcasts).
+fn blocking(co: usize, wo: usize) -> (usize, usize) {
+    let mut best = (4, 4);
+    let mut best_cost = usize::MAX;
+    for &(ob, nv) in &[(4usize, 4usize), (8, 2), (16, 1)] {
+        let wb = 16 * nv;
+        let cost = co.div_ceil(ob) * ob * wo.div_ceil(wb) * wb;
+        if cost < best_cost {
+            best = (ob, nv);
+            best_cost = cost;
+        }
+    }
+    best
+}
+
+/// Direct convolution of one image: `x` is `ci x h x w` (row-major), `weight` is
+/// `co x ci x kh x kw`, `out` is `co x ho x wo`; writes `act(acc alpha[o] + beta[o])`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv_direct_f32(
+    x: &[f32],
+    g: &DirectShape,
+    weight: &[f32],
+    out: ArrayViewMut3<f32>,
+    alpha: &[f32],
+    beta: &[f32],
+    act: Activation,
+    isa: Isa,
+) {
+    let (ob, nv) = blocking(g.co, g.wo);
+    match (ob, nv) {
+        (4, 4) => run::<4, 4>(x, g, weight, out, alpha, beta, act, isa),
+        (8, 2) => run::<8, 2>(x, g, weight, out, alpha, beta, act, isa),
+        _ => run::<16, 1>(x, g, weight, out, alpha, beta, act, isa),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run<const OB: usize, const NV: usize>(
+    x: &[f32],
+    g: &DirectShape,
+    weight: &[f32],
+    mut out: ArrayViewMut3<f32>,
+    alpha: &[f32],
+    beta: &[f32],
+    act: Activation,
+    isa: Isa,
+) {
+    let DirectShape {
+        ci,
+        h,
+        w,
+        co,
+        kh,
+        kw,
+        stride: (sh, sw),
+        padding: (ph, pw),
+        ho,
+        wo,
+    } = *g;
+    assert_eq!(x.len(), ci * h * w, "direct conv: input size");
+    assert_eq!(weight.len(), co * ci * kh * kw, "direct conv: weight size");
+    assert_eq!(out.dim(), (co, ho, wo), "direct conv: output size");
+    assert!(
+        alpha.len() == co && beta.len() == co,
+        "direct conv: epilogue"
+    );
+    let wb = 16 * NV;
+    let wo_pad = wo.div_ceil(wb) * wb;
+    // one phase row holds every column a strip reads: j0 + l + q / s_w < wo_pad + (kw - 1) / s_w
+    let plen = wo_pad + (kw - 1) / sw;
+    let row_len = sw * plen;
+    // reused between calls (no fresh pages to fault in); every element is written below
+    let mut xp = XP_SCRATCH.with(|c| c.take());
+    xp.resize(ci * h * row_len, 0.0);
+    xp[..ci * h * row_len]
+        .par_chunks_mut(row_len)
+        .enumerate()
+        .for_each(|(cy, dst)| {
+            let src = &x[cy * w..(cy + 1) * w];
+            for (r, ph_row) in dst.chunks_exact_mut(plen).enumerate() {
+                // phase entries t with 0 <= s_w t + r - p_w < w
+                let lo = if pw > r { (pw - r).div_ceil(sw) } else { 0 }.min(plen);
+                let hi = (w + pw).saturating_sub(r).div_ceil(sw).clamp(lo, plen);
+                ph_row[..lo].fill(0.0);
+                ph_row[hi..].fill(0.0);
+                let first = sw * lo + r - pw;
+                if sw == 1 {
+                    ph_row[lo..hi].copy_from_slice(&src[first..first + (hi - lo)]);
+                } else {
+                    for (d, &v) in ph_row[lo..hi]
+                        .iter_mut()
+                        .zip(src[first..].iter().step_by(sw))
+                    {
+                        *d = v;
+                    }
+                }
+            }
+        });
+    // weights packed per block: wp[b][(c kh + p) kw + q][o], zeros past co
+    let nb = co.div_ceil(OB);
+    let taps = ci * kh * kw;
+    let mut wp = vec![0.0f32; nb * taps * OB];
+    for o in 0..co {
+        let (b, oo) = (o / OB, o % OB);
+        for t in 0..taps {
+            wp[(b * taps + t) * OB + oo] = weight[o * taps + t];
+        }
+    }
+    let xpv = &xp[..ci * h * row_len];
+    let wp = &wp[..];
+    out.axis_iter_mut(Axis(1))
+        .into_par_iter()
+        .enumerate()
+        .for_each_init(
+            || (Vec::with_capacity(taps), vec![0.0f32; OB * wb]),
+            |(steps, acc), (i, mut orow)| {
+                // the taps of this output row whose input row is inside the image
+                steps.clear();
+                for c in 0..ci {
+                    for p in 0..kh {
+                        let y = (sh * i + p) as isize - ph as isize;
+                        if y < 0 || y >= h as isize {
+                            continue;
+                        }
+                        let base = (c * h + y as usize) * row_len;
+                        for q in 0..kw {
+                            steps.push((base + (q % sw) * plen + q / sw, (c * kh + p) * kw + q));
+                        }
+                    }
+                }
+                // bounds of every read below: src offset + j0 + wb <= src offset + wo_pad
+                let max_src = steps.iter().map(|s| s.0).max().unwrap_or(0);
+                assert!(max_src + wo_pad <= xpv.len(), "direct conv: input bounds");
+                for b in 0..nb {
+                    let wblk = &wp[b * taps * OB..(b + 1) * taps * OB];
+                    for j0 in (0..wo_pad).step_by(wb) {
+                        match isa {
+                            #[cfg(target_arch = "x86_64")]
+                            Isa::Avx512 if std::arch::is_x86_feature_detected!("avx512f") => {
+                                // SAFETY: avx512f was detected just above; every source read is
+                                // at offset + j0 + [0, wb) <= max_src + wo_pad <= xp.len()
+                                // (asserted above), every weight read at t OB + [0, OB) with
+                                // t < taps, inside `wblk`, and `acc` holds OB wb values.
+                                unsafe { strip_avx512::<OB, NV>(xpv, steps, wblk, j0, acc) }
+                            }
+                            #[cfg(target_arch = "x86_64")]
+                            Isa::Avx2Fma | Isa::Avx512
+                                if std::arch::is_x86_feature_detected!("avx2")
+                                    && std::arch::is_x86_feature_detected!("fma") =>
+                            {
+                                // SAFETY: avx2 and fma were detected just above (the only
+                                // requirement of the target-feature function).
+                                unsafe { strip_avx2::<OB, NV>(xpv, steps, wblk, j0, acc) }
+                            }
+                            Isa::GenericFma => {
+                                strip_generic::<OB, NV, true>(xpv, steps, wblk, j0, acc)
+                            }
+                            _ => strip_generic::<OB, NV, false>(xpv, steps, wblk, j0, acc),
+                        }
+                        let cols = wb.min(wo - j0.min(wo));
+                        for oo in 0..OB {
+                            let o = b * OB + oo;
+                            if o >= co || cols == 0 {
+                                continue;
+                            }
+                            let (al, be) = (alpha[o], beta[o]);
+                            let mut r = orow.row_mut(o);
+                            let dst = r.as_slice_mut().expect("output rows are contiguous");
+                            let src = &acc[oo * wb..oo * wb + cols];
+                            for (d, &v) in dst[j0..j0 + cols].iter_mut().zip(src) {
+                                *d = act.apply(v * al + be);
+                            }
+                        }
+                    }
+                }
+            },
+        );
+    XP_SCRATCH.with(|c| c.replace(xp));
+}
+
+thread_local! {
+    /// The padded, phase-split input of the last direct convolution run on this thread.
+    static XP_SCRATCH: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
+/// `acc[o wb + l] = sum_steps wblk[t OB + o] * xp[s + j0 + l]` over `steps = (s, t)` in order,
+/// each step one rounding (`mul_add` when `FUSED`) or two.
+#[inline(always)]
+fn strip_generic<const OB: usize, const NV: usize, const FUSED: bool>(
+    xp: &[f32],
+    steps: &[(usize, usize)],
+    wblk: &[f32],
+    j0: usize,
+    acc: &mut [f32],
+) {
+    let wb = 16 * NV;
+    let acc = &mut acc[..OB * wb];
+    acc.fill(0.0);
+    for &(s, t) in steps {
+        let src = &xp[s + j0..s + j0 + wb];
+        let wv = &wblk[t * OB..t * OB + OB];
+        for (o, a) in acc.chunks_exact_mut(wb).enumerate() {
+            let wo = wv[o];
+            for (av, &xv) in a.iter_mut().zip(src) {
+                *av = if FUSED {
+                    wo.mul_add(xv, *av)
+                } else {
+                    wo * xv + *av
+                };
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn strip_avx2<const OB: usize, const NV: usize>(
+    xp: &[f32],
+    steps: &[(usize, usize)],
+    wblk: &[f32],
+    j0: usize,
+    acc: &mut [f32],
+) {
+    strip_generic::<OB, NV, true>(xp, steps, wblk, j0, acc)
+}
+
+/// AVX-512 form of [`strip_generic`] with `FUSED`: the `OB x NV` accumulators live in registers.
+///
+/// # Safety
+/// The CPU must support avx512f; for every step `(s, t)`, `s + j0 + 16 NV <= xp.len()` and
+/// `t OB + OB <= wblk.len()`; `acc.len() >= 16 OB NV`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn strip_avx512<const OB: usize, const NV: usize>(
+    xp: &[f32],
+    steps: &[(usize, usize)],
+    wblk: &[f32],
+    j0: usize,
+    acc: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    assert!(acc.len() >= 16 * OB * NV);
+    let mut a = [[_mm512_setzero_ps(); NV]; OB];
+    let xb = xp.as_ptr();
+    let wbp = wblk.as_ptr();
+    for &(s, t) in steps {
+        debug_assert!(s + j0 + 16 * NV <= xp.len() && t * OB + OB <= wblk.len());
+        // SAFETY: in bounds by the function's contract (checked by the caller).
+        let src = unsafe { xb.add(s + j0) };
+        let mut v = [_mm512_setzero_ps(); NV];
+        for (n, vn) in v.iter_mut().enumerate() {
+            // SAFETY: src + 16 n + [0, 16) < s + j0 + 16 NV <= xp.len()
+            *vn = unsafe { _mm512_loadu_ps(src.add(16 * n)) };
+        }
+        for (o, ao) in a.iter_mut().enumerate() {
+            // SAFETY: t OB + o < t OB + OB <= wblk.len()
+            let bw = _mm512_set1_ps(unsafe { *wbp.add(t * OB + o) });
+            for n in 0..NV {
+                ao[n] = _mm512_fmadd_ps(bw, v[n], ao[n]);
+            }
+        }
+    }
+    for (o, ao) in a.iter().enumerate() {
+        for (n, &an) in ao.iter().enumerate() {
+            // SAFETY: (o NV + n) 16 + [0, 16) <= 16 OB NV <= acc.len() (asserted above)
+            unsafe { _mm512_storeu_ps(acc.as_mut_ptr().add((o * NV + n) * 16), an) };
+        }
+    }
+}
+
+/// `x` as `&[f32]` when `T` is `f32`.
+pub(crate) fn as_f32<T: 'static>(x: &[T]) -> Option<&[f32]> {
+    if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>() {
+        // SAFETY: T is f32 (same TypeId), so the slice has exactly the type [f32]; the cast
+        // keeps its pointer, length and lifetime.
+        Some(unsafe { &*(x as *const [T] as *const [f32]) })
+    } else {
+        None
+    }
+}
+
+/// `x` as `&mut [f32]` when `T` is `f32`.
+pub(crate) fn as_f32_mut<T: 'static>(x: &mut [T]) -> Option<&mut [f32]> {
+    if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>() {
+        // SAFETY: as in `as_f32`; the exclusive borrow of `x` is moved into the result.
+        Some(unsafe { &mut *(x as *mut [T] as *mut [f32]) })
+    } else {
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::rng::Rng;
+    use ndarray::Array3;
+
+    fn reference(x: &[f64], g: &DirectShape, wt: &[f64]) -> Array3<f64> {
+        let mut y = Array3::<f64>::zeros((g.co, g.ho, g.wo));
+        for o in 0..g.co {
+            for i in 0..g.ho {
+                for j in 0..g.wo {
+                    let mut s = 0.0;
+                    for c in 0..g.ci {
+                        for p in 0..g.kh {
+                            for q in 0..g.kw {
+                                let yy = (g.stride.0 * i + p) as isize - g.padding.0 as isize;
+                                let xx = (g.stride.1 * j + q) as isize - g.padding.1 as isize;
+                                if yy >= 0 && xx >= 0 && (yy as usize) < g.h && (xx as usize) < g.w
+                                {
+                                    s += wt[((o * g.ci + c) * g.kh + p) * g.kw + q]
+                                        * x[(c * g.h + yy as usize) * g.w + xx as usize];
+                                }
+                            }
+                        }
+                    }
+                    y[[o, i, j]] = s;
+                }
+            }
+        }
+        y
+    }
+
+    fn shapes() -> Vec<DirectShape> {
+        let mk = |ci, h, w, co, k, s, p| {
+            let ho = (h + 2 * p - k) / s + 1;
+            let wo = (w + 2 * p - k) / s + 1;
+            DirectShape {
+                ci,
+                h,
+                w,
+                co,
+                kh: k,
+                kw: k,
+                stride: (s, s),
+                padding: (p, p),
+                ho,
+                wo,
+            }
+        };
+        vec![
+            mk(1, 13, 37, 4, 3, 1, 1),
+            mk(4, 14, 70, 8, 3, 2, 1),
+            mk(8, 9, 21, 24, 3, 2, 1),
+            mk(3, 11, 17, 5, 3, 1, 0),
+            mk(24, 8, 41, 64, 3, 2, 1),
+            mk(16, 5, 19, 65, 1, 1, 0),
+            mk(7, 6, 33, 1, 1, 1, 0),
+            mk(2, 10, 12, 3, 5, 1, 2),
+            mk(2, 9, 15, 9, 4, 3, 2),
+        ]
+    }
+
+    #[test]
+    fn direct_matches_f64_definition_on_every_kernel() {
+        let mut rng = Rng::new(11);
+        for g in shapes() {
+            let x: Vec<f64> = (0..g.ci * g.h * g.w).map(|_| rng.normal()).collect();
+            let wt: Vec<f64> = (0..g.co * g.ci * g.kh * g.kw)
+                .map(|_| rng.normal() * 0.3)
+                .collect();
+            let alpha: Vec<f64> = (0..g.co).map(|_| 1.0 + 0.1 * rng.normal()).collect();
+            let beta: Vec<f64> = (0..g.co).map(|_| rng.normal()).collect();
+            let want = reference(&x, &g, &wt);
+            let xf: Vec<f32> = x.iter().map(|&v| v as f32).collect();
+            let wf: Vec<f32> = wt.iter().map(|&v| v as f32).collect();
+            let (af, bf): (Vec<f32>, Vec<f32>) = (
+                alpha.iter().map(|&v| v as f32).collect(),
+                beta.iter().map(|&v| v as f32).collect(),
+            );
+            let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            let mut first: Option<Array3<f32>> = None;
+            for isa in [Isa::detect(), Isa::GenericFma, Isa::Generic] {
+                for act in [Activation::Identity, Activation::Relu] {
+                    let mut y = Array3::<f32>::from_elem((g.co, g.ho, g.wo), f32::NAN);
+                    conv_direct_f32(&xf, &g, &wf, y.view_mut(), &af, &bf, act, isa);
+                    for ((o, i, j), &v) in y.indexed_iter() {
+                        let e = want[[o, i, j]] * alpha[o] + beta[o];
+                        let e = if act == Activation::Relu {
+                            e.max(0.0)
+                        } else {
+                            e
+                        };
+                        assert!(
+                            (v as f64 - e).abs() <= 2e-6 * scale * (1.0 + alpha[o].abs()),
+                            "{g:?} {isa:?} {act:?} at {o},{i},{j}: {v} vs {e}"
+                        );
+                    }
+                    if act == Activation::Identity && isa != Isa::Generic {
+                        // the fused kernels agree bit for bit whatever the instruction set
+                        match &first {
+                            None => first = Some(y.clone()),
+                            Some(f) if Isa::detect() != Isa::Generic => assert!(
+                                f.iter()
+                                    .zip(y.iter())
+                                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                                "{g:?}: {isa:?} differs from the detected kernel"
+                            ),
+                            Some(_) => {}
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn direct_bit_identical_for_one_and_two_threads() {
+        let mut rng = Rng::new(3);
+        let g = shapes()[2];
+        let x: Vec<f32> = (0..g.ci * g.h * g.w).map(|_| rng.normal() as f32).collect();
+        let wt: Vec<f32> = (0..g.co * g.ci * 9).map(|_| rng.normal() as f32).collect();
+        let (a, b) = (vec![1.5f32; g.co], vec![-0.25f32; g.co]);
+        let run = |t: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let mut y = Array3::<f32>::zeros((g.co, g.ho, g.wo));
+                    conv_direct_f32(
+                        &x,
+                        &g,
+                        &wt,
+                        y.view_mut(),
+                        &a,
+                        &b,
+                        Activation::Relu,
+                        Isa::detect(),
+                    );
+                    y
+                })
+        };
+        let (p, q) = (run(1), run(2));
+        assert!(p
+            .iter()
+            .zip(q.iter())
+            .all(|(u, v)| u.to_bits() == v.to_bits()));
+    }
+}
