@@ -26,11 +26,13 @@ use super::{Extractor, KeypointSet};
 use crate::io::weights::Weights;
 use crate::nn::spatial::{
     avg_pool2d, instance_norm2d, interpolate_bilinear, l2_normalize_channels, l2_normalize_rows,
-    max_pool2d, pixel_unshuffle, sample_points, Activation, BatchNorm, Conv2d, GridMode, Pool2d,
+    max_pool2d, pixel_unshuffle, pointwise_chain, sample_points, Activation, BatchNorm, ChainLayer,
+    Conv2d, GridMode, Pool2d,
 };
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{s, Array1, Array2, Array4};
+use rayon::prelude::*;
 use std::path::Path;
 
 /// Detection settings (upstream `XFeat(top_k=4096, detection_threshold=0.05)`).
@@ -93,6 +95,19 @@ fn seq<T: Real>(layers: &[BasicLayer<T>], x: &Array4<T>) -> NnResult<Array4<T>> 
         y = l.forward(&y)?;
     }
     Ok(y)
+}
+
+/// A head's `BasicLayer`s (conv, eval batch norm, ReLU) followed by its final biased conv, as a
+/// [`pointwise_chain`] argument.
+fn head_chain<'a, T: Real>(
+    layers: &'a [BasicLayer<T>],
+    out: &'a Conv2d<T>,
+) -> Vec<ChainLayer<'a, T>> {
+    layers
+        .iter()
+        .map(|l| (&l.conv, Some(&l.bn), Activation::Relu))
+        .chain(std::iter::once((out, None, Activation::Identity)))
+        .collect()
 }
 
 /// The fine matcher MLP of the state dict (`fine_matcher.*`: Linear 128-512-512-512-512-64 with
@@ -295,15 +310,27 @@ impl<T: Real> XFeat<T> {
             "xfeat",
             x.as_standard_layout().as_slice().unwrap_or(&[]),
         )?;
-        // channel mean: sum in channel order, divided by C
+        // channel mean: sum in channel order (from 0), divided by C
         let mut g = Array4::<T>::zeros((1, 1, h, w));
         {
-            let mut gv = g.slice_mut(s![0, 0, .., ..]);
-            for ci in 0..c {
-                gv += &x.slice(s![0, ci, .., ..]);
-            }
+            let xs = x.as_standard_layout();
+            let xf = xs.as_slice().unwrap_or(&[]);
+            let plane = h * w;
             let cc = T::of(c as f64);
-            gv.mapv_inplace(|v| v / cc);
+            if let Some(gf) = g.as_slice_mut() {
+                gf.par_chunks_mut(1 << 14).enumerate().for_each(|(k, d)| {
+                    let o = k << 14;
+                    for ci in 0..c {
+                        let src = &xf[ci * plane + o..ci * plane + o + d.len()];
+                        for (v, &s) in d.iter_mut().zip(src) {
+                            *v += s;
+                        }
+                    }
+                    for v in d.iter_mut() {
+                        *v /= cc;
+                    }
+                });
+            }
         }
         let x = instance_norm2d(&g, 1e-5, None)?;
         let x1 = seq(&self.block1, &x)?;
@@ -311,24 +338,36 @@ impl<T: Real> XFeat<T> {
             &avg_pool2d(&x, Pool2d::square(4, 4, 0))?,
             Activation::Identity,
         )?;
-        let x2 = seq(&self.block2, &(x1 + &skip))?;
+        let mut x1 = x1;
+        ndarray::par_azip!((a in &mut x1, &b in &skip) *a += b);
+        let x2 = seq(&self.block2, &x1)?;
         let x3 = seq(&self.block3, &x2)?;
         let x4 = seq(&self.block4, &x3)?;
         let x5 = seq(&self.block5, &x4)?;
         let size = (x3.dim().2, x3.dim().3);
         let x4u = interpolate_bilinear(&x4, size)?;
         let x5u = interpolate_bilinear(&x5, size)?;
-        let fused = (x3 + &x4u) + &x5u;
+        let mut fused = x3;
+        ndarray::par_azip!((a in &mut fused, &b in &x4u, &c in &x5u) *a = *a + b + c);
         let f = seq(&self.block_fusion, &fused)?;
         let feats = self.fusion_out.forward(&f, Activation::Identity)?;
-        let hm = seq(&self.heatmap_head, &feats)?;
-        let reliability = self
-            .heatmap_out
-            .forward(&hm, Activation::Identity)?
-            .mapv(crate::nn::dense::activation::sigmoid_scalar);
         let unf = pixel_unshuffle(&x, 8)?;
-        let kh = seq(&self.keypoint_head, &unf)?;
-        let keypoint_logits = self.keypoint_out.forward(&kh, Activation::Identity)?;
+        let (heat_logit, keypoint_logits) = if T::NAME == "f32" {
+            // the two 1x1 heads, each layer chain run tile by tile in cache
+            (
+                pointwise_chain(&feats, &head_chain(&self.heatmap_head, &self.heatmap_out))?,
+                pointwise_chain(&unf, &head_chain(&self.keypoint_head, &self.keypoint_out))?,
+            )
+        } else {
+            // float64, the oracle: one full-image GEMM per layer, as before
+            let hm = seq(&self.heatmap_head, &feats)?;
+            let kh = seq(&self.keypoint_head, &unf)?;
+            (
+                self.heatmap_out.forward(&hm, Activation::Identity)?,
+                self.keypoint_out.forward(&kh, Activation::Identity)?,
+            )
+        };
+        let reliability = heat_logit.mapv(crate::nn::dense::activation::sigmoid_scalar);
         Ok(XFeatDense {
             descriptors_raw: feats,
             keypoint_logits,
@@ -449,7 +488,6 @@ impl<T: Real> XFeat<T> {
 /// in parallel; each value has one fixed order.
 pub fn heatmap<T: Real>(logits: &Array4<T>) -> NnResult<Array4<T>> {
     use crate::nn::dense::simd::{exp_sub_cols_into, max_cols};
-    use rayon::prelude::*;
     let (n, c, h, w) = logits.dim();
     if n != 1 || c != 65 {
         return Err(NnError::BadShape {

@@ -8,6 +8,11 @@
 //! input already is the column matrix). Each output element is one dot product of fixed order, so
 //! the result does not depend on the thread count. An optional per-channel affine epilogue (an
 //! eval-mode batch norm) and a ReLU are fused into the write-back.
+//!
+//! Float32 takes two faster paths where they apply: Winograd F(2x2, 3x3) for large 3x3 stride-1
+//! layers (SuperPoint's) and the direct register-blocked kernel of `super::direct` for the
+//! other non-pointwise layers (XFeat's small-channel, strided and small 3x3 layers); see
+//! `direct_applies`. [`pointwise_chain`] runs a chain of 1x1 layers tile by tile.
 
 use super::norm::BatchNorm;
 use super::window_out_len;
@@ -612,6 +617,122 @@ fn epilogue<T: Real>(
     (alpha, beta)
 }
 
+/// One layer of a [`pointwise_chain`]: the 1x1 convolution, its optional eval batch norm and the
+/// activation.
+pub type ChainLayer<'a, T> = (&'a Conv2d<T>, Option<&'a BatchNorm<T>>, Activation);
+
+/// Pixels per task of [`pointwise_chain`]: a tile's activations (`64 x 256` values per layer)
+/// stay in L1/L2 through the whole chain.
+const CHAIN_TILE: usize = 256;
+
+/// A chain of 1x1 stride-1 unpadded layers `act_L(bn_L(conv_L(... act_1(bn_1(conv_1(x))))))` on
+/// one `1 x C x H x W` image, evaluated tile by tile: every tile of [`CHAIN_TILE`] pixels runs
+/// through all layers (sequential GEMMs `co x tile x ci` and the fused epilogues) while it is in
+/// cache, tiles in parallel, instead of one full-image GEMM and pass per layer. Each output is the
+/// same dot product over the input channels as in [`Conv2d::forward_fused`], computed by one
+/// thread; the result does not depend on the thread count.
+pub fn pointwise_chain<T: Real>(
+    x: &Array4<T>,
+    layers: &[ChainLayer<'_, T>],
+) -> NnResult<Array4<T>> {
+    let (n, c, h, w) = x.dim();
+    let mut cin = c;
+    let mut eps = Vec::with_capacity(layers.len());
+    for (conv, bn, _) in layers {
+        let sh = conv.weight.shape();
+        if sh[2] != 1
+            || sh[3] != 1
+            || conv.stride != (1, 1)
+            || conv.padding != (0, 0)
+            || sh[1] != cin
+            || bn.is_some_and(|b| b.channels() != sh[0])
+        {
+            return Err(NnError::ShapeMismatch {
+                op: "conv2d.pointwise_chain",
+                lhs: vec![n, cin, h, w],
+                rhs: sh.to_vec(),
+                detail: "every layer must be 1x1, stride 1, unpadded, with matching channels"
+                    .into(),
+            });
+        }
+        eps.push(epilogue(conv.bias.as_ref(), *bn, sh[0]));
+        cin = sh[0];
+    }
+    if layers.is_empty() || n != 1 {
+        return Err(NnError::InvalidArgument {
+            op: "conv2d.pointwise_chain",
+            why: "needs at least one layer and a batch of one".into(),
+        });
+    }
+    let plane = h * w;
+    let xs = x.as_standard_layout();
+    let xf = xs
+        .as_slice()
+        .ok_or_else(|| NnError::Input("pointwise_chain: layout".into()))?;
+    let wmax = layers
+        .iter()
+        .map(|l| l.0.out_channels())
+        .max()
+        .unwrap_or(0)
+        .max(c);
+    let mut out = Array4::<T>::zeros((1, cin, h, w));
+    let mut ov = out
+        .view_mut()
+        .into_shape_with_order((cin, plane))
+        .map_err(|e| NnError::Input(format!("pointwise_chain: {e}")))?;
+    ov.axis_chunks_iter_mut(ndarray::Axis(1), CHAIN_TILE)
+        .into_par_iter()
+        .enumerate()
+        .for_each_init(
+            || {
+                (
+                    vec![T::zero(); wmax * CHAIN_TILE],
+                    vec![T::zero(); wmax * CHAIN_TILE],
+                )
+            },
+            |(a, b), (k, mut dst)| {
+                let p0 = k * CHAIN_TILE;
+                let t = dst.dim().1;
+                for ci in 0..c {
+                    a[ci * t..(ci + 1) * t]
+                        .copy_from_slice(&xf[ci * plane + p0..ci * plane + p0 + t]);
+                }
+                let mut ci = c;
+                for ((conv, _, act), (alpha, beta)) in layers.iter().zip(&eps) {
+                    let co = conv.out_channels();
+                    let wf = conv.weight.as_slice().expect("weights are standard layout");
+                    T::gemm(
+                        co,
+                        t,
+                        ci,
+                        T::one(),
+                        wf,
+                        false,
+                        &a[..ci * t],
+                        false,
+                        false,
+                        &mut b[..co * t],
+                        false,
+                    );
+                    for (o, row) in b[..co * t].chunks_exact_mut(t).enumerate() {
+                        let (al, be) = (alpha[o], beta[o]);
+                        for v in row.iter_mut() {
+                            *v = act.apply(*v * al + be);
+                        }
+                    }
+                    std::mem::swap(a, b);
+                    ci = co;
+                }
+                for (o, mut row) in dst.outer_iter_mut().enumerate() {
+                    for (d, &v) in row.iter_mut().zip(&a[o * t..(o + 1) * t]) {
+                        *d = v;
+                    }
+                }
+            },
+        );
+    Ok(out)
+}
+
 fn finish_channels<T: Real>(y: &mut [T], plane: usize, alpha: &[T], beta: &[T], act: Activation) {
     y.par_chunks_mut(plane).enumerate().for_each(|(o, d)| {
         for v in d.iter_mut() {
@@ -781,6 +902,106 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The tiled 1x1 chain equals the layer-by-layer forward (f64 to rounding, f32 within
+    /// 1e-5 relative) and is bit-identical for 1 and 2 threads.
+    #[test]
+    fn pointwise_chain_matches_layer_by_layer() {
+        let mut rng = Rng::new(21);
+        let (h, w) = (7, 83); // 581 pixels: two full tiles and a partial one
+        let dims = [12usize, 16, 9, 5];
+        let mut convs = Vec::new();
+        let mut bns = Vec::new();
+        for l in 0..3 {
+            let (ci, co) = (dims[l], dims[l + 1]);
+            let wt = Array4::from_shape_fn((co, ci, 1, 1), |_| rng.normal() * 0.4);
+            let b = (l == 2).then(|| Array1::from_shape_fn(co, |_| rng.normal()));
+            convs.push(Conv2d::new(wt, b, (1, 1), (0, 0), (1, 1)).unwrap());
+            bns.push(BatchNorm {
+                running_mean: Array1::from_shape_fn(co, |_| rng.normal()),
+                running_var: Array1::from_shape_fn(co, |_| 0.5 + rng.normal().abs()),
+                weight: None,
+                bias: None,
+                eps: 1e-5,
+            });
+        }
+        let x = Array4::from_shape_fn((1, dims[0], h, w), |_| rng.normal());
+        fn chain<'a>(c: &'a [Conv2d<f64>], b: &'a [BatchNorm<f64>]) -> Vec<ChainLayer<'a, f64>> {
+            vec![
+                (&c[0], Some(&b[0]), Activation::Relu),
+                (&c[1], Some(&b[1]), Activation::Relu),
+                (&c[2], None, Activation::Identity),
+            ]
+        }
+        let want = {
+            let y = convs[0]
+                .forward_fused(&x, Some(&bns[0]), Activation::Relu)
+                .unwrap();
+            let y = convs[1]
+                .forward_fused(&y, Some(&bns[1]), Activation::Relu)
+                .unwrap();
+            convs[2].forward(&y, Activation::Identity).unwrap()
+        };
+        let got = pointwise_chain(&x, &chain(&convs, &bns)).unwrap();
+        assert_eq!(got.dim(), want.dim());
+        for (g, e) in got.iter().zip(want.iter()) {
+            assert!((g - e).abs() <= 1e-12 * (1.0 + e.abs()), "{g} vs {e}");
+        }
+        let c32: Vec<Conv2d<f32>> = convs
+            .iter()
+            .map(|c| {
+                Conv2d::new(
+                    c.weight.mapv(|v| v as f32),
+                    c.bias.as_ref().map(|b| b.mapv(|v| v as f32)),
+                    (1, 1),
+                    (0, 0),
+                    (1, 1),
+                )
+                .unwrap()
+            })
+            .collect();
+        let b32: Vec<BatchNorm<f32>> = bns
+            .iter()
+            .map(|b| BatchNorm {
+                running_mean: b.running_mean.mapv(|v| v as f32),
+                running_var: b.running_var.mapv(|v| v as f32),
+                weight: None,
+                bias: None,
+                eps: 1e-5,
+            })
+            .collect();
+        let x32 = x.mapv(|v| v as f32);
+        let layers32 = vec![
+            (&c32[0], Some(&b32[0]), Activation::Relu),
+            (&c32[1], Some(&b32[1]), Activation::Relu),
+            (&c32[2], None, Activation::Identity),
+        ];
+        let run = |t: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| pointwise_chain(&x32, &layers32).unwrap())
+        };
+        let (one, two) = (run(1), run(2));
+        let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        for ((a, b), e) in one.iter().zip(two.iter()).zip(want.iter()) {
+            assert_eq!(a.to_bits(), b.to_bits());
+            assert!((*a as f64 - e).abs() <= 1e-5 * scale, "{a} vs {e}");
+        }
+        // a 3x3 layer in the chain is an error naming the op
+        let bad = Conv2d::new(
+            Array4::<f64>::zeros((5, 9, 3, 3)),
+            None,
+            (1, 1),
+            (1, 1),
+            (1, 1),
+        )
+        .unwrap();
+        let mut layers = chain(&convs, &bns);
+        layers[2] = (&bad, None, Activation::Identity);
+        assert!(pointwise_chain(&x, &layers).is_err());
     }
 
     #[test]

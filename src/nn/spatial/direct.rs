@@ -161,11 +161,11 @@ fn run<const OB: usize, const NV: usize>(
                 if sw == 1 {
                     ph_row[lo..hi].copy_from_slice(&src[first..first + (hi - lo)]);
                 } else {
-                    for (d, &v) in ph_row[lo..hi]
-                        .iter_mut()
-                        .zip(src[first..].iter().step_by(sw))
-                    {
-                        *d = v;
+                    if hi > lo {
+                        let seg = &src[first..first + sw * (hi - lo - 1) + 1];
+                        for (t, d) in ph_row[lo..hi].iter_mut().enumerate() {
+                            *d = seg[sw * t];
+                        }
                     }
                 }
             }

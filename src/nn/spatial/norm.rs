@@ -142,24 +142,68 @@ pub fn instance_norm2d<T: Real>(
     let flat = y
         .as_slice_mut()
         .ok_or_else(|| NnError::Input("instance_norm2d: layout".into()))?;
-    flat.par_chunks_mut(plane).enumerate().for_each(|(i, p)| {
-        let ci = i % c;
-        let mean = p.iter().fold(T::zero(), |s, &v| s + v) / cnt;
-        let var = p
-            .iter()
-            .fold(T::zero(), |s, &v| s + (v - mean) * (v - mean))
-            / cnt;
-        let invstd = T::one() / (var + eps).sqrt();
-        let (a, b) = match affine {
-            Some((g, bb)) => (invstd * g[ci], bb[ci] - mean * invstd * g[ci]),
-            None => (invstd, -mean * invstd),
-        };
-        for v in p.iter_mut() {
-            *v = *v * a + b;
+    let planes = flat.len() / plane;
+    let stats = |p: &[T]| {
+        let mean = plane_sum(p, |v| v) / cnt;
+        let var = plane_sum(p, |v| (v - mean) * (v - mean)) / cnt;
+        (mean, T::one() / (var + eps).sqrt())
+    };
+    let coef = |ci: usize, mean: T, invstd: T| match affine {
+        Some((g, bb)) => (invstd * g[ci], bb[ci] - mean * invstd * g[ci]),
+        None => (invstd, -mean * invstd),
+    };
+    if planes >= 2 * rayon::current_num_threads() {
+        flat.par_chunks_mut(plane).enumerate().for_each(|(i, p)| {
+            let (mean, invstd) = stats(p);
+            let (a, b) = coef(i % c, mean, invstd);
+            for v in p.iter_mut() {
+                *v = *v * a + b;
+            }
+        });
+    } else {
+        // few planes (XFeat's single grey plane): statistics and the affine pass split inside
+        for (i, p) in flat.chunks_mut(plane).enumerate() {
+            let (mean, invstd) = stats(p);
+            let (a, b) = coef(i % c, mean, invstd);
+            p.par_chunks_mut(1 << 14).for_each(|ch| {
+                for v in ch.iter_mut() {
+                    *v = *v * a + b;
+                }
+            });
         }
-    });
+    }
     Ok(y)
 }
+
+/// `sum_i f(p_i)`. Float64 (the oracle) sums in index order. Float32 planes of at least
+/// [`SUM_CHUNK`] values are summed per chunk of that size in parallel, each chunk in 16 strided
+/// partial sums combined in order, and the chunk sums added in chunk order: a fixed order, so the
+/// result does not depend on the thread count.
+fn plane_sum<T: Real>(p: &[T], f: impl Fn(T) -> T + Sync) -> T {
+    if T::NAME != "f32" || p.len() < SUM_CHUNK {
+        return p.iter().fold(T::zero(), |s, &v| s + f(v));
+    }
+    let parts: Vec<T> = p
+        .par_chunks(SUM_CHUNK)
+        .map(|ch| {
+            let mut acc = [T::zero(); 16];
+            let mut it = ch.chunks_exact(16);
+            for blk in &mut it {
+                for (a, &v) in acc.iter_mut().zip(blk) {
+                    *a += f(v);
+                }
+            }
+            for (a, &v) in acc.iter_mut().zip(it.remainder()) {
+                *a += f(v);
+            }
+            acc.iter().fold(T::zero(), |s, &v| s + v)
+        })
+        .collect();
+    parts.iter().fold(T::zero(), |s, &v| s + v)
+}
+
+/// Chunk length of the float32 [`plane_sum`].
+const SUM_CHUNK: usize = 1 << 13;
 
 /// `F.normalize(x, p=2, dim=1)`: `x / max(||x||_2, eps)` over the channel axis of `N x C x H x W`
 /// (torch's default eps 1e-12).
@@ -170,21 +214,26 @@ pub fn l2_normalize_channels<T: Real>(x: &Array4<T>, eps: f64) -> Array4<T> {
     let eps = T::of(eps);
     if let Some(flat) = y.as_slice_mut() {
         let mut norms = vec![T::zero(); plane];
+        const PIX: usize = 512;
         for img in flat.chunks_mut((c * plane).max(1)) {
-            norms.fill(T::zero());
-            for p in img.chunks(plane.max(1)) {
-                for (nv, &v) in norms.iter_mut().zip(p) {
-                    *nv += v * v;
+            // per pixel: sum of squares in channel order, then max(sqrt, eps)
+            norms.par_chunks_mut(PIX).enumerate().for_each(|(k, nv)| {
+                nv.fill(T::zero());
+                let o = k * PIX;
+                for p in img.chunks(plane.max(1)) {
+                    for (n, &v) in nv.iter_mut().zip(&p[o..]) {
+                        *n += v * v;
+                    }
                 }
-            }
-            for nv in norms.iter_mut() {
-                *nv = nv.sqrt().max(eps);
-            }
-            for p in img.chunks_mut(plane.max(1)) {
+                for n in nv.iter_mut() {
+                    *n = n.sqrt().max(eps);
+                }
+            });
+            img.par_chunks_mut(plane.max(1)).for_each(|p| {
                 for (v, &nv) in p.iter_mut().zip(&norms) {
                     *v /= nv;
                 }
-            }
+            });
         }
     }
     y
@@ -203,4 +252,39 @@ pub fn l2_normalize_rows<T: Real>(x: &Array2<T>, eps: f64) -> Array2<T> {
         row.mapv_inplace(|v| v / n);
     }
     y
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::util::rng::Rng;
+
+    /// The float32 chunked statistics of a large single plane: close to float64 and
+    /// bit-identical for 1 and 2 threads; the normalised plane has mean 0 and variance 1.
+    #[test]
+    fn instance_norm_single_large_plane_f32() {
+        let mut rng = Rng::new(4);
+        let x = Array4::from_shape_fn((1, 1, 211, 307), |_| 3.0 + 2.0 * rng.normal());
+        let want = instance_norm2d(&x, 1e-5, None).unwrap();
+        let x32 = x.mapv(|v| v as f32);
+        let run = |t: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| instance_norm2d(&x32, 1e-5, None).unwrap())
+        };
+        let (one, two) = (run(1), run(2));
+        for ((a, b), e) in one.iter().zip(two.iter()).zip(want.iter()) {
+            assert_eq!(a.to_bits(), b.to_bits());
+            assert!((*a as f64 - e).abs() < 2e-5, "{a} vs {e}");
+        }
+        let n = want.len() as f64;
+        let mean = want.iter().sum::<f64>() / n;
+        let var = want.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+        assert!(
+            mean.abs() < 1e-12 && (var - 1.0).abs() < 1e-4,
+            "{mean} {var}"
+        );
+    }
 }

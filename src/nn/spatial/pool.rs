@@ -189,25 +189,24 @@ pub fn avg_pool2d<T: Real>(x: &Array4<T>, pool: Pool2d) -> NnResult<Array4<T>> {
     let (sh, sw) = (pool.stride.0 as isize, pool.stride.1 as isize);
     let (ph, pw) = (pool.padding.0 as isize, pool.padding.1 as isize);
     let (hi, wi) = (h as isize, w as isize);
-    dst.par_chunks_mut(ho * wo)
-        .zip(src.par_chunks(h * w))
-        .for_each(|(o, p)| {
-            for i in 0..ho as isize {
-                let h0 = i * sh - ph;
-                let h1 = (h0 + kh).min(hi + ph);
-                for j in 0..wo as isize {
-                    let w0 = j * sw - pw;
-                    let w1 = (w0 + kw).min(wi + pw);
-                    let count = T::of(((h1 - h0) * (w1 - w0)) as f64);
-                    let mut s = T::zero();
-                    for r in h0.max(0)..h1.min(hi) {
-                        for q in w0.max(0)..w1.min(wi) {
-                            s += p[(r * wi + q) as usize];
-                        }
-                    }
-                    o[(i * wo as isize + j) as usize] = s / count;
+    // one task per output row (a single plane, XFeat's skip path, also uses every thread)
+    dst.par_chunks_mut(wo).enumerate().for_each(|(row, o)| {
+        let p = &src[(row / ho) * h * w..(row / ho + 1) * h * w];
+        let i = (row % ho) as isize;
+        let h0 = i * sh - ph;
+        let h1 = (h0 + kh).min(hi + ph);
+        for j in 0..wo as isize {
+            let w0 = j * sw - pw;
+            let w1 = (w0 + kw).min(wi + pw);
+            let count = T::of(((h1 - h0) * (w1 - w0)) as f64);
+            let mut s = T::zero();
+            for r in h0.max(0)..h1.min(hi) {
+                for q in w0.max(0)..w1.min(wi) {
+                    s += p[(r * wi + q) as usize];
                 }
             }
-        });
+            o[j as usize] = s / count;
+        }
+    });
     Ok(out)
 }

@@ -3,6 +3,7 @@
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{s, Array4};
+use rayon::prelude::*;
 
 /// Depth-to-space, `nn.PixelShuffle(r)`: `N x C r^2 x H x W -> N x C x H r x W r`,
 /// `y[n, c, h r + i, w r + j] = x[n, c r^2 + i r + j, h, w]`.
@@ -46,18 +47,32 @@ pub fn pixel_unshuffle<T: Real>(x: &Array4<T>, r: usize) -> NnResult<Array4<T>> 
             why: format!("height and width must be multiples of {r}"),
         });
     }
-    let mut y = Array4::<T>::zeros((n, c * r * r, h / r, w / r));
-    for b in 0..n {
-        for ci in 0..c {
-            for i in 0..r {
-                for j in 0..r {
-                    let src = x.slice(s![b, ci, i..;r, j..;r]);
-                    y.slice_mut(s![b, ci * r * r + i * r + j, .., ..])
-                        .assign(&src);
+    let (ho, wo) = (h / r, w / r);
+    let mut y = Array4::<T>::zeros((n, c * r * r, ho, wo));
+    let xs = x.as_standard_layout();
+    let src = xs
+        .as_slice()
+        .ok_or_else(|| NnError::Input("pixel_unshuffle: layout".into()))?;
+    let dst = y
+        .as_slice_mut()
+        .ok_or_else(|| NnError::Input("pixel_unshuffle: layout".into()))?;
+    if ho * wo == 0 {
+        return Ok(y);
+    }
+    // output plane k = (b c + ci) r^2 + i r + j reads x[b, ci, i::r, j::r]
+    dst.par_chunks_mut(ho * wo)
+        .enumerate()
+        .for_each(|(k, plane)| {
+            let (bc, ij) = (k / (r * r), k % (r * r));
+            let (i, j) = (ij / r, ij % r);
+            let chan = &src[bc * h * w..(bc + 1) * h * w];
+            for (hh, orow) in plane.chunks_exact_mut(wo).enumerate() {
+                let line = &chan[(hh * r + i) * w..(hh * r + i + 1) * w];
+                for (ww, d) in orow.iter_mut().enumerate() {
+                    *d = line[ww * r + j];
                 }
             }
-        }
-    }
+        });
     Ok(y)
 }
 
