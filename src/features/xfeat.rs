@@ -378,6 +378,11 @@ impl<T: Real> XFeat<T> {
     /// `detectAndCompute` on `1 x C x H x W` in [0, 255] (C = 1 or 3).
     pub fn detect_and_compute(&self, image: &Array4<T>) -> NnResult<KeypointSet<T>> {
         let (_, _, h, w) = image.dim();
+        if h % 32 == 0 && w % 32 == 0 && h > 0 && w > 0 {
+            // preprocess_tensor is the identity here (rh = rw = 1): skip its copy
+            let dense = self.dense(image)?;
+            return self.keypoints_from_dense(&dense, (w, h), (1.0, 1.0), (w, h));
+        }
         let (x, rh, rw) = self.preprocess(image)?;
         let dense = self.dense(&x)?;
         self.keypoints_from_dense(&dense, (x.dim().3, x.dim().2), (rw, rh), (w, h))
