@@ -26,12 +26,13 @@ use super::{Extractor, KeypointSet};
 use crate::io::weights::Weights;
 use crate::nn::spatial::{
     avg_pool2d, instance_norm2d, interpolate_bilinear, l2_normalize_channels, l2_normalize_rows,
-    max_pool2d, pixel_shuffle, pixel_unshuffle, sample_points, Activation, BatchNorm, Conv2d,
-    GridMode, Pool2d,
+    max_pool2d, pixel_unshuffle, pointwise_chain, sample_points, Activation, BatchNorm, ChainLayer,
+    Conv2d, GridMode, Pool2d,
 };
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{s, Array1, Array2, Array4};
+use rayon::prelude::*;
 use std::path::Path;
 
 /// Detection settings (upstream `XFeat(top_k=4096, detection_threshold=0.05)`).
@@ -94,6 +95,19 @@ fn seq<T: Real>(layers: &[BasicLayer<T>], x: &Array4<T>) -> NnResult<Array4<T>> 
         y = l.forward(&y)?;
     }
     Ok(y)
+}
+
+/// A head's `BasicLayer`s (conv, eval batch norm, ReLU) followed by its final biased conv, as a
+/// [`pointwise_chain`] argument.
+fn head_chain<'a, T: Real>(
+    layers: &'a [BasicLayer<T>],
+    out: &'a Conv2d<T>,
+) -> Vec<ChainLayer<'a, T>> {
+    layers
+        .iter()
+        .map(|l| (&l.conv, Some(&l.bn), Activation::Relu))
+        .chain(std::iter::once((out, None, Activation::Identity)))
+        .collect()
 }
 
 /// The fine matcher MLP of the state dict (`fine_matcher.*`: Linear 128-512-512-512-512-64 with
@@ -296,15 +310,27 @@ impl<T: Real> XFeat<T> {
             "xfeat",
             x.as_standard_layout().as_slice().unwrap_or(&[]),
         )?;
-        // channel mean: sum in channel order, divided by C
+        // channel mean: sum in channel order (from 0), divided by C
         let mut g = Array4::<T>::zeros((1, 1, h, w));
         {
-            let mut gv = g.slice_mut(s![0, 0, .., ..]);
-            for ci in 0..c {
-                gv += &x.slice(s![0, ci, .., ..]);
-            }
+            let xs = x.as_standard_layout();
+            let xf = xs.as_slice().unwrap_or(&[]);
+            let plane = h * w;
             let cc = T::of(c as f64);
-            gv.mapv_inplace(|v| v / cc);
+            if let Some(gf) = g.as_slice_mut() {
+                gf.par_chunks_mut(1 << 14).enumerate().for_each(|(k, d)| {
+                    let o = k << 14;
+                    for ci in 0..c {
+                        let src = &xf[ci * plane + o..ci * plane + o + d.len()];
+                        for (v, &s) in d.iter_mut().zip(src) {
+                            *v += s;
+                        }
+                    }
+                    for v in d.iter_mut() {
+                        *v /= cc;
+                    }
+                });
+            }
         }
         let x = instance_norm2d(&g, 1e-5, None)?;
         let x1 = seq(&self.block1, &x)?;
@@ -312,24 +338,36 @@ impl<T: Real> XFeat<T> {
             &avg_pool2d(&x, Pool2d::square(4, 4, 0))?,
             Activation::Identity,
         )?;
-        let x2 = seq(&self.block2, &(x1 + &skip))?;
+        let mut x1 = x1;
+        ndarray::par_azip!((a in &mut x1, &b in &skip) *a += b);
+        let x2 = seq(&self.block2, &x1)?;
         let x3 = seq(&self.block3, &x2)?;
         let x4 = seq(&self.block4, &x3)?;
         let x5 = seq(&self.block5, &x4)?;
         let size = (x3.dim().2, x3.dim().3);
         let x4u = interpolate_bilinear(&x4, size)?;
         let x5u = interpolate_bilinear(&x5, size)?;
-        let fused = (x3 + &x4u) + &x5u;
+        let mut fused = x3;
+        ndarray::par_azip!((a in &mut fused, &b in &x4u, &c in &x5u) *a = *a + b + c);
         let f = seq(&self.block_fusion, &fused)?;
         let feats = self.fusion_out.forward(&f, Activation::Identity)?;
-        let hm = seq(&self.heatmap_head, &feats)?;
-        let reliability = self
-            .heatmap_out
-            .forward(&hm, Activation::Identity)?
-            .mapv(crate::nn::dense::activation::sigmoid_scalar);
         let unf = pixel_unshuffle(&x, 8)?;
-        let kh = seq(&self.keypoint_head, &unf)?;
-        let keypoint_logits = self.keypoint_out.forward(&kh, Activation::Identity)?;
+        let (heat_logit, keypoint_logits) = if T::NAME == "f32" {
+            // the two 1x1 heads, each layer chain run tile by tile in cache
+            (
+                pointwise_chain(&feats, &head_chain(&self.heatmap_head, &self.heatmap_out))?,
+                pointwise_chain(&unf, &head_chain(&self.keypoint_head, &self.keypoint_out))?,
+            )
+        } else {
+            // float64, the oracle: one full-image GEMM per layer, as before
+            let hm = seq(&self.heatmap_head, &feats)?;
+            let kh = seq(&self.keypoint_head, &unf)?;
+            (
+                self.heatmap_out.forward(&hm, Activation::Identity)?,
+                self.keypoint_out.forward(&kh, Activation::Identity)?,
+            )
+        };
+        let reliability = heat_logit.mapv(crate::nn::dense::activation::sigmoid_scalar);
         Ok(XFeatDense {
             descriptors_raw: feats,
             keypoint_logits,
@@ -340,6 +378,11 @@ impl<T: Real> XFeat<T> {
     /// `detectAndCompute` on `1 x C x H x W` in [0, 255] (C = 1 or 3).
     pub fn detect_and_compute(&self, image: &Array4<T>) -> NnResult<KeypointSet<T>> {
         let (_, _, h, w) = image.dim();
+        if h % 32 == 0 && w % 32 == 0 && h > 0 && w > 0 {
+            // preprocess_tensor is the identity here (rh = rw = 1): skip its copy
+            let dense = self.dense(image)?;
+            return self.keypoints_from_dense(&dense, (w, h), (1.0, 1.0), (w, h));
+        }
         let (x, rh, rw) = self.preprocess(image)?;
         let dense = self.dense(&x)?;
         self.keypoints_from_dense(&dense, (x.dim().3, x.dim().2), (rw, rh), (w, h))
@@ -441,9 +484,16 @@ impl<T: Real> XFeat<T> {
 }
 
 /// `get_kpts_heatmap`: channel softmax of the 65 logits, first 64 channels, depth-to-space 8:
-/// `1 x 1 x 8h x 8w`.
+/// `1 x 1 x 8h x 8w`, `heat[8 y + i, 8 x + j] = softmax(logits[:, y, x])[8 i + j]`.
+///
+/// Per pixel the same operations as `torch.softmax` over the channels (maximum, `exp(l - max)`
+/// summed in channel order, division), evaluated a logits row at a time across its pixels and
+/// written straight to the 8 heatmap rows it covers; float32 takes the vectorised
+/// [`crate::nn::dense::simd::exp_sub_cols_into`] exponential, float64 the platform `exp`. Rows run
+/// in parallel; each value has one fixed order.
 pub fn heatmap<T: Real>(logits: &Array4<T>) -> NnResult<Array4<T>> {
-    let (n, c, _, _) = logits.dim();
+    use crate::nn::dense::simd::{exp_sub_cols_into, max_cols};
+    let (n, c, h, w) = logits.dim();
     if n != 1 || c != 65 {
         return Err(NnError::BadShape {
             op: "xfeat.heatmap",
@@ -451,8 +501,48 @@ pub fn heatmap<T: Real>(logits: &Array4<T>) -> NnResult<Array4<T>> {
             why: "expected 1 x 65 x h x w logits".into(),
         });
     }
-    let p = crate::nn::dense::softmax::softmax(logits, 1)?;
-    pixel_shuffle(&p.slice(s![.., ..64, .., ..]).to_owned(), 8)
+    let ls = logits.as_standard_layout();
+    let lf = ls
+        .as_slice()
+        .ok_or_else(|| NnError::Input("xfeat.heatmap: layout".into()))?;
+    let plane = h * w;
+    let mut out = Array4::<T>::zeros((1, 1, 8 * h, 8 * w));
+    let of = out
+        .as_slice_mut()
+        .ok_or_else(|| NnError::Input("xfeat.heatmap: layout".into()))?;
+    if plane == 0 {
+        return Ok(out);
+    }
+    of.par_chunks_mut(64 * w).enumerate().for_each_init(
+        || {
+            (
+                vec![T::zero(); 65 * w],
+                vec![T::zero(); w],
+                vec![T::zero(); w],
+            )
+        },
+        |(e, mx, sum), (y, dst)| {
+            let row = |k: usize| &lf[k * plane + y * w..k * plane + (y + 1) * w];
+            mx.fill(T::neg_infinity());
+            for k in 0..65 {
+                max_cols(row(k), mx);
+            }
+            sum.fill(T::zero());
+            for k in 0..65 {
+                exp_sub_cols_into(row(k), mx, &mut e[k * w..(k + 1) * w], sum);
+            }
+            for i in 0..8 {
+                let orow = &mut dst[i * 8 * w..(i + 1) * 8 * w];
+                for j in 0..8 {
+                    let ek = &e[(8 * i + j) * w..(8 * i + j + 1) * w];
+                    for (x, (&v, &s)) in ek.iter().zip(sum.iter()).enumerate() {
+                        orow[8 * x + j] = v / s;
+                    }
+                }
+            }
+        },
+    );
+    Ok(out)
 }
 
 /// `1 x 3 x H x W` with the RGB values as floats in [0, 255] (upstream `parse_input` /
