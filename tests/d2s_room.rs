@@ -322,24 +322,26 @@ fn room_ci_recipe_learns_beyond_the_scene_mean() {
 const ROOM_CI_FACTOR: f64 = 0.9;
 
 /// The CPU-budget recipe localises the room's test frames to the target (30 training / 10
-/// test frames at 320x240, 512 XFeat keypoints, L = 2, 4500 iterations, PnP-RANSAC 12 px,
-/// r >= 0.6). Measured: median 3.89 cm / 1.32 deg (test keypoints' coordinate median 15.6 cm);
-/// 2000 iterations give 6.29 cm / 1.81 deg and 3000 give 5.60 cm / 1.59 deg
-/// (docs/components/d2s.md). It takes ~8 minutes on 2 idle cores (27 min under load), so it is
-/// ignored; run:
+/// test frames at 320x240, 512 XFeat keypoints, L = 2, 6000 iterations, PnP-RANSAC 12 px,
+/// r >= 0.6). Measured (session 4, idle, 449 s): median 4.87 cm / 1.27 deg (test keypoints'
+/// coordinate median 14.0 cm). At 4500 iterations session 3 measured 3.89 cm / 1.32 deg, and the
+/// same 4500 iterations after that session's f32 attention changes gave 5.37 cm / 1.88 deg: f32
+/// training takes a different path with every rounding change, and near 5 cm the recipe is
+/// borderline (2000 iterations: 6.29 cm, 3000: 5.60 cm; docs/components/d2s.md). About 7.5 minutes on
+/// 2 idle cores, so it is ignored; run:
 /// `cargo test --release --test d2s_room -- --ignored room_recipe_localises --nocapture`.
 #[test]
 #[ignore]
 fn room_recipe_localises_test_frames() {
     let cfg = TrainConfig {
-        iterations: 4500,
-        checkpoint_every: 4500,
+        iterations: 6000,
+        checkpoint_every: 6000,
         num_layers: 2,
         ..Preset::Ci.config()
     };
     let (c, r, e) = room_run(&cfg, (30, 10), (320, 240), 512);
     assert!(e < 0.25, "test coordinate median {e} m");
-    // the target; measured 3.89 cm / 1.32 deg, the bound leaves 1.1 cm / 0.7 deg for
+    // the target; measured 4.87 cm / 1.27 deg: the translation leaves only 0.13 cm for
     // float-rounding differences between CPUs (the run is deterministic on one machine)
     assert!(c < 5.0 && r < 2.0, "pose median {c} cm {r} deg");
 }
