@@ -33,10 +33,11 @@ fn train_render_eval_on_a_generated_room() {
     )
     .unwrap();
     let model = root.join("model");
-    // a size that is not WxH in 1..=8192 is refused before any work, with the reason
-    for bad in ["0x24", "32", "32x9000"] {
-        let out = bin()
-            .args(["--quiet", "nerf", "train", "--size", bad])
+    // `nerf train` on the room's frames into `model`, with `extra` options
+    let train = |extra: &[&str]| {
+        bin()
+            .args(["--quiet", "nerf", "train"])
+            .args(extra)
             .arg("--scene")
             .arg(&scene)
             .arg("--frames")
@@ -44,7 +45,11 @@ fn train_render_eval_on_a_generated_room() {
             .arg("--out")
             .arg(&model)
             .output()
-            .unwrap();
+            .unwrap()
+    };
+    // a size that is not WxH in 1..=8192 is refused before any work, with the reason
+    for bad in ["0x24", "32", "32x9000"] {
+        let out = train(&["--size", bad]);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             !out.status.success() && err.contains("--size"),
@@ -52,26 +57,7 @@ fn train_render_eval_on_a_generated_room() {
         );
         assert!(!model.exists(), "{bad}");
     }
-    let out = bin()
-        .args([
-            "--quiet",
-            "nerf",
-            "train",
-            "--preset",
-            "ci",
-            "--iterations",
-            "12",
-            "--size",
-            "32x24",
-        ])
-        .arg("--scene")
-        .arg(&scene)
-        .arg("--frames")
-        .arg(&frames)
-        .arg("--out")
-        .arg(&model)
-        .output()
-        .unwrap();
+    let out = train(&["--preset", "ci", "--iterations", "12", "--size", "32x24"]);
     assert!(
         out.status.success(),
         "{}",

@@ -9,7 +9,10 @@
 //!
 //! (unset variables keep the preset's value).
 
-use descsynth::nerf::train::{batch_gradients, draw_rays, init_model, train_with_eval};
+use descsynth::dataset::registration::scene_coordinates;
+use descsynth::nerf::train::{
+    batch_gradients, draw_rays, heldout_psnr, init_model, train_with_eval,
+};
 use descsynth::nerf::{Preset, TrainOptions, TrainingView};
 use descsynth::util::workloads::{room_views, RoomPath};
 use std::time::Instant;
@@ -36,20 +39,6 @@ fn per_ray(c: &descsynth::nerf::model::RenderCounts) -> String {
         c.density_samples as f64 / r,
         c.color_samples as f64 / r
     )
-}
-
-/// Mean PSNR of the model's renders of `views`.
-fn mean_psnr(model: &descsynth::nerf::NerfModel<f32>, views: &[TrainingView]) -> f64 {
-    views
-        .iter()
-        .map(|v| {
-            descsynth::nerf::train::psnr_against(
-                &model.render(&v.camera, &v.pose).unwrap().rgb,
-                &v.image,
-            )
-        })
-        .sum::<f64>()
-        / views.len() as f64
 }
 
 fn env<T: std::str::FromStr>(name: &str) -> Option<T> {
@@ -194,7 +183,7 @@ fn tune_room() {
     for split in [RoomPath::Synthesis, RoomPath::Test] {
         eprintln!(
             "final held-out PSNR on the {split:?} split: {:.2} dB",
-            mean_psnr(&model, &views(5, 160, 120, split))
+            heldout_psnr(&model, &views(5, 160, 120, split)).unwrap()
         );
     }
     let big = test[0].camera.scaled(640, 480);
@@ -278,45 +267,42 @@ fn masked_psnr(rgb: &[f32], truth: &image::RgbImage, mask: &[bool]) -> (f64, usi
     (-10.0 * (se / (3 * n).max(1) as f64).max(1e-12).log10(), n)
 }
 
+/// The world point of every pixel of `view` from its true depth (row-major, NaN where none): the
+/// library's `scene_coordinates`.
+fn surface_points(view: &TrainingView) -> Vec<nalgebra::Vector3<f64>> {
+    let (w, h) = (view.camera.width, view.camera.height);
+    let depth = descsynth::io::image::DepthMap::new(w, h, view.depth.clone().unwrap()).unwrap();
+    scene_coordinates(&depth, &view.camera, &view.pose.inverse()).unwrap()
+}
+
 /// Pixels of `view` whose surface point (from its true depth) some training view sees: it projects
 /// inside that view and its depth agrees with the view's depth there within 2 %.
 fn seen_mask(view: &TrainingView, train: &[TrainingView]) -> Vec<bool> {
-    use nalgebra::{Vector2, Vector3};
-    let (w, h) = (view.camera.width, view.camera.height);
-    let depth = view.depth.as_ref().unwrap();
-    let wfc = view.pose.inverse();
-    let mut mask = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let z = depth[y * w + x] as f64;
-            if !(z.is_finite() && z > 0.0) {
-                continue;
-            }
-            let pc = view
-                .camera
-                .unproject(&Vector2::new(x as f64, y as f64), z)
-                .unwrap();
-            let pw: Vector3<f64> = wfc.transform_point(&pc);
-            mask[y * w + x] = train.iter().any(|t| {
-                let q = t.pose.transform_point(&pw);
-                let Some(uv) = t.camera.project(&q) else {
-                    return false;
-                };
-                // any of the 3x3 pixels around the projection (depth edges are not misses)
-                let (u, v) = (uv.x.round() as i64, uv.y.round() as i64);
-                let (tw, th) = (t.camera.width as i64, t.camera.height as i64);
-                (-1..=1).any(|dy| {
-                    (-1..=1).any(|dx| {
-                        let (uu, vv) = (u + dx, v + dy);
-                        if uu < 0 || vv < 0 || uu >= tw || vv >= th {
-                            return false;
-                        }
-                        let d = t.depth.as_ref().unwrap()[(vv * tw + uu) as usize] as f64;
-                        d.is_finite() && (d - q.z).abs() < 0.02 * q.z
-                    })
-                })
-            });
+    let points = surface_points(view);
+    let mut mask = vec![false; points.len()];
+    for (k, pw) in points.iter().enumerate() {
+        if !pw.x.is_finite() {
+            continue;
         }
+        mask[k] = train.iter().any(|t| {
+            let q = t.pose.transform_point(pw);
+            let Some(uv) = t.camera.project(&q) else {
+                return false;
+            };
+            // any of the 3x3 pixels around the projection (depth edges are not misses)
+            let (u, v) = (uv.x.round() as i64, uv.y.round() as i64);
+            let (tw, th) = (t.camera.width as i64, t.camera.height as i64);
+            (-1..=1).any(|dy| {
+                (-1..=1).any(|dx| {
+                    let (uu, vv) = (u + dx, v + dy);
+                    if uu < 0 || vv < 0 || uu >= tw || vv >= th {
+                        return false;
+                    }
+                    let d = t.depth.as_ref().unwrap()[(vv * tw + uu) as usize] as f64;
+                    d.is_finite() && (d - q.z).abs() < 0.02 * q.z
+                })
+            })
+        });
     }
     mask
 }
@@ -327,66 +313,51 @@ fn seen_mask(view: &TrainingView, train: &[TrainingView]) -> Vec<bool> {
 /// The PSNR of this image (on the pixels some view sees) measures what resampling 160x120 training
 /// images costs with perfect geometry; returns the colours (`H x W x 3`) and the seen mask.
 fn warp_from_training(view: &TrainingView, train: &[TrainingView]) -> (Vec<f32>, Vec<bool>) {
-    use nalgebra::{Vector2, Vector3};
-    let (w, h) = (view.camera.width, view.camera.height);
-    let depth = view.depth.as_ref().unwrap();
-    let wfc = view.pose.inverse();
+    let points = surface_points(view);
     let mut order: Vec<usize> = (0..train.len()).collect();
     order.sort_by(|a, b| {
         let da = (train[*a].pose.center() - view.pose.center()).norm();
         let db = (train[*b].pose.center() - view.pose.center()).norm();
         da.partial_cmp(&db).unwrap()
     });
-    let mut rgb = vec![0.0f32; 3 * w * h];
-    let mut seen = vec![false; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let z = depth[y * w + x] as f64;
-            if !(z.is_finite() && z > 0.0) {
+    let mut rgb = vec![0.0f32; 3 * points.len()];
+    let mut seen = vec![false; points.len()];
+    for (k, pw) in points.iter().enumerate() {
+        if !pw.x.is_finite() {
+            continue;
+        }
+        for &j in &order {
+            let t = &train[j];
+            let q = t.pose.transform_point(pw);
+            let Some(uv) = t.camera.project(&q) else {
+                continue;
+            };
+            let (tw, th) = (t.camera.width, t.camera.height);
+            if !(uv.x >= 0.0 && uv.y >= 0.0 && uv.x <= (tw - 1) as f64 && uv.y <= (th - 1) as f64) {
                 continue;
             }
-            let pc = view
-                .camera
-                .unproject(&Vector2::new(x as f64, y as f64), z)
-                .unwrap();
-            let pw: Vector3<f64> = wfc.transform_point(&pc);
-            for &j in &order {
-                let t = &train[j];
-                let q = t.pose.transform_point(&pw);
-                let Some(uv) = t.camera.project(&q) else {
-                    continue;
-                };
-                let (tw, th) = (t.camera.width, t.camera.height);
-                if !(uv.x >= 0.0
-                    && uv.y >= 0.0
-                    && uv.x <= (tw - 1) as f64
-                    && uv.y <= (th - 1) as f64)
-                {
-                    continue;
-                }
-                let (u0, v0) = (uv.x.floor() as usize, uv.y.floor() as usize);
-                let (u1, v1) = ((u0 + 1).min(tw - 1), (v0 + 1).min(th - 1));
-                let td = t.depth.as_ref().unwrap();
-                let near = [(u0, v0), (u1, v0), (u0, v1), (u1, v1)]
-                    .iter()
-                    .any(|(u, v)| {
-                        let d = td[v * tw + u] as f64;
-                        d.is_finite() && (d - q.z).abs() < 0.02 * q.z
-                    });
-                if !near {
-                    continue;
-                }
-                let (fx, fy) = (uv.x - u0 as f64, uv.y - v0 as f64);
-                let img = t.image.as_raw();
-                for c in 0..3 {
-                    let g = |u: usize, v: usize| img[3 * (v * tw + u) + c] as f64 / 255.0;
-                    let val = (1.0 - fy) * ((1.0 - fx) * g(u0, v0) + fx * g(u1, v0))
-                        + fy * ((1.0 - fx) * g(u0, v1) + fx * g(u1, v1));
-                    rgb[3 * (y * w + x) + c] = val as f32;
-                }
-                seen[y * w + x] = true;
-                break;
+            let (u0, v0) = (uv.x.floor() as usize, uv.y.floor() as usize);
+            let (u1, v1) = ((u0 + 1).min(tw - 1), (v0 + 1).min(th - 1));
+            let td = t.depth.as_ref().unwrap();
+            let near = [(u0, v0), (u1, v0), (u0, v1), (u1, v1)]
+                .iter()
+                .any(|(u, v)| {
+                    let d = td[v * tw + u] as f64;
+                    d.is_finite() && (d - q.z).abs() < 0.02 * q.z
+                });
+            if !near {
+                continue;
             }
+            let (fx, fy) = (uv.x - u0 as f64, uv.y - v0 as f64);
+            let img = t.image.as_raw();
+            for c in 0..3 {
+                let g = |u: usize, v: usize| img[3 * (v * tw + u) + c] as f64 / 255.0;
+                let val = (1.0 - fy) * ((1.0 - fx) * g(u0, v0) + fx * g(u1, v0))
+                    + fy * ((1.0 - fx) * g(u0, v1) + fx * g(u1, v1));
+                rgb[3 * k + c] = val as f32;
+            }
+            seen[k] = true;
+            break;
         }
     }
     (rgb, seen)
@@ -476,30 +447,12 @@ fn heldout_analysis() {
             p90 * 1e3
         );
     }
+    let every_4th: Vec<TrainingView> = train.iter().step_by(4).cloned().collect();
     for steps in [base_steps, 2 * base_steps, 4 * base_steps] {
         model.meta.sampler.render_steps = steps;
         let t0 = Instant::now();
-        let tr: f64 = train
-            .iter()
-            .step_by(4)
-            .map(|v| {
-                descsynth::nerf::train::psnr_against(
-                    &model.render(&v.camera, &v.pose).unwrap().rgb,
-                    &v.image,
-                )
-            })
-            .sum::<f64>()
-            / 5.0;
-        let te: f64 = test
-            .iter()
-            .map(|v| {
-                descsynth::nerf::train::psnr_against(
-                    &model.render(&v.camera, &v.pose).unwrap().rgb,
-                    &v.image,
-                )
-            })
-            .sum::<f64>()
-            / 5.0;
+        let tr = heldout_psnr(&model, &every_4th).unwrap();
+        let te = heldout_psnr(&model, &test).unwrap();
         eprintln!(
             "render march steps {steps}: training views (every 4th) {tr:.2} dB, held-out {te:.2} dB ({:.1} s for 10 renders)",
             t0.elapsed().as_secs_f64()
