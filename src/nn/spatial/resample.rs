@@ -45,6 +45,20 @@ pub fn cubic_coefficients<T: Real>(t: T) -> [T; 4] {
     [c2(t + one), c1(t), c1(one - t), c2(one - t + one)]
 }
 
+/// The bicubic cell of the sample `(u, v)` (pixel units): the x and y tap weights
+/// ([`cubic_coefficients`] of the fractional parts) and the integer corner `(floor u, floor v)`;
+/// the taps are columns `xi - 1 ..= xi + 2` and rows `yi - 1 ..= yi + 2`.
+#[inline(always)]
+fn bicubic_cell<T: Real>(u: T, v: T) -> ([T; 4], [T; 4], i64, i64) {
+    let (x0, y0) = (u.floor(), v.floor());
+    (
+        cubic_coefficients(u - x0),
+        cubic_coefficients(v - y0),
+        x0.to_i64().unwrap_or(i64::MIN / 2),
+        y0.to_i64().unwrap_or(i64::MIN / 2),
+    )
+}
+
 #[inline(always)]
 fn at<T: Real>(plane: &[T], h: usize, w: usize, y: i64, x: i64) -> T {
     if y >= 0 && x >= 0 && (y as usize) < h && (x as usize) < w {
@@ -99,14 +113,7 @@ fn sample_one<T: Real>(
             }
         }
         GridMode::Bicubic => {
-            let x0 = u.floor();
-            let y0 = v.floor();
-            let cx = cubic_coefficients(u - x0);
-            let cy = cubic_coefficients(v - y0);
-            let (xi, yi) = (
-                x0.to_i64().unwrap_or(i64::MIN / 2),
-                y0.to_i64().unwrap_or(i64::MIN / 2),
-            );
+            let (cx, cy, xi, yi) = bicubic_cell(u, v);
             for ci in 0..c {
                 let p = &x[ci * plane..(ci + 1) * plane];
                 let mut rows = [T::zero(); 4];
@@ -197,14 +204,7 @@ fn bicubic_channels_last<T: Real>(
         .for_each(|(row, g)| {
             let u = unnormalize(g[0], w, align_corners);
             let v = unnormalize(g[1], h, align_corners);
-            let x0 = u.floor();
-            let y0 = v.floor();
-            let cx = cubic_coefficients(u - x0);
-            let cy = cubic_coefficients(v - y0);
-            let (xi, yi) = (
-                x0.to_i64().unwrap_or(i64::MIN / 2),
-                y0.to_i64().unwrap_or(i64::MIN / 2),
-            );
+            let (cx, cy, xi, yi) = bicubic_cell(u, v);
             let tap = |yy: i64, xx: i64| -> &[T] {
                 if yy >= 0 && xx >= 0 && (yy as usize) < h && (xx as usize) < w {
                     let o = (yy as usize * w + xx as usize) * c;
