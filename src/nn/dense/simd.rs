@@ -386,7 +386,7 @@ dispatch!(
 );
 
 /// `x` as `&[f32]` when `T` is `f32`.
-fn as_f32<T: 'static>(x: &[T]) -> Option<&[f32]> {
+pub(crate) fn as_f32<T: 'static>(x: &[T]) -> Option<&[f32]> {
     if TypeId::of::<T>() == TypeId::of::<f32>() {
         // SAFETY: T is f32 (same TypeId), so the slice has exactly the type [f32]; the cast
         // keeps its pointer, length and lifetime.
@@ -397,7 +397,7 @@ fn as_f32<T: 'static>(x: &[T]) -> Option<&[f32]> {
 }
 
 /// `x` as `&mut [f32]` when `T` is `f32`.
-fn as_f32_mut<T: 'static>(x: &mut [T]) -> Option<&mut [f32]> {
+pub(crate) fn as_f32_mut<T: 'static>(x: &mut [T]) -> Option<&mut [f32]> {
     if TypeId::of::<T>() == TypeId::of::<f32>() {
         // SAFETY: as in `as_f32`; the exclusive borrow of `x` is moved into the result.
         Some(unsafe { &mut *(x as *mut [T] as *mut [f32]) })

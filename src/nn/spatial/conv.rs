@@ -252,11 +252,11 @@ impl<T: Real> Conv2d<T> {
             let wino = winograd_applies::<T>(kh, kw, self.stride, self.dilation, ci, co, ho, wo);
             if direct_applies::<T>(self.dilation, wino, ci, co, ho, wo) {
                 if let (Some(xf), Some(wf), Some(af), Some(bf), Some(yf)) = (
-                    super::direct::as_f32(xin),
-                    super::direct::as_f32(wflat),
-                    super::direct::as_f32(&alpha),
-                    super::direct::as_f32(&beta),
-                    super::direct::as_f32_mut(yout),
+                    crate::nn::dense::simd::as_f32(xin),
+                    crate::nn::dense::simd::as_f32(wflat),
+                    crate::nn::dense::simd::as_f32(&alpha),
+                    crate::nn::dense::simd::as_f32(&beta),
+                    crate::nn::dense::simd::as_f32_mut(yout),
                 ) {
                     let g = super::direct::DirectShape {
                         ci,

@@ -342,27 +342,6 @@ unsafe fn strip_avx512<const OB: usize, const NV: usize>(
     }
 }
 
-/// `x` as `&[f32]` when `T` is `f32`.
-pub(crate) fn as_f32<T: 'static>(x: &[T]) -> Option<&[f32]> {
-    if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>() {
-        // SAFETY: T is f32 (same TypeId), so the slice has exactly the type [f32]; the cast
-        // keeps its pointer, length and lifetime.
-        Some(unsafe { &*(x as *const [T] as *const [f32]) })
-    } else {
-        None
-    }
-}
-
-/// `x` as `&mut [f32]` when `T` is `f32`.
-pub(crate) fn as_f32_mut<T: 'static>(x: &mut [T]) -> Option<&mut [f32]> {
-    if std::any::TypeId::of::<T>() == std::any::TypeId::of::<f32>() {
-        // SAFETY: as in `as_f32`; the exclusive borrow of `x` is moved into the result.
-        Some(unsafe { &mut *(x as *mut [T] as *mut [f32]) })
-    } else {
-        None
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
