@@ -171,22 +171,38 @@ pub struct GlueOutput<T> {
 #[derive(Clone, Debug)]
 struct Ffn<T> {
     fc0: Linear<T>,
+    /// `W0`'s columns split at `E`, each half contiguous (`2E x E`): the input `[x | m]` is never
+    /// concatenated, `[x | m] W0^T = x W0x^T + m W0m^T`.
+    w0x: Vec<T>,
+    w0m: Vec<T>,
     norm: LayerNorm<T>,
     fc3: Linear<T>,
 }
 
 impl<T: Real> Ffn<T> {
     fn load(r: &mut WeightReader, prefix: &str, e: usize) -> NnResult<Self> {
+        let fc0 = Linear::load(r, &format!("{prefix}.ffn.0"), 2 * e, 2 * e, true)?;
+        let half = |cols: std::ops::Range<usize>| -> Vec<T> {
+            fc0.weight
+                .slice(s![.., cols])
+                .iter()
+                .copied()
+                .collect()
+        };
+        let (w0x, w0m) = (half(0..e), half(e..2 * e));
         Ok(Ffn {
-            fc0: Linear::load(r, &format!("{prefix}.ffn.0"), 2 * e, 2 * e, true)?,
+            fc0,
+            w0x,
+            w0m,
             norm: LayerNorm::load(r, &format!("{prefix}.ffn.1"), 2 * e)?,
             fc3: Linear::load(r, &format!("{prefix}.ffn.3"), 2 * e, e, true)?,
         })
     }
 
-    /// `x + ffn([x | message])`: `[x | m]` assembled row by row, `W0` on the calling thread,
-    /// then one row pass for bias, layer norm and GELU, `W3` and one row pass for its bias and
-    /// the residual (`x + (h W3^T + b3)`, upstream's order).
+    /// `x + ffn([x | message])`: `[x | m] W0^T` as `x W0x^T + m W0m^T` (two products on the
+    /// calling thread into one buffer, no concatenated copy), then one row pass for bias, layer
+    /// norm and GELU, `W3` and one row pass for its bias and the residual (`x + (h W3^T + b3)`,
+    /// upstream's order).
     fn residual(&self, x: &Array2<T>, message: &Array2<T>) -> NnResult<Array2<T>> {
         let (n, e) = x.dim();
         let e2 = 2 * e;
@@ -202,28 +218,33 @@ impl<T: Real> Ffn<T> {
         let mv = message.view();
         let xs = contiguous(&xv);
         let ms = contiguous(&mv);
-        let mut cat = Vec::with_capacity(n * e2);
-        for (xr, mr) in xs.chunks_exact(e).zip(ms.chunks_exact(e)) {
-            cat.extend_from_slice(xr);
-            cat.extend_from_slice(mr);
-        }
-        let w0v = self.fc0.weight.view();
-        let w0 = contiguous(&w0v);
         let mut h = vec![T::zero(); n * e2];
         T::gemm(
             n,
             e2,
-            e2,
+            e,
             T::one(),
-            &cat,
+            &xs,
             false,
-            &w0,
+            &self.w0x,
             true,
             false,
             &mut h,
             false,
         );
-        drop(cat);
+        T::gemm(
+            n,
+            e2,
+            e,
+            T::one(),
+            &ms,
+            false,
+            &self.w0m,
+            true,
+            true,
+            &mut h,
+            false,
+        );
         let b0 = self.fc0.bias.as_ref().map(|b| b.to_vec());
         let (g, beta) = (self.norm.weight.to_vec(), self.norm.bias.to_vec());
         let eps = self.norm.eps;
