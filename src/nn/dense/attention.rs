@@ -2,9 +2,9 @@
 //!
 //! `softmax(scale * Q K^T + mask) V` per head, as `torch.nn.functional.scaled_dot_product_attention`
 //! (default `scale = d^-1/2`; a boolean mask keeps the `true` entries). The `N x M` similarity of a
-//! head is never materialised: each task computes a block of [`QUERY_BLOCK`] query rows into a
-//! scratch buffer it owns (allocated once per rayon task, not per block), so memory stays
-//! `threads x QUERY_BLOCK x M`. Every output row is produced by the same sequence of operations
+//! head is never materialised: the query rows of each head are split into a fixed number of
+//! chunks of whole [`QUERY_BLOCK`]s, and each chunk (one parallel task) computes its blocks in
+//! turn into one scratch buffer it allocates once, so memory stays `tasks x QUERY_BLOCK x M`. Every output row is produced by the same sequence of operations
 //! whatever the thread count.
 
 use super::contiguous;
@@ -68,67 +68,70 @@ pub fn scaled_dot_product_attention<T: Real>(
     let ks = contiguous(&k);
     let vs = contiguous(&v);
     let mask = mask.map(|mk| mk.as_standard_layout().to_owned());
-    out.par_chunks_mut(n * dv)
-        .enumerate()
-        .for_each(|(head, out_h)| {
-            let qh = &qs[head * n * d..(head + 1) * n * d];
-            let kh = &ks[head * m * d..(head + 1) * m * d];
-            let vh = &vs[head * m * dv..(head + 1) * m * dv];
-            out_h
-                .par_chunks_mut(QUERY_BLOCK * dv)
-                .enumerate()
-                .for_each_init(
-                    || vec![T::zero(); QUERY_BLOCK * m],
-                    |sim, (blk, out_b)| {
-                        let r0 = blk * QUERY_BLOCK;
-                        let rows = out_b.len() / dv;
-                        let s = &mut sim[..rows * m];
-                        T::gemm(
-                            rows,
-                            m,
-                            d,
-                            scale,
-                            &qh[r0 * d..(r0 + rows) * d],
-                            false,
-                            kh,
-                            true,
-                            false,
-                            s,
-                            false,
-                        );
-                        let mut sums = [T::zero(); QUERY_BLOCK];
-                        for (r, row) in s.chunks_exact_mut(m).enumerate() {
-                            if let Some(mk) = &mask {
-                                for (x, &keep) in row.iter_mut().zip(mk.row(r0 + r).iter()) {
-                                    if !keep {
-                                        *x = T::neg_infinity();
-                                    }
-                                }
-                            }
-                            let max = row_max(row);
-                            if max == T::neg_infinity() {
-                                row.iter_mut().for_each(|x| *x = T::zero());
-                                continue;
-                            }
-                            sums[r] = exp_sub_sum(row, max);
+    // fixed tasks of whole query blocks (independent of the thread count); each allocates its
+    // similarity scratch once, so a forward does a handful of allocations, not one per split
+    let chunks = row_chunks(h, n);
+    let chunk_rows = n.div_ceil(QUERY_BLOCK).div_ceil(chunks) * QUERY_BLOCK;
+    let mut tasks = Vec::with_capacity(h * n.div_ceil(chunk_rows));
+    for (head, out_h) in out.chunks_mut(n * dv).enumerate() {
+        for (c, out_c) in out_h.chunks_mut(chunk_rows * dv).enumerate() {
+            tasks.push((head, c * chunk_rows, out_c));
+        }
+    }
+    tasks.into_par_iter().for_each(|(head, c0, out_c)| {
+        let qh = &qs[head * n * d..(head + 1) * n * d];
+        let kh = &ks[head * m * d..(head + 1) * m * d];
+        let vh = &vs[head * m * dv..(head + 1) * m * dv];
+        let mut sim = vec![T::zero(); QUERY_BLOCK * m];
+        for (blk, out_b) in out_c.chunks_mut(QUERY_BLOCK * dv).enumerate() {
+            let r0 = c0 + blk * QUERY_BLOCK;
+            let rows = out_b.len() / dv;
+            let s = &mut sim[..rows * m];
+            T::gemm(
+                rows,
+                m,
+                d,
+                scale,
+                &qh[r0 * d..(r0 + rows) * d],
+                false,
+                kh,
+                true,
+                false,
+                s,
+                false,
+            );
+            let mut sums = [T::zero(); QUERY_BLOCK];
+            for (r, row) in s.chunks_exact_mut(m).enumerate() {
+                if let Some(mk) = &mask {
+                    for (x, &keep) in row.iter_mut().zip(mk.row(r0 + r).iter()) {
+                        if !keep {
+                            *x = T::neg_infinity();
                         }
-                        T::gemm(
-                            rows,
-                            dv,
-                            m,
-                            T::one(),
-                            s,
-                            false,
-                            vh,
-                            false,
-                            false,
-                            out_b,
-                            false,
-                        );
-                        normalise_rows(out_b, dv, &sums[..rows]);
-                    },
-                );
-        });
+                    }
+                }
+                let max = row_max(row);
+                if max == T::neg_infinity() {
+                    row.iter_mut().for_each(|x| *x = T::zero());
+                    continue;
+                }
+                sums[r] = exp_sub_sum(row, max);
+            }
+            T::gemm(
+                rows,
+                dv,
+                m,
+                T::one(),
+                s,
+                false,
+                vh,
+                false,
+                false,
+                out_b,
+                false,
+            );
+            normalise_rows(out_b, dv, &sums[..rows]);
+        }
+    });
     Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"))
 }
 
@@ -144,8 +147,9 @@ fn normalise_rows<T: Real>(out: &mut [T], dv: usize, sums: &[T]) {
     }
 }
 
-/// Number of fixed row chunks per head in [`bidirectional_attention`]: about 8 tasks over all
-/// heads (never depending on the thread count), each at least one [`QUERY_BLOCK`].
+/// Number of fixed row chunks per head in [`scaled_dot_product_attention`] and
+/// [`bidirectional_attention`]: about 8 tasks over all heads (never depending on the thread
+/// count), each at least one [`QUERY_BLOCK`].
 fn row_chunks(heads: usize, m: usize) -> usize {
     8usize
         .div_ceil(heads.max(1))
