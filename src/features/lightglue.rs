@@ -183,11 +183,7 @@ impl<T: Real> Ffn<T> {
     fn load(r: &mut WeightReader, prefix: &str, e: usize) -> NnResult<Self> {
         let fc0 = Linear::load(r, &format!("{prefix}.ffn.0"), 2 * e, 2 * e, true)?;
         let half = |cols: std::ops::Range<usize>| -> Vec<T> {
-            fc0.weight
-                .slice(s![.., cols])
-                .iter()
-                .copied()
-                .collect()
+            fc0.weight.slice(s![.., cols]).iter().copied().collect()
         };
         let (w0x, w0m) = (half(0..e), half(e..2 * e));
         Ok(Ffn {

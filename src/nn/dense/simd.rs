@@ -491,7 +491,16 @@ mod tests {
         assert!(worst_mid < 4e-6, "relative error {worst_mid} on [-5, -2)");
         assert!(worst_tail < 1e-11, "absolute error {worst_tail} under -5");
         // signs, zero and the non-finite inputs behave as x/2 (1 + erf(x / sqrt 2))
-        let mut g = [0.0f32, -0.0, f32::INFINITY, f32::NAN, 1e-30, -1e-30, 100.0, -100.0];
+        let mut g = [
+            0.0f32,
+            -0.0,
+            f32::INFINITY,
+            f32::NAN,
+            1e-30,
+            -1e-30,
+            100.0,
+            -100.0,
+        ];
         gelu_f32(&mut g);
         assert_eq!(g[0], 0.0);
         assert_eq!(g[1], 0.0);
