@@ -188,6 +188,37 @@ mod tests {
     }
 
     #[test]
+    fn gemm_replace_never_reads_the_destination() {
+        // scratch buffers are reused with stale contents (nn::dense::scratch): a product that
+        // replaces C must not read it, or a stale NaN would leak in as NaN * 0
+        for &(m, n, k) in &[
+            (1, 1, 1),
+            (3, 2, 0),
+            (7, 5, 9),
+            (64, 2048, 64),
+            (64, 64, 2048),
+            (130, 97, 33),
+        ] {
+            let a: Vec<f64> = (0..m * k).map(|i| ((i * 37 % 11) as f64) - 5.0).collect();
+            let b: Vec<f64> = (0..k * n).map(|i| ((i * 13 % 7) as f64) * 0.5).collect();
+            let want = naive(m, n, k, &a, &b);
+            for par in [false, true] {
+                let mut c = vec![f64::NAN; m * n];
+                f64::gemm(m, n, k, 1.0, &a, false, &b, false, false, &mut c, par);
+                assert_eq!(c, want, "f64 {m}x{n}x{k}");
+                let a32: Vec<f32> = a.iter().map(|&x| x as f32).collect();
+                let b32: Vec<f32> = b.iter().map(|&x| x as f32).collect();
+                let mut c32 = vec![f32::NAN; m * n];
+                f32::gemm(m, n, k, 1.0, &a32, false, &b32, false, false, &mut c32, par);
+                assert!(c32.iter().all(|x| x.is_finite()), "f32 {m}x{n}x{k}");
+                for (x, w) in c32.iter().zip(&want) {
+                    assert!((*x as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()));
+                }
+            }
+        }
+    }
+
+    #[test]
     fn gemm_matches_naive_with_transposes() {
         let (m, n, k) = (7, 5, 9);
         let a: Vec<f64> = (0..m * k).map(|i| ((i * 37 % 11) as f64) - 5.0).collect();
