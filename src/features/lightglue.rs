@@ -18,6 +18,7 @@ use crate::features::{KeypointSet, Matcher, Matches};
 use crate::io::weights::{WeightReader, Weights};
 use crate::nn::dense::activation::{log_sigmoid_scalar, sigmoid_scalar};
 use crate::nn::dense::norm::layer_norm_row;
+use crate::nn::dense::scratch;
 use crate::nn::dense::simd::{exp_sub_cols_into, exp_sub_sum, gelu_slice, max_cols, max_row_cols};
 use crate::nn::dense::{
     bidirectional_attention, contiguous, fourier_encoding, scaled_dot_product_attention, LayerNorm,
@@ -214,7 +215,8 @@ impl<T: Real> Ffn<T> {
         let mv = message.view();
         let xs = contiguous(&xv);
         let ms = contiguous(&mv);
-        let mut h = vec![T::zero(); n * e2];
+        // written by the first product (beta = 0) before any read
+        let mut h = scratch::take(n * e2);
         T::gemm(
             n,
             e2,
@@ -255,7 +257,8 @@ impl<T: Real> Ffn<T> {
         });
         let w3v = self.fc3.weight.view();
         let w3 = contiguous(&w3v);
-        let mut y = vec![T::zero(); n * e];
+        // written by the product (beta = 0) before any read
+        let mut y = scratch::take(n * e);
         T::gemm(
             n,
             e,
@@ -269,6 +272,7 @@ impl<T: Real> Ffn<T> {
             &mut y,
             false,
         );
+        scratch::recycle(h);
         let b3 = self.fc3.bias.as_ref().map(|b| b.to_vec());
         y.par_chunks_mut(ROW_CHUNK * e)
             .zip(xs.par_chunks(ROW_CHUNK * e))
@@ -294,7 +298,8 @@ fn split_heads<T: Real>(x: &Array2<T>, heads: usize, scale: T) -> Array3<T> {
     let d = c / heads;
     let xs = x.as_standard_layout();
     let src = xs.as_slice().expect("standard layout");
-    let mut out = vec![T::zero(); heads * n * d];
+    // every element is written below (c = heads * d, checked by the config)
+    let mut out = scratch::take(heads * n * d);
     for (hh, dst) in out.chunks_exact_mut(n * d).enumerate() {
         for (row, drow) in src.chunks_exact(c).zip(dst.chunks_exact_mut(d)) {
             for (o, &v) in drow.iter_mut().zip(&row[hh * d..(hh + 1) * d]) {
@@ -310,7 +315,8 @@ fn merge_heads<T: Real>(x: &Array3<T>) -> Array2<T> {
     let (h, n, d) = x.dim();
     let xs = x.as_standard_layout();
     let src = xs.as_slice().expect("standard layout");
-    let mut out = vec![T::zero(); n * h * d];
+    // every element is written below
+    let mut out = scratch::take(n * h * d);
     for (hh, head) in src.chunks_exact(n * d).enumerate() {
         for (srow, drow) in head.chunks_exact(d).zip(out.chunks_exact_mut(h * d)) {
             drow[hh * d..(hh + 1) * d].copy_from_slice(srow);
@@ -358,10 +364,11 @@ impl<T: Real> SelfBlock<T> {
         let (cv, sv) = (enc.cos.view(), enc.sin.view());
         let (cos, sin) = (contiguous(&cv), contiguous(&sv));
         let src = qkv.as_slice().expect("linear output is contiguous");
+        // every element is written by the de-interleave below (d is even, checked by the config)
         let mut qkv_heads = [
-            vec![T::zero(); heads * n * d],
-            vec![T::zero(); heads * n * d],
-            vec![T::zero(); heads * n * d],
+            scratch::take(heads * n * d),
+            scratch::take(heads * n * d),
+            scratch::take(heads * n * d),
         ];
         // de-interleave (H, d, 3) and apply the rotary encoding to q and k in the same pass
         // (`apply_cached_rotary_emb`: t[2p] c - t[2p+1] s, t[2p+1] c + t[2p] s)
@@ -383,14 +390,21 @@ impl<T: Real> SelfBlock<T> {
                 }
             }
         }
+        scratch::recycle_array(qkv);
         let [qv, kv, vv] = qkv_heads;
         let shape = (heads, n, d);
         let q = Array3::from_shape_vec(shape, qv).expect("sized");
         let k = Array3::from_shape_vec(shape, kv).expect("sized");
         let v = Array3::from_shape_vec(shape, vv).expect("sized");
         let ctx = scaled_dot_product_attention(q.view(), k.view(), v.view(), None, None)?;
-        let message = self.out_proj.forward_seq(merge_heads(&ctx).view())?;
-        self.ffn.residual(x, &message)
+        [q, k, v].into_iter().for_each(scratch::recycle_array);
+        let merged = merge_heads(&ctx);
+        scratch::recycle_array(ctx);
+        let message = self.out_proj.forward_seq(merged.view())?;
+        scratch::recycle_array(merged);
+        let out = self.ffn.residual(x, &message);
+        scratch::recycle_array(message);
+        out
     }
 }
 
@@ -425,17 +439,32 @@ impl<T: Real> CrossBlock<T> {
         let qk_scale = T::of((d as f64).powf(-0.5).powf(0.5));
         let h = self.heads;
         let proj = |x: &Array2<T>| -> NnResult<(Array3<T>, Array3<T>)> {
-            let qk = split_heads(&self.to_qk.forward_seq(x.view())?, h, qk_scale);
-            let v = split_heads(&self.to_v.forward_seq(x.view())?, h, T::one());
-            Ok((qk, v))
+            let heads_of = |lin: &Linear<T>, scale: T| -> NnResult<Array3<T>> {
+                let y = lin.forward_seq(x.view())?;
+                let out = split_heads(&y, h, scale);
+                scratch::recycle_array(y);
+                Ok(out)
+            };
+            Ok((
+                heads_of(&self.to_qk, qk_scale)?,
+                heads_of(&self.to_v, T::one())?,
+            ))
         };
         let ((qk0, v0), (qk1, v1)) = join2(|| proj(x0), || proj(x1))?;
         let (m0, m1) = bidirectional_attention(qk0.view(), qk1.view(), v0.view(), v1.view())?;
-        let out = |x: &Array2<T>, m: &Array3<T>| -> NnResult<Array2<T>> {
-            let m = self.to_out.forward_seq(merge_heads(m).view())?;
-            self.ffn.residual(x, &m)
+        [qk0, qk1, v0, v1]
+            .into_iter()
+            .for_each(scratch::recycle_array);
+        let out = |x: &Array2<T>, m: Array3<T>| -> NnResult<Array2<T>> {
+            let merged = merge_heads(&m);
+            scratch::recycle_array(m);
+            let message = self.to_out.forward_seq(merged.view())?;
+            scratch::recycle_array(merged);
+            let out = self.ffn.residual(x, &message);
+            scratch::recycle_array(message);
+            out
         };
-        join2(|| out(x0, &m0), || out(x1, &m1))
+        join2(|| out(x0, m0), || out(x1, m1))
     }
 }
 
@@ -866,9 +895,10 @@ impl<T: Real> LightGlue<T> {
             }
             let sb = &self.self_blocks[i];
             let (d0, d1) = join2(|| sb.forward(&desc0, &enc0), || sb.forward(&desc1, &enc1))?;
-            let (d0, d1) = self.cross_blocks[i].forward(&d0, &d1)?;
-            desc0 = d0;
-            desc1 = d1;
+            let (c0, c1) = self.cross_blocks[i].forward(&d0, &d1)?;
+            [d0, d1].into_iter().for_each(scratch::recycle_array);
+            scratch::recycle_array(std::mem::replace(&mut desc0, c0));
+            scratch::recycle_array(std::mem::replace(&mut desc1, c1));
             if i == l - 1 {
                 continue;
             }

@@ -7,8 +7,8 @@
 //! turn into one scratch buffer it allocates once, so memory stays `tasks x QUERY_BLOCK x M`. Every output row is produced by the same sequence of operations
 //! whatever the thread count.
 
-use super::contiguous;
 use super::simd::{exp_sub_cols_into, exp_sub_sum, max_row_cols, row_max};
+use super::{contiguous, scratch};
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{Array3, ArrayView2, ArrayView3};
@@ -59,10 +59,12 @@ pub fn scaled_dot_product_attention<T: Real>(
             });
         }
     }
-    let mut out = vec![T::zero(); h * n * dv];
     if n == 0 || m == 0 || h == 0 || dv == 0 {
+        let out = vec![T::zero(); h * n * dv];
         return Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"));
     }
+    // every block of `out` is written by its product (beta = 0), then normalised
+    let mut out = scratch::take(h * n * dv);
     let scale = scale.unwrap_or_else(|| T::one() / T::of(d as f64).sqrt());
     let qs = contiguous(&q);
     let ks = contiguous(&k);
@@ -82,7 +84,7 @@ pub fn scaled_dot_product_attention<T: Real>(
         let qh = &qs[head * n * d..(head + 1) * n * d];
         let kh = &ks[head * m * d..(head + 1) * m * d];
         let vh = &vs[head * m * dv..(head + 1) * m * dv];
-        let mut sim = vec![T::zero(); QUERY_BLOCK * m];
+        let mut sim = scratch::take(QUERY_BLOCK * m);
         for (blk, out_b) in out_c.chunks_mut(QUERY_BLOCK * dv).enumerate() {
             let r0 = c0 + blk * QUERY_BLOCK;
             let rows = out_b.len() / dv;
@@ -131,6 +133,7 @@ pub fn scaled_dot_product_attention<T: Real>(
             );
             normalise_rows(out_b, dv, &sums[..rows]);
         }
+        scratch::recycle(sim);
     });
     Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"))
 }
@@ -189,14 +192,12 @@ pub fn bidirectional_attention<T: Real>(
             detail: "need a: H x M x d, b: H x N x d, va: H x M x dv, vb: H x N x dv".into(),
         });
     }
-    let mut out_a = vec![T::zero(); h * m * dv];
-    let mut out_b = vec![T::zero(); h * n * dv];
     if m == 0 || n == 0 || h == 0 || dv == 0 {
-        return Ok((
-            Array3::from_shape_vec((h, m, dv), out_a).expect("sized"),
-            Array3::from_shape_vec((h, n, dv), out_b).expect("sized"),
-        ));
+        return Ok((Array3::zeros((h, m, dv)), Array3::zeros((h, n, dv))));
     }
+    // out_a: every block written by its product (beta = 0); out_b: zeroed row by row in the merge
+    let mut out_a = scratch::take(h * m * dv);
+    let mut out_b = scratch::take(h * n * dv);
     let asl = contiguous(&a);
     let bsl = contiguous(&b);
     let vasl = contiguous(&va);
@@ -231,15 +232,13 @@ pub fn bidirectional_attention<T: Real>(
             }
         }
     }
-    tasks.into_par_iter().for_each_init(
-        || {
-            (
-                vec![T::zero(); QUERY_BLOCK * n],
-                vec![T::zero(); QUERY_BLOCK * n],
-                vec![T::neg_infinity(); n],
-            )
-        },
-        |(sbuf, ebuf, nmax), (head, c0, oa, cm, cs, ac)| {
+    tasks
+        .into_par_iter()
+        .for_each(|(head, c0, oa, cm, cs, ac)| {
+            // s: written by the block product, e: by the column exponentials, before any read
+            let mut sbuf = scratch::take(QUERY_BLOCK * n);
+            let mut ebuf = scratch::take(QUERY_BLOCK * n);
+            let mut nmax = vec![T::neg_infinity(); n];
             let ah = &asl[head * m * d..(head + 1) * m * d];
             let bh = &bsl[head * n * d..(head + 1) * n * d];
             let vah = &vasl[head * m * dv..(head + 1) * m * dv];
@@ -268,7 +267,7 @@ pub fn bidirectional_attention<T: Real>(
                 nmax.copy_from_slice(cm);
                 let mut rmax = [T::zero(); QUERY_BLOCK];
                 for (r, row) in s.chunks_exact(n).enumerate() {
-                    rmax[r] = max_row_cols(row, nmax);
+                    rmax[r] = max_row_cols(row, &mut nmax);
                 }
                 // rescale the running column state where a maximum grew
                 for j in 0..n {
@@ -306,8 +305,9 @@ pub fn bidirectional_attention<T: Real>(
                     false,
                 );
             }
-        },
-    );
+            scratch::recycle(sbuf);
+            scratch::recycle(ebuf);
+        });
     // merge the chunks of each head in chunk order
     out_b
         .par_chunks_mut(QUERY_BLOCK * dv)

@@ -47,7 +47,8 @@ pub fn linear_with<T: Real>(
     }
     let xs = contiguous(&x);
     let ws = contiguous(&weight);
-    let mut y = vec![T::zero(); n * out];
+    // every element is written by the product (beta = 0) before it is read
+    let mut y = super::scratch::take(n * out);
     T::gemm(
         n,
         out,

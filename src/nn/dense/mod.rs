@@ -16,6 +16,7 @@
 //!   softmaxed along both axes.
 //! - [`rotary`]: LightGlue's learnable Fourier positional encoding applied as a rotary embedding.
 //! - [`simd`]: run-time dispatched float32 softmax kernels (polynomial `exp`, maxima, sums).
+//! - [`scratch`]: reusable per-thread buffers for the inference paths (no zeroing, no page faults).
 
 pub mod activation;
 pub mod attention;
@@ -23,6 +24,7 @@ pub mod linear;
 pub mod matmul;
 pub mod norm;
 pub mod rotary;
+pub mod scratch;
 pub mod simd;
 pub mod softmax;
 
