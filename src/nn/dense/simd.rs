@@ -158,50 +158,163 @@ fn max_cols_generic(x: &[f32], acc: &mut [f32]) {
     }
 }
 
-/// Coefficients of the Chebyshev-fitted complementary error function of Press, Teukolsky,
-/// Vetterling and Flannery, *Numerical Recipes* (2nd ed., section 6.2, `erfcc`):
-/// `erfc(z) = t exp(-z^2 + P(t))`, `t = 1 / (1 + z/2)`, `P(t) = sum_k C_k t^k`, with a fractional
-/// error below 1.2e-7 for every `z >= 0`.
-const ERFC_CHEB: [f32; 10] = [
-    -1.265_512_2,
-    1.000_023_7,
-    0.374_091_96,
-    0.096_784_18,
-    -0.186_288_06,
-    0.278_868_07,
-    -1.135_204,
-    1.488_515_9,
-    -0.822_152_2,
-    0.170_872_77,
-];
+/// Coefficients of fdlibm's `s_erff.c` (Sun Microsystems, 1993, freely redistributable; the
+/// `libm` crate's `erff` uses the same), grouped by the range they serve.
+mod erf_coef {
+    pub const ERX: f32 = f32::from_bits(0x3f58560b);
+    pub const EFX8: f32 = f32::from_bits(0x3f8375d4);
+    // erf on |x| < 0.84375: x + x P(x^2) / Q(x^2)
+    pub const PP: [f32; 5] = [
+        f32::from_bits(0x3e0375d4),
+        f32::from_bits(0xbea66beb),
+        f32::from_bits(0xbce9528f),
+        f32::from_bits(0xbbbd1489),
+        f32::from_bits(0xb7c756b1),
+    ];
+    pub const QQ: [f32; 5] = [
+        f32::from_bits(0x3ecbbbce),
+        f32::from_bits(0x3d852a63),
+        f32::from_bits(0x3ba68116),
+        f32::from_bits(0x390aee49),
+        f32::from_bits(0xb684e21a),
+    ];
+    // erf on 0.84375 <= |x| < 1.25: erx + P(|x|-1) / Q(|x|-1)
+    pub const PA: [f32; 7] = [
+        f32::from_bits(0xbb1acdc6),
+        f32::from_bits(0x3ed46805),
+        f32::from_bits(0xbebe9208),
+        f32::from_bits(0x3ea2fe54),
+        f32::from_bits(0xbde31cc2),
+        f32::from_bits(0x3d1151b3),
+        f32::from_bits(0xbb0df9c0),
+    ];
+    pub const QA: [f32; 6] = [
+        f32::from_bits(0x3dd9f331),
+        f32::from_bits(0x3f0a5785),
+        f32::from_bits(0x3d931ae7),
+        f32::from_bits(0x3e013307),
+        f32::from_bits(0x3c5f6e13),
+        f32::from_bits(0x3c445aa3),
+    ];
+    // erfc on 1.25 <= |x| < 1/0.35 (RA, SA) and 1/0.35 <= |x| (RB, SB), in 1/x^2; the RB/SB
+    // sets are padded with a zero leading coefficient, which leaves Horner's result unchanged
+    pub const RA: [f32; 8] = [
+        f32::from_bits(0xbc21a093),
+        f32::from_bits(0xbf31a0b7),
+        f32::from_bits(0xc128f022),
+        f32::from_bits(0xc2798057),
+        f32::from_bits(0xc322658c),
+        f32::from_bits(0xc3389ae7),
+        f32::from_bits(0xc2a2932b),
+        f32::from_bits(0xc11d077e),
+    ];
+    pub const SA: [f32; 8] = [
+        f32::from_bits(0x419d35ce),
+        f32::from_bits(0x4309a863),
+        f32::from_bits(0x43d9486f),
+        f32::from_bits(0x442158c9),
+        f32::from_bits(0x43d6810b),
+        f32::from_bits(0x42d9451f),
+        f32::from_bits(0x40d23f7c),
+        f32::from_bits(0xbd777f97),
+    ];
+    pub const RB: [f32; 8] = [
+        f32::from_bits(0xbc21a092),
+        f32::from_bits(0xbf4c9dd4),
+        f32::from_bits(0xc18e104b),
+        f32::from_bits(0xc320a2ea),
+        f32::from_bits(0xc41f6441),
+        f32::from_bits(0xc480230b),
+        f32::from_bits(0xc3f1c275),
+        0.0,
+    ];
+    pub const SB: [f32; 8] = [
+        f32::from_bits(0x41f2b459),
+        f32::from_bits(0x43a2e571),
+        f32::from_bits(0x44c01759),
+        f32::from_bits(0x4547fdbb),
+        f32::from_bits(0x451f90ce),
+        f32::from_bits(0x43ed43a7),
+        f32::from_bits(0xc1b38712),
+        0.0,
+    ];
+}
 
-/// `Phi(x) = erfc(-x / sqrt 2) / 2`, the standard normal CDF, in float32 from [`ERFC_CHEB`]:
-/// `h = erfc(|x| / sqrt 2) / 2`, `Phi = h` for `x < 0` and `1 - h` otherwise, so the small tail
-/// values keep their relative accuracy (no `1 + erf` cancellation). Every step is one `mul_add`
-/// or one IEEE operation, so all instruction sets give the same bits. Measured against float64
-/// (tested): relative error of `x Phi(x)` below 1e-6 on `[-2, inf)`, below 4e-6 on `[-5, -2]`
-/// (the rounding of the `exp` argument `-z^2`, about 12.5 there), and absolute error below 1e-11
-/// under -5, where `|x Phi(x)| < 1.5e-6`.
+/// `c[0] + t (c[1] + t (... + t c[n-1]))` with separate multiplies and adds (fdlibm's order).
 #[inline(always)]
-fn normal_cdf_f32(x: f32) -> f32 {
-    let z = x.abs() * std::f32::consts::FRAC_1_SQRT_2;
-    let t = 1.0 / 0.5f32.mul_add(z, 1.0);
-    let mut p = ERFC_CHEB[9];
-    for &c in ERFC_CHEB[..9].iter().rev() {
-        p = p.mul_add(t, c);
+fn horner(t: f32, c: &[f32]) -> f32 {
+    let mut p = c[c.len() - 1];
+    for &k in c[..c.len() - 1].iter().rev() {
+        p = k + t * p;
     }
-    let h = 0.5 * t * exp_f32((-z).mul_add(z, p));
-    if x < 0.0 {
-        h
+    p
+}
+
+/// `1 + t (q[0] + t (q[1] + ...))`.
+#[inline(always)]
+fn horner1(t: f32, q: &[f32]) -> f32 {
+    1.0 + t * horner(t, q)
+}
+
+/// The error function in float32 without branches (every range evaluated, the right one
+/// selected), so that loops over it vectorise: fdlibm's `erff` algorithm and coefficients with
+/// the same operation order, hence bit-identical to `libm::erff` for `|x| < 1.25` and for
+/// `|x| >= 6`; on `1.25 <= |x| < 6` the two `expf` calls are [`exp_f32`] (within 1 ulp), which
+/// puts the result within 1 ulp of `libm::erff` (tested).
+#[inline(always)]
+pub fn erf_f32(x: f32) -> f32 {
+    use erf_coef::*;
+    let a = x.abs();
+    let ia = a.to_bits();
+    // |x| < 0.84375 (and the underflow-safe form below 2^-28)
+    let z = x * x;
+    let y_small = x + x * (horner(z, &PP) / horner1(z, &QQ));
+    let y_tiny = 0.125 * (8.0 * x + EFX8 * x);
+    // 0.84375 <= |x| < 1.25
+    let sm = a - 1.0;
+    let t_mid = 1.0 - ERX - horner(sm, &PA) / horner1(sm, &QA);
+    // 1.25 <= |x| < 6: erfc = exp(-z^2 - 0.5625) exp((z - a)(z + a) + R/S) / a, z = a rounded
+    let big_a = ia >= 0x4036_db6d;
+    let s = 1.0 / (a * a);
+    let mut r = 0.0f32;
+    let mut q = 0.0f32;
+    for k in (0..8).rev() {
+        let rk = if big_a { RB[k] } else { RA[k] };
+        let sk = if big_a { SB[k] } else { SA[k] };
+        r = if k == 7 { rk } else { rk + s * r };
+        q = if k == 7 { sk } else { sk + s * q };
+    }
+    let q = 1.0 + s * q;
+    let zr = f32::from_bits(ia & 0xffff_e000);
+    let t_big = exp_f32(-zr * zr - 0.5625) * exp_f32((zr - a) * (zr + a) + r / q) / a;
+    let t = if ia < 0x3fa0_0000 { t_mid } else { t_big };
+    let y_mag = if ia < 0x40c0_0000 {
+        1.0 - t
     } else {
-        1.0 - h
+        1.0 - f32::from_bits(0x0380_0000)
+    };
+    let y_signed = if x < 0.0 { -y_mag } else { y_mag };
+    let y = if ia < 0x3f58_0000 {
+        if ia < 0x3180_0000 {
+            y_tiny
+        } else {
+            y_small
+        }
+    } else {
+        y_signed
+    };
+    if x.is_nan() {
+        x
+    } else {
+        y
     }
 }
 
 #[inline(always)]
 fn gelu_generic(x: &mut [f32]) {
     for v in x.iter_mut() {
-        *v *= normal_cdf_f32(*v);
+        let t = *v;
+        *v = t * 0.5 * (1.0 + erf_f32(t * std::f32::consts::FRAC_1_SQRT_2));
     }
 }
 
@@ -264,9 +377,7 @@ dispatch!(
     max_row_cols_f32, max_row_cols_generic, (x: &[f32], acc: &mut [f32]) -> f32
 );
 dispatch!(
-    /// `x_i <- x_i Phi(x_i)`, the exact (erf) form of GELU, with `Phi` from the Chebyshev-fitted
-    /// erfc of `normal_cdf_f32` (torch's own float32 CPU kernel approximates erf too, by
-    /// Abramowitz-Stegun 7.1.26 with an absolute error of 1.5e-7).
+    /// `x_i <- x_i / 2 (1 + erf(x_i / sqrt 2))` (exact-form GELU) with [`erf_f32`].
     gelu_f32, gelu_generic, (x: &mut [f32]) -> ()
 );
 dispatch!(
@@ -467,55 +578,44 @@ mod tests {
     }
 
     #[test]
-    fn gelu_matches_float64_within_documented_bounds() {
-        // x Phi(x) in float64 from the platform erfc-free form x/2 (1 + erf(x / sqrt 2)) is
-        // accurate where Phi is not tiny; under -2 use the float64 libm erfc directly
-        let want = |x: f64| 0.5 * x * libm::erfc(-x * std::f64::consts::FRAC_1_SQRT_2);
-        let mut x = -9.0f32;
-        let (mut worst_hi, mut worst_mid, mut worst_tail) = (0.0f64, 0.0f64, 0.0f64);
-        while x < 9.0 {
-            let mut g = [x];
-            gelu_f32(&mut g);
-            let w = want(x as f64);
-            let err = (g[0] as f64 - w).abs();
-            if x >= -2.0 {
-                worst_hi = worst_hi.max(err / w.abs().max(1e-30));
-            } else if x >= -5.0 {
-                worst_mid = worst_mid.max(err / w.abs());
+    fn erf_matches_libm_erff() {
+        // bit-identical below 1.25 and from 6 on, within 1 ulp in between (exp_f32 for expf)
+        let mut x = -7.0f32;
+        let mut worst = 0;
+        while x < 7.0 {
+            let want = libm::erff(x);
+            let got = erf_f32(x);
+            if x.abs() < 1.25 || x.abs() >= 6.0 {
+                assert_eq!(
+                    got.to_bits(),
+                    want.to_bits(),
+                    "erf({x}) = {got}, libm {want}"
+                );
             } else {
-                worst_tail = worst_tail.max(err);
+                worst = worst.max(ulps(got, want));
             }
             x += 0.000_37;
         }
-        assert!(worst_hi < 1e-6, "relative error {worst_hi} on [-2, 9)");
-        assert!(worst_mid < 4e-6, "relative error {worst_mid} on [-5, -2)");
-        assert!(worst_tail < 1e-11, "absolute error {worst_tail} under -5");
-        // signs, zero and the non-finite inputs behave as x/2 (1 + erf(x / sqrt 2))
-        let mut g = [
-            0.0f32,
-            -0.0,
-            f32::INFINITY,
-            f32::NAN,
-            1e-30,
-            -1e-30,
-            100.0,
-            -100.0,
-        ];
-        gelu_f32(&mut g);
-        assert_eq!(g[0], 0.0);
-        assert_eq!(g[1], 0.0);
-        assert_eq!(g[2], f32::INFINITY);
-        assert!(g[3].is_nan());
-        assert!((g[4] / 0.5e-30 - 1.0).abs() < 1e-6 && (g[5] / -0.5e-30 - 1.0).abs() < 1e-6);
-        assert_eq!(g[6], 100.0);
-        assert_eq!(g[7], 0.0);
-        // the dispatched build (AVX-512 / AVX2 here) equals the baseline build bit for bit
-        let xs: Vec<f32> = (0..4000).map(|i| (i as f32 - 2000.0) * 0.0047).collect();
+        assert!(worst <= 1, "worst {worst} ulp");
+        for x in [
+            0.0f32, -0.0, 1e-30, -1e-9, 3e-5, 0.84375, 1.25, 2.857, 6.0, 1e30,
+        ] {
+            let (got, want) = (erf_f32(x), libm::erff(x));
+            assert!(ulps(got, want) <= 1, "erf({x}) = {got}, libm {want}");
+        }
+        assert_eq!(erf_f32(f32::INFINITY), 1.0);
+        assert_eq!(erf_f32(f32::NEG_INFINITY), -1.0);
+        assert!(erf_f32(f32::NAN).is_nan());
+        // the dispatched GELU equals the scalar form on the bit-identical range
+        let xs: Vec<f32> = (0..1000).map(|i| (i as f32 - 500.0) * 0.0035).collect();
         let mut g = xs.clone();
         gelu_f32(&mut g);
         let mut h = xs.clone();
         gelu_generic(&mut h);
         assert_eq!(g, h);
+        for (&v, &x) in g.iter().zip(&xs) {
+            assert_eq!(v, crate::nn::dense::activation::gelu_scalar(x), "gelu({x})");
+        }
     }
 
     #[test]
