@@ -57,7 +57,25 @@ fn train_render_eval_on_a_generated_room() {
         );
         assert!(!model.exists(), "{bad}");
     }
-    let out = train(&["--preset", "ci", "--iterations", "12", "--size", "32x24"]);
+    // supersampling factors outside 1..=8 are refused before any work, naming the flag
+    for bad in ["0", "9", "two"] {
+        let out = train(&["--eval-supersample", bad]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("--eval-supersample"),
+            "{bad}: {err}"
+        );
+        assert!(!model.exists(), "{bad}");
+    }
+    let out = train(&[
+        "--preset",
+        "ci",
+        "--iterations",
+        "12",
+        "--size",
+        "32x24",
+        "--pixel-jitter",
+    ]);
     assert!(
         out.status.success(),
         "{}",
@@ -99,6 +117,23 @@ fn train_render_eval_on_a_generated_room() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    for bad in ["0", "9", "two"] {
+        let out = bin()
+            .args(["--quiet", "nerf", "render", "--supersample", bad])
+            .arg("--model")
+            .arg(&model)
+            .arg("--poses")
+            .arg(&poses)
+            .arg("--out")
+            .arg(root.join("render_bad"))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("--supersample") && err.contains(bad),
+            "{bad}: {err}"
+        );
+    }
     let img = image::open(rend.join("a/view0.color.png")).unwrap();
     assert_eq!((img.width(), img.height()), (32, 24));
     assert!(rend.join("a/view0.depth.png").exists());
@@ -133,6 +168,31 @@ fn train_render_eval_on_a_generated_room() {
         serde_json::from_slice(&std::fs::read(ev.join("eval.json")).unwrap()).unwrap();
     let p = e["mean_psnr"].as_f64().unwrap();
     assert!(p > 5.0 && p < 60.0, "{p}");
+    assert_eq!(e["supersample"], 1);
+    // the same frames with 2 x 2 rays per pixel
+    let ev2 = root.join("eval_ss2");
+    let out = bin()
+        .args(["--quiet", "nerf", "eval", "--supersample", "2"])
+        .arg("--model")
+        .arg(&model)
+        .arg("--scene")
+        .arg(&scene)
+        .arg("--frames")
+        .arg(&held)
+        .arg("--out")
+        .arg(&ev2)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let e2: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ev2.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(e2["supersample"], 2);
+    let p2 = e2["mean_psnr"].as_f64().unwrap();
+    assert!(p2 > 5.0 && p2 < 60.0 && p2 != p, "{p2} vs {p}");
     let side = image::open(ev.join("seq-02/frame-000000.side.png")).unwrap();
     assert_eq!((side.width(), side.height()), (96, 24));
 

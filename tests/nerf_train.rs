@@ -149,6 +149,30 @@ fn training_is_bit_identical_for_one_and_two_threads_and_resumes_exactly() {
     let b = run_in_pool(2, &vs, &opts);
     assert!(same_bits(&a, &b), "1 vs 2 threads differ");
 
+    // sub-pixel jittered training rays: the offsets come from each ray's seeded stream, so the
+    // run is bit-identical for 1 and 2 threads too, and it is not the centre-ray run
+    let mut jit = opts.clone();
+    jit.pixel_jitter = true;
+    let ja = run_in_pool(1, &vs, &jit);
+    let jb = run_in_pool(2, &vs, &jit);
+    assert!(same_bits(&ja, &jb), "jittered: 1 vs 2 threads differ");
+    assert!(!same_bits(&a, &ja), "pixel_jitter changed nothing");
+    // one batch: same seed and step, same bits; the jitter moves the loss, not the batch's rays
+    let m = init_model::<f32>(&vs, &jit).unwrap();
+    let rays = draw_rays(&vs, jit.rays_per_batch, jit.seed, 5);
+    let in_pool = |t: usize, o: &TrainOptions| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .unwrap()
+            .install(|| batch_gradients(&m, &vs, &rays, o, 5).unwrap())
+    };
+    let (g1, g2, g0) = (in_pool(1, &jit), in_pool(2, &jit), in_pool(2, &opts));
+    assert_eq!(g1.loss.to_bits(), g2.loss.to_bits());
+    assert_eq!(g1.positions, g2.positions);
+    assert_eq!(g1.grad_enc, g2.grad_enc);
+    assert_ne!(g1.loss.to_bits(), g0.loss.to_bits());
+
     let dir = std::env::temp_dir().join(format!("descsynth-nerf-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut first = opts.clone();

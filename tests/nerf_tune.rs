@@ -11,7 +11,8 @@
 
 use descsynth::dataset::registration::scene_coordinates;
 use descsynth::nerf::train::{
-    batch_gradients, draw_rays, heldout_psnr, init_model, train_with_eval,
+    batch_gradients, draw_rays, heldout_psnr, heldout_psnr_supersampled, init_model,
+    train_with_eval,
 };
 use descsynth::nerf::{Preset, TrainOptions, TrainingView};
 use descsynth::util::workloads::{room_views, RoomPath};
@@ -104,7 +105,61 @@ fn options() -> TrainOptions {
     if let Some(v) = env("NERF_ITERS") {
         o.iterations = v;
     }
+    if let Some(v) = env::<u32>("NERF_JITTER") {
+        o.pixel_jitter = v == 1;
+    }
+    if let Some(v) = env("NERF_EVAL_SS") {
+        o.eval_supersample = v;
+    }
     o
+}
+
+/// Pixel footprint at equal steps: trains with the `NERF_*` options (`NERF_JITTER=1` jitters the
+/// training rays inside their pixels) for `NERF_ITERS` steps without a time budget (so the
+/// figures compare at equal steps whatever the load), then renders the held-out views of both
+/// splits with 1, 2 and 3 rays per pixel side (test path: 1 and 3) and prints their mean PSNR and render time:
+/// `NERF_ITERS=1500 NERF_JITTER=1 cargo test --release --test nerf_tune footprint_compare --
+/// --ignored --nocapture`
+#[test]
+#[ignore]
+fn footprint_compare() {
+    let train = views(20, 160, 120, RoomPath::Training);
+    let mut opts = options();
+    opts.time_budget_s = None;
+    eprintln!(
+        "pixel_jitter {}, {} iterations, {} rays per batch",
+        opts.pixel_jitter, opts.iterations, opts.rays_per_batch
+    );
+    let t = Instant::now();
+    let (model, report) = train_with_eval::<f32>(&train, &[], &opts).unwrap();
+    eprintln!(
+        "trained {} steps in {:.1} s ({:.0} rays/s, {:.1} samples/ray, batch PSNR {:.2})",
+        report.iterations,
+        t.elapsed().as_secs_f64(),
+        report.rays_per_second,
+        report.samples_per_ray,
+        report.final_psnr
+    );
+    for split in [RoomPath::Synthesis, RoomPath::Test] {
+        let test = views(5, 160, 120, split);
+        let ks: &[usize] = if split == RoomPath::Synthesis {
+            &[1, 2, 3]
+        } else {
+            &[1, 3]
+        };
+        for &k in ks {
+            let t = Instant::now();
+            let p = heldout_psnr_supersampled(&model, &test, k).unwrap();
+            eprintln!(
+                "jitter {} {split:?} supersample {k}: held-out {p:.2} dB ({:.2} s for 5 renders)",
+                opts.pixel_jitter,
+                t.elapsed().as_secs_f64()
+            );
+        }
+    }
+    if let Ok(dir) = std::env::var("NERF_SAVE") {
+        model.save(std::path::Path::new(&dir)).unwrap();
+    }
 }
 
 #[test]

@@ -71,6 +71,12 @@ pub struct TrainArgs {
     /// Stop after this many seconds of training (wall time, evaluations excluded).
     #[arg(long)]
     pub time_budget: Option<f64>,
+    /// Jitter each training ray uniformly inside its pixel (the pixel footprint; instant-ngp).
+    #[arg(long)]
+    pub pixel_jitter: bool,
+    /// Rays per pixel side (k x k, 1..=8) of the held-out renders during training.
+    #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
+    pub eval_supersample: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -87,6 +93,9 @@ pub struct RenderArgs {
     /// Render size WxH (default: the training size).
     #[arg(long, value_parser = super::scene::parse_size)]
     pub size: Option<(usize, usize)>,
+    /// Rays per pixel side (k x k stratified sub-pixel rays averaged, 1..=8; 1 = pixel centre).
+    #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
+    pub supersample: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -103,6 +112,19 @@ pub struct EvalArgs {
     /// Output directory: eval.json and one side-by-side PNG per frame.
     #[arg(long)]
     pub out: PathBuf,
+    /// Rays per pixel side (k x k stratified sub-pixel rays averaged, 1..=8; 1 = pixel centre).
+    #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
+    pub supersample: usize,
+}
+
+/// Parses a supersampling factor: an integer in `1..=MAX_SUPERSAMPLE`.
+fn parse_supersample(s: &str) -> Result<usize, String> {
+    let k: usize = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a whole number of rays per pixel side"))?;
+    descsynth::nerf::model::check_supersample(k).map_err(|e| e.to_string())?;
+    Ok(k)
 }
 
 /// Runs `descsynth nerf`.
@@ -222,6 +244,8 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         opts.eval_every_s = Some(a.eval_every);
     }
     opts.time_budget_s = a.time_budget;
+    opts.pixel_jitter |= a.pixel_jitter;
+    opts.eval_supersample = a.eval_supersample;
     let (model, report) = train_with_eval::<f32>(&views, &heldout, &opts)?;
     model.save(&a.out)?;
     let json = serde_json::to_vec_pretty(&report)?;
@@ -293,7 +317,7 @@ fn render(a: RenderArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let mut counts = descsynth::nerf::model::RenderCounts::default();
     for p in &poses {
-        let r = model.render(&cam, &p.pose)?;
+        let r = model.render_supersampled(&cam, &p.pose, a.supersample)?;
         counts.add(&r.counts);
         let base = a.out.join(stem(&p.name));
         let with = |ext: &str| PathBuf::from(format!("{}{ext}", base.display()));
@@ -367,6 +391,8 @@ struct FrameEval {
 
 #[derive(serde::Serialize)]
 struct EvalReport {
+    /// Rays per pixel side of the renders.
+    supersample: usize,
     frames: Vec<FrameEval>,
     mean_psnr: f64,
     mean_ssim: f64,
@@ -381,7 +407,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let mut frames = Vec::new();
     let pb = progress::bar(views.len() as u64, "nerf eval");
     for (name, v) in names.iter().zip(&views) {
-        let r = model.render(&v.camera, &v.pose)?;
+        let r = model.render_supersampled(&v.camera, &v.pose, a.supersample)?;
         let real: Vec<f32> = v.image.as_raw().iter().map(|x| *x as f32 / 255.0).collect();
         let mse = r
             .rgb
@@ -419,6 +445,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     pb.finish_and_clear();
     let n = frames.len() as f64;
     let report = EvalReport {
+        supersample: a.supersample,
         mean_psnr: frames.iter().map(|f| f.psnr).sum::<f64>() / n,
         mean_ssim: frames.iter().map(|f| f.ssim).sum::<f64>() / n,
         frames,

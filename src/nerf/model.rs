@@ -99,8 +99,34 @@ pub const RENDER_EARLY_STOP: f64 = 1e-4;
 /// rays once); the result does not depend on the window.
 const RENDER_WINDOW: (usize, usize) = (8, 4);
 
-/// World-frame rays (origin, unit direction, z per unit of ray distance) of every pixel.
-pub(crate) fn pixel_ray(
+/// The largest supersampling factor a render accepts (`k x k = 64` rays per pixel).
+pub const MAX_SUPERSAMPLE: usize = 8;
+/// Rays per band of rows of a supersampled render (bounds its memory at large sizes).
+const SUPERSAMPLE_BAND_RAYS: usize = 1 << 18;
+
+/// `Ok` when `k` is a supersampling factor a render accepts (`1..=MAX_SUPERSAMPLE`).
+pub fn check_supersample(k: usize) -> Result<(), NerfError> {
+    if (1..=MAX_SUPERSAMPLE).contains(&k) {
+        Ok(())
+    } else {
+        Err(NerfError::Config(format!(
+            "supersample must be in 1..={MAX_SUPERSAMPLE} (rays per pixel side), got {k}"
+        )))
+    }
+}
+
+/// The `k x k` sub-pixel offsets of [`NerfModel::render_supersampled`], row by row: the centres
+/// of the pixel square's strata, `((i + 1/2) / k - 1/2, (j + 1/2) / k - 1/2)`, `j` the row.
+pub fn subpixel_offsets(k: usize) -> Vec<(f64, f64)> {
+    let c = |i: usize| (i as f64 + 0.5) / k as f64 - 0.5;
+    (0..k)
+        .flat_map(|j| (0..k).map(move |i| (c(i), c(j))))
+        .collect()
+}
+
+/// World-frame ray (origin, unit direction, z per unit of ray distance) through the image point
+/// `(u, v)` (pixel centres at integer coordinates, docs/CONVENTIONS.md).
+pub fn pixel_ray(
     camera: &Camera,
     pose: &CamFromWorld<f64>,
     u: f64,
@@ -295,7 +321,8 @@ impl<T: Real> NerfModel<T> {
     }
 
     /// Renders a whole view: colour and z-depth (metres, NaN where the accumulated opacity is
-    /// below 0.5). This is what the pipeline calls for the synthesised poses.
+    /// below 0.5), one ray through each pixel centre. This is what the pipeline calls for the
+    /// synthesised poses; [`NerfModel::render_supersampled`] with `k = 1` is the same.
     pub fn render(
         &self,
         camera: &Camera,
@@ -304,6 +331,120 @@ impl<T: Real> NerfModel<T> {
         camera
             .validate()
             .map_err(|e| NerfError::Input(format!("camera: {e}")))?;
+        self.render_centre(camera, pose)
+    }
+
+    /// Renders a whole view with `k x k` rays per pixel (supersampling, the pixel footprint of an
+    /// area-integrating camera): the rays go through the centres of the `k x k` equal strata of
+    /// the pixel square, `(u + (i + 1/2) / k - 1/2, v + (j + 1/2) / k - 1/2)` for `i, j < k`
+    /// (pixel centres at integer coordinates, docs/CONVENTIONS.md; a fixed grid, no random
+    /// jitter, so the render is a deterministic oracle), and
+    /// * colour = the mean of the `k^2` linear colours, `C = 1/k^2 sum_s C_s` (instant-ngp
+    ///   averages its sub-pixel samples the same way, `testbed_nerf.cu` `spp`);
+    /// * z-depth = the accumulation-weighted mean of the sub-rays' z-depths,
+    ///   `z = sum_s A_s z_s / sum_s A_s` over the sub-rays with a depth (the expected depth of
+    ///   the footprint; `A_s` the sub-ray's accumulated opacity), NaN where the footprint's mean
+    ///   accumulation `1/k^2 sum_s A_s` is not above 0.5 (the single-ray rule). At a depth edge this
+    ///   mixes the two surfaces, as the expected depth of one ray does.
+    ///
+    /// `k = 1` is [`NerfModel::render`] bit for bit (one ray through the centre). `k` must be in
+    /// `1..=MAX_SUPERSAMPLE`; the cost is `k^2` renders.
+    pub fn render_supersampled(
+        &self,
+        camera: &Camera,
+        pose: &CamFromWorld<f64>,
+        k: usize,
+    ) -> Result<RenderOutput, NerfError> {
+        check_supersample(k)?;
+        camera
+            .validate()
+            .map_err(|e| NerfError::Input(format!("camera: {e}")))?;
+        if k == 1 {
+            return self.render_centre(camera, pose);
+        }
+        let (w, h) = (camera.width, camera.height);
+        let kk = k * k;
+        let offs = subpixel_offsets(k);
+        let mut rgb = vec![0.0f64; 3 * w * h];
+        let mut depth = vec![f32::NAN; w * h];
+        let mut counts = RenderCounts::default();
+        // rows in bands of about SUPERSAMPLE_BAND_RAYS rays (bounded memory at 640x480); each
+        // pixel's sub-rays are consecutive, reduced in stratum order
+        let rows = (SUPERSAMPLE_BAND_RAYS / (w * kk)).max(1);
+        let mut origins = Vec::with_capacity(rows * w * kk);
+        let mut dirs = Vec::with_capacity(rows * w * kk);
+        let mut zs = Vec::with_capacity(rows * w * kk);
+        for v0 in (0..h).step_by(rows) {
+            let v1 = (v0 + rows).min(h);
+            origins.clear();
+            dirs.clear();
+            zs.clear();
+            for v in v0..v1 {
+                for u in 0..w {
+                    for (du, dv) in &offs {
+                        let (o, d, dz) = pixel_ray(camera, pose, u as f64 + du, v as f64 + dv)?;
+                        origins.push(o);
+                        dirs.push(d);
+                        zs.push(dz);
+                    }
+                }
+            }
+            let r = self.render_rays(&origins, &dirs);
+            counts.add(&r.counts);
+            let inv = 1.0 / kk as f64;
+            for p in 0..(v1 - v0) * w {
+                let px = v0 * w + p;
+                let (mut c, mut az, mut a, mut acc) = ([0.0f64; 3], 0.0, 0.0, 0.0);
+                for s in p * kk..(p + 1) * kk {
+                    for ch in 0..3 {
+                        c[ch] += r.color[3 * s + ch];
+                    }
+                    acc += r.accumulation[s];
+                    if r.distance[s].is_finite() {
+                        az += r.accumulation[s] * r.distance[s] * zs[s];
+                        a += r.accumulation[s];
+                    }
+                }
+                for ch in 0..3 {
+                    rgb[3 * px + ch] = c[ch] * inv;
+                }
+                if acc * inv > 0.5 && a > 0.0 {
+                    depth[px] = (az / a) as f32;
+                }
+            }
+        }
+        Ok(self.output(w, h, &rgb, depth, counts))
+    }
+
+    /// The image, depth and linear colours of a render (`rgb` linear, `H x W x 3`).
+    fn output(
+        &self,
+        w: usize,
+        h: usize,
+        c: &[f64],
+        depth: Vec<f32>,
+        counts: RenderCounts,
+    ) -> RenderOutput {
+        let mut image = image::RgbImage::new(w as u32, h as u32);
+        for (i, px) in image.pixels_mut().enumerate() {
+            for k in 0..3 {
+                px.0[k] = (c[3 * i + k].clamp(0.0, 1.0) * 255.0).round() as u8;
+            }
+        }
+        RenderOutput {
+            image,
+            depth,
+            rgb: c.iter().map(|v| *v as f32).collect(),
+            counts,
+        }
+    }
+
+    /// One ray through each pixel centre (the camera is validated by the caller).
+    fn render_centre(
+        &self,
+        camera: &Camera,
+        pose: &CamFromWorld<f64>,
+    ) -> Result<RenderOutput, NerfError> {
         let (w, h) = (camera.width, camera.height);
         let mut origins = Vec::with_capacity(w * h);
         let mut dirs = Vec::with_capacity(w * h);
@@ -322,19 +463,8 @@ impl<T: Real> NerfModel<T> {
             counts,
             ..
         } = self.render_rays(&origins, &dirs);
-        let mut image = image::RgbImage::new(w as u32, h as u32);
-        for (i, px) in image.pixels_mut().enumerate() {
-            for k in 0..3 {
-                px.0[k] = (c[3 * i + k].clamp(0.0, 1.0) * 255.0).round() as u8;
-            }
-        }
         let depth = d.iter().zip(&zs).map(|(t, z)| (t * z) as f32).collect();
-        Ok(RenderOutput {
-            image,
-            depth,
-            rgb: c.iter().map(|v| *v as f32).collect(),
-            counts,
-        })
+        Ok(self.output(w, h, &c, depth, counts))
     }
 
     /// Writes `dir/model.json` and `dir/model.npz` atomically.

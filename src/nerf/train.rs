@@ -126,6 +126,21 @@ pub struct TrainOptions {
     /// `early_stop_eps`, 1e-4; 0 keeps every sample).
     #[serde(default)]
     pub early_stop_eps: f64,
+    /// Pixel footprint in training (instant-ngp's sub-pixel jitter): each ray goes through the
+    /// pixel centre plus an offset uniform in `[-1/2, 1/2)^2` pixels, drawn from the ray's own
+    /// seeded stream, so the field learns the radiance of points while the target stays the
+    /// pixel's (area-integrated) colour. The depth target stays the pixel's z-depth, taken along
+    /// the jittered ray ([`batch_gradients`]).
+    #[serde(default)]
+    pub pixel_jitter: bool,
+    /// Rays per pixel side of the held-out renders of [`train_with_eval`]
+    /// ([`NerfModel::render_supersampled`]; 1 = one ray through the pixel centre).
+    #[serde(default = "one")]
+    pub eval_supersample: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl TrainOptions {
@@ -195,6 +210,8 @@ impl TrainOptions {
             time_budget_s: None,
             early_stop_eps: 1e-4,
             eval_every_s: None,
+            pixel_jitter: false,
+            eval_supersample: 1,
         }
     }
 }
@@ -236,14 +253,26 @@ pub fn psnr_against(rgb: &[f32], image: &image::RgbImage) -> f64 {
     -10.0 * mse.max(1e-12).log10()
 }
 
-/// Mean held-out PSNR of `model` over `views` (each rendered with its own camera and pose).
+/// Mean held-out PSNR of `model` over `views` (each rendered with its own camera and pose, one
+/// ray through each pixel centre).
 pub fn heldout_psnr<T: Real>(
     model: &NerfModel<T>,
     views: &[TrainingView],
 ) -> Result<f64, NerfError> {
+    heldout_psnr_supersampled(model, views, 1)
+}
+
+/// Mean held-out PSNR of `model` over `views`, each rendered with `k x k` rays per pixel
+/// ([`NerfModel::render_supersampled`]; `k = 1` is [`heldout_psnr`]).
+pub fn heldout_psnr_supersampled<T: Real>(
+    model: &NerfModel<T>,
+    views: &[TrainingView],
+    k: usize,
+) -> Result<f64, NerfError> {
     let mut sum = 0.0;
     for v in views {
-        sum += psnr_against(&model.render(&v.camera, &v.pose)?.rgb, &v.image);
+        let r = model.render_supersampled(&v.camera, &v.pose, k)?;
+        sum += psnr_against(&r.rgb, &v.image);
     }
     Ok(sum / views.len().max(1) as f64)
 }
@@ -454,13 +483,21 @@ pub fn batch_gradients<T: Real>(
             for (k, ray) in chunk.iter().enumerate() {
                 let v = &views[ray.image as usize];
                 let w = v.camera.width;
-                let (x, y) = (
+                let (mut x, mut y) = (
                     (ray.pixel as usize % w) as f64,
                     (ray.pixel as usize / w) as f64,
                 );
-                let (o, d, dz) = pixel_ray(&v.camera, &v.pose, x, y)?;
-                let depth_t = depth_of(ray).map(|z| z / dz);
+                // the ray's own stream: sub-pixel offset first (when on), then the sampler's
+                // jitter, so the batch does not depend on the thread count
                 let mut jr = jitter_root.fork((ch * RAY_CHUNK + k) as u64);
+                if opts.pixel_jitter {
+                    x += jr.uniform() - 0.5;
+                    y += jr.uniform() - 0.5;
+                }
+                let (o, d, dz) = pixel_ray(&v.camera, &v.pose, x, y)?;
+                // the pixel's z-depth along the (jittered) ray: exact on surfaces of constant
+                // camera z, off by the depth change across half a pixel elsewhere
+                let depth_t = depth_of(ray).map(|z| z / dz);
                 sample_ray(
                     &model.meta.scene,
                     &model.occupancy,
@@ -776,6 +813,7 @@ pub fn init_model<T: Real>(
             "iterations and rays per batch must be positive".into(),
         ));
     }
+    crate::nerf::model::check_supersample(opts.eval_supersample)?;
     let mut fcfg = opts.field;
     if fcfg.appearance_dim > 0 {
         fcfg.num_images = views.len();
@@ -1005,7 +1043,11 @@ pub fn train_with_eval<T: Real>(
             let mut heldout_psnr = None;
             if eval_now {
                 let te = Instant::now();
-                heldout_psnr = Some(self::heldout_psnr(&model, heldout)?);
+                heldout_psnr = Some(heldout_psnr_supersampled(
+                    &model,
+                    heldout,
+                    opts.eval_supersample,
+                )?);
                 eval_secs += te.elapsed().as_secs_f64();
                 if let (Some(e), Some(every)) = (next_eval.as_mut(), opts.eval_every_s) {
                     while *e <= secs {
@@ -1040,7 +1082,7 @@ pub fn train_with_eval<T: Real>(
     }
     let secs = t0.elapsed().as_secs_f64() - eval_secs;
     if !heldout.is_empty() && opts.eval_every_s.is_some() {
-        let p = self::heldout_psnr(&model, heldout)?;
+        let p = heldout_psnr_supersampled(&model, heldout, opts.eval_supersample)?;
         match history.last_mut() {
             Some(h) if h.step == end => h.heldout_psnr = Some(p),
             _ => history.push(HistoryPoint {
