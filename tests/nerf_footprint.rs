@@ -94,6 +94,53 @@ fn room_truth_is_area_filtered_and_the_centre_ray_is_far_from_it() {
     }
 }
 
+/// The approximation of jittered training (`TrainOptions::pixel_jitter`): the depth target of a
+/// ray jittered inside its pixel is the pixel's (centre) z-depth. On the 20 training views of the
+/// room at 160x120, 20,000 jittered rays (offsets uniform in the pixel): the true z-depth along
+/// the jittered ray against that target.
+#[test]
+fn jittered_depth_target_is_the_pixel_depth_within_a_few_millimetres_mostly() {
+    use descsynth::util::rng::Rng;
+    let room = Room::new(0);
+    let views = room_views(RoomPath::Training, 20, 20, 160, 120).unwrap();
+    let mut rng = Rng::new(11);
+    let mut err = Vec::new();
+    for _ in 0..20_000 {
+        let v = &views[rng.below(views.len())];
+        let (w, h) = (v.camera.width, v.camera.height);
+        let (u, y) = (rng.below(w), rng.below(h));
+        let z0 = v.depth.as_ref().unwrap()[y * w + u] as f64;
+        let (du, dv) = (rng.uniform() - 0.5, rng.uniform() - 0.5);
+        let n = v
+            .camera
+            .pixel_to_normalized(&Vector2::new(u as f64 + du, y as f64 + dv))
+            .unwrap();
+        let dir = v.pose.rotation.transpose() * Vector3::new(n.x, n.y, 1.0);
+        let Some(hit) = room.intersect(&v.pose.center(), &dir) else {
+            continue;
+        };
+        // dir has camera z = 1: t is the z-depth
+        err.push((hit.t - z0).abs() / z0);
+    }
+    err.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let q = |f: f64| err[((err.len() - 1) as f64 * f) as usize];
+    let over = |t: f64| err.iter().filter(|e| **e > t).count() as f64 / err.len() as f64;
+    eprintln!(
+        "relative |z error| of the jittered depth target: median {:.2e}, p90 {:.2e}, p99 {:.2e}; {:.2} % of rays above 1 %, {:.2} % above 10 %",
+        q(0.5),
+        q(0.9),
+        q(0.99),
+        100.0 * over(0.01),
+        100.0 * over(0.1)
+    );
+    assert!(
+        q(0.9) < 0.01 && over(0.1) < 0.05,
+        "{} {}",
+        q(0.9),
+        over(0.1)
+    );
+}
+
 /// Mean PSNRs of the footprint measurement (rounding floor, centre, k = 2, 3, 4, 8).
 const EXPECTED_MEANS: [f64; 6] = [59.06, 24.55, 30.51, 34.64, 35.26, 34.97];
 
