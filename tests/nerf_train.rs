@@ -51,11 +51,23 @@ fn tiny_options() -> TrainOptions {
 
 #[test]
 fn full_training_loss_gradient_matches_finite_differences_f64() {
+    check_training_loss_gradient(1);
+}
+
+/// The same check when each supervised pixel is the mean of 2 x 2 sub-rays (the loss couples
+/// the sub-rays through their mean colour).
+#[test]
+fn supersampled_training_loss_gradient_matches_finite_differences_f64() {
+    check_training_loss_gradient(2);
+}
+
+fn check_training_loss_gradient(train_supersample: usize) {
     let vs = views(2, 16, 12, false);
     let mut opts = tiny_options();
     opts.rays_per_batch = 40;
     opts.distortion_weight = 0.01;
     opts.depth_weight = 0.1;
+    opts.train_supersample = train_supersample;
     let model = init_model::<f64>(&vs, &opts).unwrap();
     let rays = draw_rays(&vs, opts.rays_per_batch, opts.seed, 3);
     let g = batch_gradients(&model, &vs, &rays, &opts, 3).unwrap();
@@ -172,6 +184,26 @@ fn training_is_bit_identical_for_one_and_two_threads_and_resumes_exactly() {
     assert_eq!(g1.positions, g2.positions);
     assert_eq!(g1.grad_enc, g2.grad_enc);
     assert_ne!(g1.loss.to_bits(), g0.loss.to_bits());
+    // 3 x 3 rays per supervised pixel (chunks of 28 pixels): bit-identical for 1 and 2 threads,
+    // nine times the samples of the centre rays' batch, and a different loss
+    let mut sup = opts.clone();
+    sup.train_supersample = 3;
+    let (s1, s2) = (in_pool(1, &sup), in_pool(2, &sup));
+    assert_eq!(s1.loss.to_bits(), s2.loss.to_bits());
+    assert_eq!(s1.grad_enc, s2.grad_enc);
+    assert!(
+        s1.samples > 5 * g0.samples,
+        "{} vs {}",
+        s1.samples,
+        g0.samples
+    );
+    assert_ne!(s1.loss.to_bits(), g0.loss.to_bits());
+    let sa = run_in_pool(1, &vs, &sup);
+    let sb = run_in_pool(2, &vs, &sup);
+    assert!(same_bits(&sa, &sb), "supersampled: 1 vs 2 threads differ");
+    let mut bad = opts.clone();
+    bad.train_supersample = 0;
+    assert!(init_model::<f32>(&vs, &bad).is_err());
 
     let dir = std::env::temp_dir().join(format!("descsynth-nerf-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

@@ -111,6 +111,9 @@ fn options() -> TrainOptions {
     if let Some(v) = env("NERF_EVAL_SS") {
         o.eval_supersample = v;
     }
+    if let Some(v) = env("NERF_TRAIN_SS") {
+        o.train_supersample = v;
+    }
     o
 }
 

@@ -77,6 +77,10 @@ pub struct TrainArgs {
     /// Rays per pixel side (k x k, 1..=8) of the held-out renders during training.
     #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
     pub eval_supersample: usize,
+    /// Rays per pixel side (k x k, 1..=8) of each supervised training pixel: the loss compares
+    /// their mean colour with the pixel (a box-filtered pixel response).
+    #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
+    pub train_supersample: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -246,6 +250,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     opts.time_budget_s = a.time_budget;
     opts.pixel_jitter |= a.pixel_jitter;
     opts.eval_supersample = a.eval_supersample;
+    opts.train_supersample = a.train_supersample;
     let (model, report) = train_with_eval::<f32>(&views, &heldout, &opts)?;
     model.save(&a.out)?;
     let json = serde_json::to_vec_pretty(&report)?;

@@ -27,7 +27,7 @@ use crate::nerf::field::{DenseGrads, FieldCache, FieldConfig, NerfField};
 use crate::nerf::hashgrid::{HashGridConfig, HashVariant};
 use crate::nerf::model::{pixel_ray, ModelMeta, NerfModel};
 use crate::nerf::occupancy::OccupancyGrid;
-use crate::nerf::render::{self, RayGrad};
+use crate::nerf::render::{self, RayGrad, RayOutput};
 use crate::nerf::sampler::{sample_ray, RaySamples, SamplerConfig, SceneBox};
 use crate::nerf::sh::ShConvention;
 use crate::nerf::NerfError;
@@ -137,6 +137,15 @@ pub struct TrainOptions {
     /// ([`NerfModel::render_supersampled`]; 1 = one ray through the pixel centre).
     #[serde(default = "one")]
     pub eval_supersample: usize,
+    /// Pixel response in training: each supervised pixel's predicted colour is the mean of its
+    /// `k x k` stratum-centre rays ([`crate::nerf::model::subpixel_offsets`], the box filter a
+    /// camera pixel integrates over), compared with the pixel's colour, so the field can learn
+    /// radiance that varies inside a pixel instead of its pixel-averaged value. `rays_per_batch`
+    /// stays the number of rays (a batch supervises `rays_per_batch / k^2` pixels); each sub-ray
+    /// gets the pixel's z-depth along itself as its depth target, averaged over the sub-rays.
+    /// 1 (default) is one ray through the pixel centre, bit for bit the previous training.
+    #[serde(default = "one")]
+    pub train_supersample: usize,
 }
 
 fn one() -> usize {
@@ -212,6 +221,7 @@ impl TrainOptions {
             eval_every_s: None,
             pixel_jitter: false,
             eval_supersample: 1,
+            train_supersample: 1,
         }
     }
 }
@@ -447,7 +457,8 @@ pub fn draw_rays(views: &[TrainingView], n: usize, seed: u64, step: usize) -> Ve
         .collect()
 }
 
-/// Loss and gradients of one batch (the forward and backward pass of a training step).
+/// Loss and gradients of one batch (the forward and backward pass of a training step). `rays`
+/// are the supervised pixels; each is rendered by `TrainOptions::train_supersample^2` sub-rays.
 pub fn batch_gradients<T: Real>(
     model: &NerfModel<T>,
     views: &[TrainingView],
@@ -470,8 +481,18 @@ pub fn batch_gradients<T: Real>(
         0
     };
     let jitter_root = Rng::new(opts.seed ^ 0x05EE_D0F5_A3D0).fork(step as u64);
+    crate::nerf::model::check_supersample(opts.train_supersample)?;
+    let ss = opts.train_supersample;
+    let subs = if ss == 1 {
+        vec![(0.0, 0.0)]
+    } else {
+        crate::nerf::model::subpixel_offsets(ss)
+    };
+    let nsub = subs.len();
+    // pixels per chunk: about RAY_CHUNK rays, a pixel's sub-rays never split across chunks
+    let chunk_px = (RAY_CHUNK / nsub).max(1);
     let outs: Vec<Result<ChunkOut<T>, NerfError>> = rays
-        .par_chunks(RAY_CHUNK)
+        .par_chunks(chunk_px)
         .enumerate()
         .map(|(ch, chunk)| {
             let field = &model.field;
@@ -480,55 +501,57 @@ pub fn batch_gradients<T: Real>(
             let (mut st, mut en) = (Vec::new(), Vec::new());
             let mut offsets = vec![0usize];
             let mut targets = Vec::with_capacity(chunk.len());
+            let mut depth_ts = Vec::with_capacity(chunk.len() * nsub);
             for (k, ray) in chunk.iter().enumerate() {
                 let v = &views[ray.image as usize];
                 let w = v.camera.width;
-                let (mut x, mut y) = (
-                    (ray.pixel as usize % w) as f64,
-                    (ray.pixel as usize / w) as f64,
-                );
-                // the ray's own stream: sub-pixel offset first (when on), then the sampler's
-                // jitter, so the batch does not depend on the thread count
-                let mut jr = jitter_root.fork((ch * RAY_CHUNK + k) as u64);
-                if opts.pixel_jitter {
-                    x += jr.uniform() - 0.5;
-                    y += jr.uniform() - 0.5;
+                for (si, &(ox, oy)) in subs.iter().enumerate() {
+                    let (mut x, mut y) = (
+                        (ray.pixel as usize % w) as f64 + ox,
+                        (ray.pixel as usize / w) as f64 + oy,
+                    );
+                    // the ray's own stream: sub-pixel offset first (when on, inside the ray's
+                    // stratum), then the sampler's jitter, so the batch does not depend on the
+                    // thread count (with one ray per pixel the stream index is the ray's index)
+                    let mut jr = jitter_root.fork(((ch * chunk_px + k) * nsub + si) as u64);
+                    if opts.pixel_jitter {
+                        x += (jr.uniform() - 0.5) / ss as f64;
+                        y += (jr.uniform() - 0.5) / ss as f64;
+                    }
+                    let (o, d, dz) = pixel_ray(&v.camera, &v.pose, x, y)?;
+                    // the pixel's z-depth along the (jittered) ray: exact on surfaces of constant
+                    // camera z, off by the depth change across half a pixel elsewhere
+                    let depth_t = depth_of(ray).map(|z| z / dz);
+                    sample_ray(
+                        &model.meta.scene,
+                        &model.occupancy,
+                        &opts.sampler,
+                        &o,
+                        &d,
+                        depth_t,
+                        Some(&mut jr),
+                        &mut samples,
+                    );
+                    for i in 0..samples.len() {
+                        let t = samples.t[i];
+                        let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+                        let q = model.meta.scene.normalise(&p);
+                        pos.extend(q.iter().map(|v| T::of(*v)));
+                        dirs.extend(d.iter().map(|v| T::of(*v)));
+                        ids.push(ray.image);
+                        st.push(T::of(samples.starts[i]));
+                        en.push(T::of(samples.ends[i]));
+                    }
+                    offsets.push(st.len());
+                    depth_ts.push(if depth_on { depth_t } else { None });
                 }
-                let (o, d, dz) = pixel_ray(&v.camera, &v.pose, x, y)?;
-                // the pixel's z-depth along the (jittered) ray: exact on surfaces of constant
-                // camera z, off by the depth change across half a pixel elsewhere
-                let depth_t = depth_of(ray).map(|z| z / dz);
-                sample_ray(
-                    &model.meta.scene,
-                    &model.occupancy,
-                    &opts.sampler,
-                    &o,
-                    &d,
-                    depth_t,
-                    Some(&mut jr),
-                    &mut samples,
-                );
-                for i in 0..samples.len() {
-                    let t = samples.t[i];
-                    let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-                    let q = model.meta.scene.normalise(&p);
-                    pos.extend(q.iter().map(|v| T::of(*v)));
-                    dirs.extend(d.iter().map(|v| T::of(*v)));
-                    ids.push(ray.image);
-                    st.push(T::of(samples.starts[i]));
-                    en.push(T::of(samples.ends[i]));
-                }
-                offsets.push(st.len());
                 let px = v.image.as_raw();
                 let p3 = 3 * ray.pixel as usize;
-                targets.push((
-                    [
-                        px[p3] as f64 / 255.0,
-                        px[p3 + 1] as f64 / 255.0,
-                        px[p3 + 2] as f64 / 255.0,
-                    ],
-                    if depth_on { depth_t } else { None },
-                ));
+                targets.push([
+                    px[p3] as f64 / 255.0,
+                    px[p3 + 1] as f64 / 255.0,
+                    px[p3 + 2] as f64 / 255.0,
+                ]);
             }
             let mut cache = FieldCache::default();
             let pruned = opts.early_stop_eps > 0.0 && !st.is_empty();
@@ -565,41 +588,20 @@ pub fn batch_gradients<T: Real>(
             let mut gsig = vec![T::zero(); m];
             let mut grgb = vec![T::zero(); 3 * m];
             let (mut sq, mut dl1, mut dist) = (0.0, 0.0, 0.0);
-            for (k, (target, depth_t)) in targets.iter().enumerate() {
-                let s = offsets[k]..offsets[k + 1];
-                let (lo, hi) = if s.is_empty() {
-                    (T::zero(), T::zero())
-                } else {
-                    (st[s.start], en[s.end - 1])
-                };
-                let o = render::forward(
-                    &st[s.clone()],
-                    &en[s.clone()],
-                    &sigma[s.clone()],
-                    &rgb[3 * s.start..3 * s.end],
-                    &bg,
-                    lo,
-                    hi,
-                    &mut w[s.clone()],
-                );
-                let mut g = RayGrad::default();
-                for c in 0..3 {
-                    let e = o.color[c].to_f64_lossless() - target[c];
-                    sq += e * e;
-                    g.color[c] = T::of(2.0 * e / (3.0 * r_total));
-                }
-                if let Some(td) = depth_t {
-                    let e = o.depth.to_f64_lossless() - td;
-                    dl1 += e.abs();
-                    g.depth = T::of(opts.depth_weight * e.signum() / n_valid.max(1) as f64);
-                }
-                if opts.distortion_weight > 0.0 {
-                    dist += render::distortion(&st[s.clone()], &en[s.clone()], &w[s.clone()])
-                        .to_f64_lossless();
-                    g.distortion = T::of(opts.distortion_weight / r_total);
-                }
-                if !s.is_empty() {
-                    render::backward(
+            let inv_sub = 1.0 / nsub as f64;
+            let mut sub_out: Vec<RayOutput<T>> = Vec::with_capacity(nsub);
+            for (p, target) in targets.iter().enumerate() {
+                // forward of the pixel's sub-rays, then the loss on their mean colour
+                sub_out.clear();
+                let mut mean = [0.0f64; 3];
+                for r in p * nsub..(p + 1) * nsub {
+                    let s = offsets[r]..offsets[r + 1];
+                    let (lo, hi) = if s.is_empty() {
+                        (T::zero(), T::zero())
+                    } else {
+                        (st[s.start], en[s.end - 1])
+                    };
+                    let o = render::forward(
                         &st[s.clone()],
                         &en[s.clone()],
                         &sigma[s.clone()],
@@ -607,13 +609,59 @@ pub fn batch_gradients<T: Real>(
                         &bg,
                         lo,
                         hi,
-                        &w[s.clone()],
-                        &o,
-                        &g,
-                        &mut gw[s.clone()],
-                        &mut gsig[s.clone()],
-                        &mut grgb[3 * s.start..3 * s.end],
+                        &mut w[s.clone()],
                     );
+                    for (m, c) in mean.iter_mut().zip(o.color) {
+                        *m += c.to_f64_lossless();
+                    }
+                    sub_out.push(o);
+                }
+                let mut gc = [T::zero(); 3];
+                for c in 0..3 {
+                    let e = if nsub == 1 {
+                        mean[c] - target[c]
+                    } else {
+                        mean[c] * inv_sub - target[c]
+                    };
+                    sq += e * e;
+                    gc[c] = T::of(2.0 * e / (3.0 * r_total) * inv_sub);
+                }
+                for (si, o) in sub_out.iter().enumerate() {
+                    let r = p * nsub + si;
+                    let s = offsets[r]..offsets[r + 1];
+                    let mut g = RayGrad {
+                        color: gc,
+                        ..RayGrad::default()
+                    };
+                    if let Some(td) = depth_ts[r] {
+                        let e = o.depth.to_f64_lossless() - td;
+                        dl1 += e.abs() * inv_sub;
+                        g.depth =
+                            T::of(opts.depth_weight * e.signum() / n_valid.max(1) as f64 * inv_sub);
+                    }
+                    if opts.distortion_weight > 0.0 {
+                        dist += render::distortion(&st[s.clone()], &en[s.clone()], &w[s.clone()])
+                            .to_f64_lossless()
+                            * inv_sub;
+                        g.distortion = T::of(opts.distortion_weight / r_total * inv_sub);
+                    }
+                    if !s.is_empty() {
+                        render::backward(
+                            &st[s.clone()],
+                            &en[s.clone()],
+                            &sigma[s.clone()],
+                            &rgb[3 * s.start..3 * s.end],
+                            &bg,
+                            st[s.start],
+                            en[s.end - 1],
+                            &w[s.clone()],
+                            o,
+                            &g,
+                            &mut gw[s.clone()],
+                            &mut gsig[s.clone()],
+                            &mut grgb[3 * s.start..3 * s.end],
+                        );
+                    }
                 }
             }
             let mut dense = DenseGrads::zeros(field);
@@ -814,6 +862,7 @@ pub fn init_model<T: Real>(
         ));
     }
     crate::nerf::model::check_supersample(opts.eval_supersample)?;
+    crate::nerf::model::check_supersample(opts.train_supersample)?;
     let mut fcfg = opts.field;
     if fcfg.appearance_dim > 0 {
         fcfg.num_images = views.len();
@@ -964,7 +1013,8 @@ pub fn train_with_eval<T: Real>(
                 model.meta.occupancy_threshold,
             );
         }
-        let rays = draw_rays(views, opts.rays_per_batch, opts.seed, step);
+        let pixels = (opts.rays_per_batch / (opts.train_supersample.max(1).pow(2))).max(1);
+        let rays = draw_rays(views, pixels, opts.seed, step);
         let bgrad = batch_gradients(&model, views, &rays, opts, step)?;
         if !bgrad.loss.is_finite() {
             return Err(NerfError::Input(format!(
