@@ -58,14 +58,16 @@ fn train_render_eval_on_a_generated_room() {
         assert!(!model.exists(), "{bad}");
     }
     // supersampling factors outside 1..=8 are refused before any work, naming the flag
-    for bad in ["0", "9", "two"] {
-        let out = train(&["--eval-supersample", bad]);
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(
-            !out.status.success() && err.contains("--eval-supersample"),
-            "{bad}: {err}"
-        );
-        assert!(!model.exists(), "{bad}");
+    for flag in ["--eval-supersample", "--train-supersample"] {
+        for bad in ["0", "9", "two"] {
+            let out = train(&[flag, bad]);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(
+                !out.status.success() && err.contains(flag),
+                "{flag} {bad}: {err}"
+            );
+            assert!(!model.exists(), "{flag} {bad}");
+        }
     }
     let out = train(&[
         "--preset",
