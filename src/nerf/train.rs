@@ -292,7 +292,9 @@ pub fn heldout_psnr_supersampled<T: Real>(
 pub struct TrainReport {
     pub iterations: usize,
     pub seconds: f64,
+    /// Rays rendered per second of training (with `train_supersample = k`, `k^2` per pixel).
     pub rays_per_second: f64,
+    /// Marching samples per rendered ray.
     pub samples_per_ray: f64,
     pub final_loss: f64,
     pub final_psnr: f64,
@@ -1025,7 +1027,8 @@ pub fn train_with_eval<T: Real>(
         last_loss = bgrad.loss;
         last_mse = bgrad.mse;
         total_samples += bgrad.samples;
-        rays_done += rays.len();
+        // rays rendered: each supervised pixel is train_supersample^2 rays
+        rays_done += rays.len() * opts.train_supersample.pow(2);
         model.field.grid.backward_table(
             &bgrad.positions,
             &bgrad.grad_enc,
