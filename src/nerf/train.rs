@@ -148,6 +148,13 @@ pub struct TrainOptions {
     pub train_supersample: usize,
 }
 
+impl TrainOptions {
+    /// Rays rendered per supervised pixel: `train_supersample^2`.
+    pub fn rays_per_pixel(&self) -> usize {
+        self.train_supersample.pow(2)
+    }
+}
+
 fn one() -> usize {
     1
 }
@@ -485,11 +492,8 @@ pub fn batch_gradients<T: Real>(
     let jitter_root = Rng::new(opts.seed ^ 0x05EE_D0F5_A3D0).fork(step as u64);
     crate::nerf::model::check_supersample(opts.train_supersample)?;
     let ss = opts.train_supersample;
-    let subs = if ss == 1 {
-        vec![(0.0, 0.0)]
-    } else {
-        crate::nerf::model::subpixel_offsets(ss)
-    };
+    // k = 1: the single offset (0, 0), the pixel centre
+    let subs = crate::nerf::model::subpixel_offsets(ss);
     let nsub = subs.len();
     // pixels per chunk: about RAY_CHUNK rays, a pixel's sub-rays never split across chunks
     let chunk_px = (RAY_CHUNK / nsub).max(1);
@@ -620,11 +624,8 @@ pub fn batch_gradients<T: Real>(
                 }
                 let mut gc = [T::zero(); 3];
                 for c in 0..3 {
-                    let e = if nsub == 1 {
-                        mean[c] - target[c]
-                    } else {
-                        mean[c] * inv_sub - target[c]
-                    };
+                    // with one ray the mean is that ray's colour (x * 1 is exact)
+                    let e = mean[c] * inv_sub - target[c];
                     sq += e * e;
                     gc[c] = T::of(2.0 * e / (3.0 * r_total) * inv_sub);
                 }
@@ -1015,7 +1016,7 @@ pub fn train_with_eval<T: Real>(
                 model.meta.occupancy_threshold,
             );
         }
-        let pixels = (opts.rays_per_batch / (opts.train_supersample.max(1).pow(2))).max(1);
+        let pixels = (opts.rays_per_batch / opts.rays_per_pixel()).max(1);
         let rays = draw_rays(views, pixels, opts.seed, step);
         let bgrad = batch_gradients(&model, views, &rays, opts, step)?;
         if !bgrad.loss.is_finite() {
@@ -1027,8 +1028,7 @@ pub fn train_with_eval<T: Real>(
         last_loss = bgrad.loss;
         last_mse = bgrad.mse;
         total_samples += bgrad.samples;
-        // rays rendered: each supervised pixel is train_supersample^2 rays
-        rays_done += rays.len() * opts.train_supersample.pow(2);
+        rays_done += rays.len() * opts.rays_per_pixel();
         model.field.grid.backward_table(
             &bgrad.positions,
             &bgrad.grad_enc,
