@@ -289,6 +289,24 @@ impl<T: Real> Ffn<T> {
             });
         Ok(Array2::from_shape_vec((n, e), y).expect("sized"))
     }
+
+    /// The tail both blocks share: the attention output `heads` (`H x N x d`) merged to `N x (H*d)`,
+    /// projected by `proj` (`out_proj` / `to_out`) into the message, then [`Ffn::residual`]. The
+    /// intermediates go back to [`scratch`].
+    fn residual_of_heads(
+        &self,
+        x: &Array2<T>,
+        heads: Array3<T>,
+        proj: &Linear<T>,
+    ) -> NnResult<Array2<T>> {
+        let merged = merge_heads(&heads);
+        scratch::recycle_array(heads);
+        let message = proj.forward_seq(merged.view())?;
+        scratch::recycle_array(merged);
+        let out = self.residual(x, &message);
+        scratch::recycle_array(message);
+        out
+    }
 }
 
 /// Splits `N x (H*d)` channels into `H x N x d` heads, channel `h*d + j` to head `h` (`unflatten(-1,
@@ -398,13 +416,7 @@ impl<T: Real> SelfBlock<T> {
         let v = Array3::from_shape_vec(shape, vv).expect("sized");
         let ctx = scaled_dot_product_attention(q.view(), k.view(), v.view(), None, None)?;
         [q, k, v].into_iter().for_each(scratch::recycle_array);
-        let merged = merge_heads(&ctx);
-        scratch::recycle_array(ctx);
-        let message = self.out_proj.forward_seq(merged.view())?;
-        scratch::recycle_array(merged);
-        let out = self.ffn.residual(x, &message);
-        scratch::recycle_array(message);
-        out
+        self.ffn.residual_of_heads(x, ctx, &self.out_proj)
     }
 }
 
@@ -455,16 +467,10 @@ impl<T: Real> CrossBlock<T> {
         [qk0, qk1, v0, v1]
             .into_iter()
             .for_each(scratch::recycle_array);
-        let out = |x: &Array2<T>, m: Array3<T>| -> NnResult<Array2<T>> {
-            let merged = merge_heads(&m);
-            scratch::recycle_array(m);
-            let message = self.to_out.forward_seq(merged.view())?;
-            scratch::recycle_array(merged);
-            let out = self.ffn.residual(x, &message);
-            scratch::recycle_array(message);
-            out
-        };
-        join2(|| out(x0, m0), || out(x1, m1))
+        join2(
+            || self.ffn.residual_of_heads(x0, m0, &self.to_out),
+            || self.ffn.residual_of_heads(x1, m1, &self.to_out),
+        )
     }
 }
 
