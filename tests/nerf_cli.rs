@@ -148,50 +148,35 @@ fn train_render_eval_on_a_generated_room() {
         "seq-02/frame-000000.color.png\nseq-02/frame-000001.color.png\n",
     )
     .unwrap();
+    // `nerf eval` of the held-out frames with `extra` flags into `dir`: its eval.json
+    let eval = |extra: &[&str], dir: &std::path::Path| -> serde_json::Value {
+        let out = bin()
+            .args(["--quiet", "nerf", "eval"])
+            .args(extra)
+            .arg("--model")
+            .arg(&model)
+            .arg("--scene")
+            .arg(&scene)
+            .arg("--frames")
+            .arg(&held)
+            .arg("--out")
+            .arg(dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&std::fs::read(dir.join("eval.json")).unwrap()).unwrap()
+    };
     let ev = root.join("eval");
-    let out = bin()
-        .args(["--quiet", "nerf", "eval"])
-        .arg("--model")
-        .arg(&model)
-        .arg("--scene")
-        .arg(&scene)
-        .arg("--frames")
-        .arg(&held)
-        .arg("--out")
-        .arg(&ev)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let e: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(ev.join("eval.json")).unwrap()).unwrap();
+    let e = eval(&[], &ev);
     let p = e["mean_psnr"].as_f64().unwrap();
     assert!(p > 5.0 && p < 60.0, "{p}");
     assert_eq!(e["supersample"], 1);
     // the same frames with 2 x 2 rays per pixel
-    let ev2 = root.join("eval_ss2");
-    let out = bin()
-        .args(["--quiet", "nerf", "eval", "--supersample", "2"])
-        .arg("--model")
-        .arg(&model)
-        .arg("--scene")
-        .arg(&scene)
-        .arg("--frames")
-        .arg(&held)
-        .arg("--out")
-        .arg(&ev2)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let e2: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(ev2.join("eval.json")).unwrap()).unwrap();
+    let e2 = eval(&["--supersample", "2"], &root.join("eval_ss2"));
     assert_eq!(e2["supersample"], 2);
     let p2 = e2["mean_psnr"].as_f64().unwrap();
     assert!(p2 > 5.0 && p2 < 60.0 && p2 != p, "{p2} vs {p}");
