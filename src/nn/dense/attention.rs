@@ -4,10 +4,15 @@
 //! (default `scale = d^-1/2`; a boolean mask keeps the `true` entries). The `N x M` similarity of a
 //! head is never materialised: the query rows of each head are split into a fixed number of
 //! chunks of whole [`QUERY_BLOCK`]s, and each chunk (one parallel task) computes its blocks in
-//! turn into one scratch buffer it allocates once, so memory stays `tasks x QUERY_BLOCK x M`. Every output row is produced by the same sequence of operations
-//! whatever the thread count.
+//! turn into one scratch buffer it allocates once, so memory stays `tasks x QUERY_BLOCK x M`.
+//! Every output row is produced by the same sequence of operations whatever the thread count.
+//!
+//! A block's similarity is held transposed, `S^T = K Q_blk^T` (`M x 64`, one key per row): this
+//! tall product ran 1.3x faster in faer than the wide `Q_blk K^T` (`64 x M`), which re-packs `K`
+//! for every block (docs/components/lightglue.md). The softmax then runs down the columns
+//! ([`exp_sub_cols_sum`]) and the output is `(S^T)^T V`.
 
-use super::simd::{exp_sub_cols_into, exp_sub_sum, max_row_cols, row_max};
+use super::simd::{exp_sub_cols_sum, exp_sub_sum_into, max_cols, max_row_cols};
 use super::{contiguous, scratch};
 use crate::nn::{NnError, NnResult};
 use crate::Real;
@@ -69,7 +74,14 @@ pub fn scaled_dot_product_attention<T: Real>(
     let qs = contiguous(&q);
     let ks = contiguous(&k);
     let vs = contiguous(&v);
-    let mask = mask.map(|mk| mk.as_standard_layout().to_owned());
+    // the mask transposed to keys x queries, the layout of S^T
+    let mask_t: Option<Vec<bool>> = mask.map(|mk| {
+        let mut t = vec![false; m * n];
+        for ((i, j), &keep) in mk.indexed_iter() {
+            t[j * n + i] = keep;
+        }
+        t
+    });
     // fixed tasks of whole query blocks (independent of the thread count); each allocates its
     // similarity scratch once, so a forward does a handful of allocations, not one per split
     let chunks = row_chunks(h, n);
@@ -84,56 +96,63 @@ pub fn scaled_dot_product_attention<T: Real>(
         let qh = &qs[head * n * d..(head + 1) * n * d];
         let kh = &ks[head * m * d..(head + 1) * m * d];
         let vh = &vs[head * m * dv..(head + 1) * m * dv];
-        let mut sim = scratch::take(QUERY_BLOCK * m);
+        // the transposed similarity S^T (m x rows): written by the block product before any read
+        let mut st = scratch::take(m * QUERY_BLOCK);
+        let mut colsum = [T::zero(); QUERY_BLOCK];
+        let mut colmax = [T::zero(); QUERY_BLOCK];
         for (blk, out_b) in out_c.chunks_mut(QUERY_BLOCK * dv).enumerate() {
             let r0 = c0 + blk * QUERY_BLOCK;
             let rows = out_b.len() / dv;
-            let s = &mut sim[..rows * m];
+            let s = &mut st[..m * rows];
+            // S^T = scale K Qb^T: a tall product (m x rows, inner d), which runs faster than
+            // the wide Qb K^T (rows x m)
             T::gemm(
-                rows,
                 m,
+                rows,
                 d,
                 scale,
-                &qh[r0 * d..(r0 + rows) * d],
-                false,
                 kh,
+                false,
+                &qh[r0 * d..(r0 + rows) * d],
                 true,
                 false,
                 s,
                 false,
             );
-            let mut sums = [T::zero(); QUERY_BLOCK];
-            for (r, row) in s.chunks_exact_mut(m).enumerate() {
-                if let Some(mk) = &mask {
-                    for (x, &keep) in row.iter_mut().zip(mk.row(r0 + r).iter()) {
+            let cmax = &mut colmax[..rows];
+            cmax.fill(T::neg_infinity());
+            for (j, row) in s.chunks_exact_mut(rows).enumerate() {
+                if let Some(mt) = &mask_t {
+                    for (x, &keep) in row.iter_mut().zip(&mt[j * n + r0..j * n + r0 + rows]) {
                         if !keep {
                             *x = T::neg_infinity();
                         }
                     }
                 }
-                let max = row_max(row);
-                if max == T::neg_infinity() {
-                    row.iter_mut().for_each(|x| *x = T::zero());
-                    continue;
-                }
-                sums[r] = exp_sub_sum(row, max);
+                max_cols(row, cmax);
             }
+            // a fully masked query: exp(-inf - 0) = 0 everywhere, a zero sum and a zero output
+            cmax.iter_mut()
+                .filter(|c| **c == T::neg_infinity())
+                .for_each(|c| *c = T::zero());
+            let sums = &mut colsum[..rows];
+            exp_sub_cols_sum(s, rows, cmax, sums);
             T::gemm(
                 rows,
                 dv,
                 m,
                 T::one(),
                 s,
-                false,
+                true,
                 vh,
                 false,
                 false,
                 out_b,
                 false,
             );
-            normalise_rows(out_b, dv, &sums[..rows]);
+            normalise_rows(out_b, dv, sums);
         }
-        scratch::recycle(sim);
+        scratch::recycle(st);
     });
     Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"))
 }
@@ -165,8 +184,9 @@ fn row_chunks(heads: usize, m: usize) -> usize {
 /// and `b`), then `out_a = softmax_j(s) v_b` and `out_b = softmax_i(s)^T v_a` (`v_a`: `H x M x
 /// dv`, `v_b`: `H x N x dv`).
 ///
-/// Each block of [`QUERY_BLOCK`] rows of `s` is computed once (one GEMM) and used for both
-/// directions while it is in cache: the row softmax times `v_b` gives its rows of `out_a`; for the
+/// Each block of [`QUERY_BLOCK`] rows of `s` is computed once, transposed (`s_blk^T = b a_blk^T`,
+/// one tall GEMM, as in [`scaled_dot_product_attention`]), and used for both directions while it
+/// is in cache: the row softmax times `v_b` gives its rows of `out_a`; for the
 /// columns, a flash-attention style pass keeps per column a running maximum `c_j`, the sum
 /// `z_j = sum_i e^(s_ij - c_j)` and the accumulator `u_j = sum_i e^(s_ij - c_j) v_a,i` (one
 /// GEMM per block), rescaled by `e^(c_old - c_new)` when a column maximum grows. The rows of a
@@ -235,10 +255,13 @@ pub fn bidirectional_attention<T: Real>(
     tasks
         .into_par_iter()
         .for_each(|(head, c0, oa, cm, cs, ac)| {
-            // s: written by the block product, e: by the column exponentials, before any read
-            let mut sbuf = scratch::take(QUERY_BLOCK * n);
-            let mut ebuf = scratch::take(QUERY_BLOCK * n);
-            let mut nmax = vec![T::neg_infinity(); n];
+            // s (S^T of a block, n x rows): written by the block product, e: by the exponentials
+            // of the column direction, before any read
+            let mut sbuf = scratch::take(n * QUERY_BLOCK);
+            let mut ebuf = scratch::take(n * QUERY_BLOCK);
+            let mut bmax = vec![T::neg_infinity(); n];
+            let mut colsum = [T::zero(); QUERY_BLOCK];
+            let mut rmax = [T::zero(); QUERY_BLOCK];
             let ah = &asl[head * m * d..(head + 1) * m * d];
             let bh = &bsl[head * n * d..(head + 1) * n * d];
             let vah = &vasl[head * m * dv..(head + 1) * m * dv];
@@ -248,56 +271,62 @@ pub fn bidirectional_attention<T: Real>(
                 let r0 = c0 + blk * QUERY_BLOCK;
                 let rows = o.len() / dv;
                 debug_assert!(blk * QUERY_BLOCK + rows <= total);
-                let s = &mut sbuf[..rows * n];
-                let e = &mut ebuf[..rows * n];
+                let s = &mut sbuf[..n * rows];
+                let e = &mut ebuf[..n * rows];
+                // S^T = B A_blk^T (n x rows, the tall product, faster than A_blk B^T)
                 T::gemm(
-                    rows,
                     n,
+                    rows,
                     d,
                     T::one(),
-                    &ah[r0 * d..(r0 + rows) * d],
-                    false,
                     bh,
+                    false,
+                    &ah[r0 * d..(r0 + rows) * d],
                     true,
                     false,
                     s,
                     false,
                 );
-                // row maxima, and the new column maxima
-                nmax.copy_from_slice(cm);
-                let mut rmax = [T::zero(); QUERY_BLOCK];
-                for (r, row) in s.chunks_exact(n).enumerate() {
-                    rmax[r] = max_row_cols(row, &mut nmax);
+                // the block's maxima of every column j of S (rows of S^T) and the maxima of
+                // its rows i (columns of S^T)
+                let rm = &mut rmax[..rows];
+                rm.fill(T::neg_infinity());
+                for (bm, row) in bmax.iter_mut().zip(s.chunks_exact(rows)) {
+                    *bm = max_row_cols(row, rm);
                 }
                 // rescale the running column state where a maximum grew
                 for j in 0..n {
-                    if nmax[j] > cm[j] {
+                    if bmax[j] > cm[j] {
                         let f = if cm[j] == T::neg_infinity() {
                             T::zero()
                         } else {
-                            (cm[j] - nmax[j]).exp()
+                            (cm[j] - bmax[j]).exp()
                         };
                         cs[j] *= f;
                         ac[j * dv..(j + 1) * dv].iter_mut().for_each(|x| *x *= f);
-                        cm[j] = nmax[j];
+                        cm[j] = bmax[j];
                     }
                 }
-                // column numerators into e (column sums into cs), row softmax in place in s
-                let mut sums = [T::zero(); QUERY_BLOCK];
-                for (r, (row, erow)) in s.chunks_exact_mut(n).zip(e.chunks_exact_mut(n)).enumerate()
+                // column-direction numerators into e (their block sums into cs)
+                for (j, (row, erow)) in s
+                    .chunks_exact(rows)
+                    .zip(e.chunks_exact_mut(rows))
+                    .enumerate()
                 {
-                    exp_sub_cols_into(row, cm, erow, cs);
-                    sums[r] = exp_sub_sum(row, rmax[r]);
+                    cs[j] += exp_sub_sum_into(row, cm[j], erow);
                 }
-                T::gemm(rows, dv, n, T::one(), s, false, vbh, false, false, o, false);
-                normalise_rows(o, dv, &sums[..rows]);
+                // row direction: S^T becomes the numerators in place, sums over its rows
+                let sums = &mut colsum[..rows];
+                exp_sub_cols_sum(s, rows, rm, sums);
+                T::gemm(rows, dv, n, T::one(), s, true, vbh, false, false, o, false);
+                normalise_rows(o, dv, sums);
                 T::gemm(
                     n,
                     dv,
                     rows,
                     T::one(),
                     e,
-                    true,
+                    false,
                     &vah[r0 * dv..(r0 + rows) * dv],
                     false,
                     true,

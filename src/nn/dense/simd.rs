@@ -112,6 +112,87 @@ fn exp_sub_sum_generic(x: &mut [f32], shift: f32) -> f32 {
 }
 
 #[inline(always)]
+fn exp_sub_sum_into_generic(x: &[f32], shift: f32, out: &mut [f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let mut xc = x.chunks_exact(LANES);
+    let mut oc = out.chunks_exact_mut(LANES);
+    for (c, o) in (&mut xc).zip(&mut oc) {
+        for l in 0..LANES {
+            let e = exp_f32(c[l] - shift);
+            o[l] = e;
+            acc[l] += e;
+        }
+    }
+    for (l, (&v, o)) in xc.remainder().iter().zip(oc.into_remainder()).enumerate() {
+        let e = exp_f32(v - shift);
+        *o = e;
+        acc[l] += e;
+    }
+    lane_sum(&acc)
+}
+
+/// Columns per stripe of [`exp_sub_cols_sum_f32`] (one attention query block).
+const COL_STRIPE: usize = 64;
+/// Partial sums per column in [`exp_sub_cols_sum_f32`]: row `j` goes to partial `j mod 4`.
+pub const COL_PARTIALS: usize = 4;
+
+/// One stripe of `W` columns: rows of `s` (stride `cols`) from column `c0`.
+#[inline(always)]
+fn exp_sub_cols_stripe<const W: usize>(
+    s: &mut [f32],
+    cols: usize,
+    c0: usize,
+    shifts: &[f32; W],
+    sums: &mut [f32; W],
+) {
+    let mut acc = [[0.0f32; W]; COL_PARTIALS];
+    let mut quads = s.chunks_exact_mut(COL_PARTIALS * cols);
+    for quad in &mut quads {
+        for (p, a) in acc.iter_mut().enumerate() {
+            let row = &mut quad[p * cols + c0..p * cols + c0 + W];
+            for c in 0..W {
+                let e = exp_f32(row[c] - shifts[c]);
+                row[c] = e;
+                a[c] += e;
+            }
+        }
+    }
+    for (p, row) in quads.into_remainder().chunks_exact_mut(cols).enumerate() {
+        for c in 0..W {
+            let e = exp_f32(row[c0 + c] - shifts[c]);
+            row[c0 + c] = e;
+            acc[p][c] += e;
+        }
+    }
+    for c in 0..W {
+        sums[c] = (acc[0][c] + acc[2][c]) + (acc[1][c] + acc[3][c]);
+    }
+}
+
+#[inline(always)]
+fn exp_sub_cols_sum_generic(s: &mut [f32], cols: usize, shifts: &[f32], sums: &mut [f32]) {
+    let mut c0 = 0;
+    while c0 < cols {
+        let w = COL_STRIPE.min(cols - c0);
+        let mut sh = [0.0f32; COL_STRIPE];
+        sh[..w].copy_from_slice(&shifts[c0..c0 + w]);
+        let mut out = [0.0f32; COL_STRIPE];
+        if w == COL_STRIPE {
+            exp_sub_cols_stripe::<COL_STRIPE>(s, cols, c0, &sh, &mut out);
+        } else {
+            // a narrow stripe, one column at a time in the same order
+            for c in 0..w {
+                let mut one = [0.0f32; 1];
+                exp_sub_cols_stripe::<1>(s, cols, c0 + c, &[sh[c]], &mut one);
+                out[c] = one[0];
+            }
+        }
+        sums[c0..c0 + w].copy_from_slice(&out[..w]);
+        c0 += w;
+    }
+}
+
+#[inline(always)]
 fn exp_sub_cols_acc_generic(x: &mut [f32], shifts: &[f32], acc: &mut [f32]) {
     for ((v, &s), a) in x.iter_mut().zip(shifts).zip(acc.iter_mut()) {
         let e = exp_f32(*v - s);
@@ -363,9 +444,21 @@ dispatch!(
     exp_sub_sum_f32, exp_sub_sum_generic, (x: &mut [f32], shift: f32) -> f32
 );
 dispatch!(
+    /// `out_i <- exp_f32(x_i - shift)` (`x` unchanged), returning the sum of the new values in the
+    /// order of [`exp_sub_sum_f32`].
+    exp_sub_sum_into_f32, exp_sub_sum_into_generic, (x: &[f32], shift: f32, out: &mut [f32]) -> f32
+);
+dispatch!(
     /// Column-wise form: `x_j <- exp_f32(x_j - shifts_j)`, `acc_j += x_j` (one row of a matrix
     /// whose columns are being softmaxed).
     exp_sub_cols_acc_f32, exp_sub_cols_acc_generic, (x: &mut [f32], shifts: &[f32], acc: &mut [f32]) -> ()
+);
+dispatch!(
+    /// The column softmax numerators of a whole row-major `k x cols` matrix: `s_jc <-
+    /// exp_f32(s_jc - shifts_c)` and `sums_c = sum_j s_jc`, each sum over [`COL_PARTIALS`]
+    /// partials (row `j` into partial `j mod 4`) combined as `(p0 + p2) + (p1 + p3)`; the
+    /// partials of 64 columns stay in registers.
+    exp_sub_cols_sum_f32, exp_sub_cols_sum_generic, (s: &mut [f32], cols: usize, shifts: &[f32], sums: &mut [f32]) -> ()
 );
 dispatch!(
     /// `out_j <- exp_f32(x_j - shifts_j)`, `acc_j += out_j` (the column-softmax numerators of one
@@ -426,6 +519,53 @@ pub fn exp_sub_sum<T: Real>(x: &mut [T], shift: T) -> T {
     for v in x.iter_mut() {
         *v = (*v - shift).exp();
         sum += *v;
+    }
+    sum
+}
+
+/// Column softmax numerators of the row-major `k x cols` matrix `s`: `s_jc <- e^(s_jc -
+/// shifts_c)`, `sums_c = sum_j s_jc`, summed over [`COL_PARTIALS`] partials (row `j` into
+/// partial `j mod 4`, combined `(p0 + p2) + (p1 + p3)`) in both precisions
+/// ([`exp_sub_cols_sum_f32`] for `f32`).
+pub fn exp_sub_cols_sum<T: Real>(s: &mut [T], cols: usize, shifts: &[T], sums: &mut [T]) {
+    assert!(
+        cols > 0 && s.len().is_multiple_of(cols) && shifts.len() == cols && sums.len() == cols,
+        "exp_sub_cols_sum: {} values, {} columns, {} shifts, {} sums",
+        s.len(),
+        cols,
+        shifts.len(),
+        sums.len()
+    );
+    if let (Some(sh), Some(out)) = (as_f32(shifts), as_f32_mut(sums)) {
+        if let Some(sf) = as_f32_mut(s) {
+            exp_sub_cols_sum_f32(sf, cols, sh, out);
+            return;
+        }
+    }
+    let mut acc = vec![T::zero(); COL_PARTIALS * cols];
+    for (j, row) in s.chunks_exact_mut(cols).enumerate() {
+        let a = &mut acc[(j % COL_PARTIALS) * cols..(j % COL_PARTIALS + 1) * cols];
+        for ((v, &sh), a) in row.iter_mut().zip(shifts).zip(a.iter_mut()) {
+            *v = (*v - sh).exp();
+            *a += *v;
+        }
+    }
+    for (c, out) in sums.iter_mut().enumerate() {
+        *out = (acc[c] + acc[2 * cols + c]) + (acc[cols + c] + acc[3 * cols + c]);
+    }
+}
+
+/// `out_i <- e^(x_i - shift)` and the sum of the new values, `x` unchanged
+/// ([`exp_sub_sum_into_f32`] for `f32`, the platform `exp` summed in order for `f64`).
+pub fn exp_sub_sum_into<T: Real>(x: &[T], shift: T, out: &mut [T]) -> T {
+    let shift_f = shift.to_f32().unwrap_or(f32::NAN);
+    if let (Some(xf), Some(o)) = (as_f32(x), as_f32_mut(out)) {
+        return T::of(exp_sub_sum_into_f32(xf, shift_f, o) as f64);
+    }
+    let mut sum = T::zero();
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = (v - shift).exp();
+        sum += *o;
     }
     sum
 }
@@ -544,6 +684,66 @@ mod tests {
         let mut z = x.clone();
         assert_eq!(exp_sub_sum_generic(&mut z, m).to_bits(), s.to_bits());
         assert_eq!(z, y);
+        // the column kernel: full and narrow stripes, 1..=3 remainder rows, against the scalar
+        // definition in its order; dispatched, generic and float64 wrappers agree
+        for (k, cols) in [(37usize, 64usize), (9, 100), (4, 3), (2, 64), (1, 1)] {
+            let src: Vec<f32> = (0..k * cols).map(|i| x[i % 1003]).collect();
+            let shifts: Vec<f32> = (0..cols).map(|c| (c as f32 * 0.37).sin() * 9.0).collect();
+            let mut a = src.clone();
+            let mut sums = vec![f32::NAN; cols];
+            exp_sub_cols_sum_f32(&mut a, cols, &shifts, &mut sums);
+            let mut b = src.clone();
+            let mut sums_g = vec![f32::NAN; cols];
+            exp_sub_cols_sum_generic(&mut b, cols, &shifts, &mut sums_g);
+            assert_eq!(a, b);
+            assert_eq!(sums, sums_g);
+            for c in 0..cols {
+                let mut p = [0.0f32; COL_PARTIALS];
+                for j in 0..k {
+                    let e = exp_f32(src[j * cols + c] - shifts[c]);
+                    assert_eq!(a[j * cols + c], e);
+                    p[j % COL_PARTIALS] += e;
+                }
+                assert_eq!(sums[c], (p[0] + p[2]) + (p[1] + p[3]));
+            }
+            let mut d: Vec<f64> = src.iter().map(|&v| v as f64).collect();
+            let sh64: Vec<f64> = shifts.iter().map(|&v| v as f64).collect();
+            let mut s64 = vec![0.0f64; cols];
+            exp_sub_cols_sum(&mut d, cols, &sh64, &mut s64);
+            for c in 0..cols {
+                let want: f64 = (0..k)
+                    .map(|j| (src[j * cols + c] as f64 - sh64[c]).exp())
+                    .sum();
+                assert!(
+                    (s64[c] - want).abs() <= 1e-14 * want,
+                    "{} vs {want}",
+                    s64[c]
+                );
+                // a sum of k positive terms, each within 1 ulp: (k + 1) u relative at worst
+                // (of the float32 differences, which round before the exponential)
+                let want32: f64 = (0..k)
+                    .map(|j| ((src[j * cols + c] - shifts[c]) as f64).exp())
+                    .sum();
+                let bound = (k as f64 + 1.0) * f32::EPSILON as f64 * want32;
+                assert!(
+                    (sums[c] as f64 - want32).abs() <= bound,
+                    "{} vs {want32}",
+                    sums[c]
+                );
+            }
+        }
+        let mut into = vec![0.0f32; 1003];
+        assert_eq!(
+            exp_sub_sum_into_f32(&x, m, &mut into).to_bits(),
+            s.to_bits()
+        );
+        assert_eq!(into, y);
+        let mut into_g = vec![0.0f32; 1003];
+        assert_eq!(
+            exp_sub_sum_into_generic(&x, m, &mut into_g).to_bits(),
+            s.to_bits()
+        );
+        assert_eq!(into_g, y);
         let mut acc = vec![0.0f32; 1003];
         let shifts: Vec<f32> = (0..1003).map(|i| i as f32 * 0.01).collect();
         let mut w = x.clone();
