@@ -1,7 +1,7 @@
 """Peer for benches/lightglue.rs: kornia's LightGlue (PyPI kornia, the port LighterGlue uses) on
 2048 x 2048 random keypoints, float32, torch.set_num_threads(2), no early stopping or pruning.
 
-    /work/venv/bin/python benches/peer/lightglue.py [--repeats 5] [--threads 2]
+    /work/venv/bin/python benches/peer/lightglue.py [--repeats 5] [--threads 2] [--only lightglue|lighterglue]
 
 Prints the median wall time per forward pass of LightGlue (9 layers, 4 heads, 256-dim, random
 weights) and LighterGlue (6 layers, 1 head, input 64, width 96).
@@ -34,11 +34,15 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--keypoints", type=int, default=2048)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--only", choices=["lightglue", "lighterglue"], default=None,
+                    help="time one of the two networks")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     g = torch.Generator().manual_seed(0)
     for name, (i, d, l, h) in {"lightglue_9x4x256": (256, 256, 9, 4),
                                "lighterglue": (64, 96, 6, 1)}.items():
+        if a.only is not None and not name.startswith(a.only + "_") and name != a.only:
+            continue
         net = make(i, d, l, h)
         data = {"image0": inputs(g, a.keypoints, i), "image1": inputs(g, a.keypoints, i)}
         times = []

@@ -170,10 +170,12 @@ fn normalise_rows<T: Real>(out: &mut [T], dv: usize, sums: &[T]) {
 }
 
 /// Number of fixed row chunks per head in [`scaled_dot_product_attention`] and
-/// [`bidirectional_attention`]: about 8 tasks over all heads (never depending on the thread
-/// count), each at least one [`QUERY_BLOCK`].
+/// [`bidirectional_attention`]: about 16 tasks over all heads (never depending on the thread
+/// count), each at least one [`QUERY_BLOCK`]. 16 rather than 8: with 4 tasks per core, a core
+/// the host paused left the other idle at the end of a call; with 8 per core the minimum of 4
+/// LightGlue forwards was lower in each of 4 paired rounds.
 fn row_chunks(heads: usize, m: usize) -> usize {
-    8usize
+    16usize
         .div_ceil(heads.max(1))
         .min(m.div_ceil(QUERY_BLOCK))
         .max(1)
