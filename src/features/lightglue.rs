@@ -21,8 +21,8 @@ use crate::nn::dense::norm::layer_norm_row;
 use crate::nn::dense::scratch;
 use crate::nn::dense::simd::{exp_sub_cols_into, exp_sub_sum, gelu_slice, max_cols, max_row_cols};
 use crate::nn::dense::{
-    bidirectional_attention, contiguous, fourier_encoding, scaled_dot_product_attention, LayerNorm,
-    Linear, RotaryEncoding,
+    bidirectional_attention, contiguous, fourier_encoding, gemm_row_tasks,
+    scaled_dot_product_attention, LayerNorm, Linear, RotaryEncoding,
 };
 use crate::nn::{NnError, NnResult};
 use crate::Real;
@@ -196,8 +196,8 @@ impl<T: Real> Ffn<T> {
         })
     }
 
-    /// `x + ffn([x | message])`: `[x | m] W0^T` as `x W0x^T + m W0m^T` (two products on the
-    /// calling thread into one buffer, no concatenated copy), then one row pass for bias, layer
+    /// `x + ffn([x | message])`: `[x | m] W0^T` as `x W0x^T + m W0m^T` (two products, as fixed
+    /// row tasks, into one buffer, no concatenated copy), then one row pass for bias, layer
     /// norm and GELU, `W3` and one row pass for its bias and the residual (`x + (h W3^T + b3)`,
     /// upstream's order).
     fn residual(&self, x: &Array2<T>, message: &Array2<T>) -> NnResult<Array2<T>> {
@@ -217,32 +217,8 @@ impl<T: Real> Ffn<T> {
         let ms = contiguous(&mv);
         // written by the first product (beta = 0) before any read
         let mut h = scratch::take(n * e2);
-        T::gemm(
-            n,
-            e2,
-            e,
-            T::one(),
-            &xs,
-            false,
-            &self.w0x,
-            true,
-            false,
-            &mut h,
-            false,
-        );
-        T::gemm(
-            n,
-            e2,
-            e,
-            T::one(),
-            &ms,
-            false,
-            &self.w0m,
-            true,
-            true,
-            &mut h,
-            false,
-        );
+        gemm_row_tasks(n, e2, e, T::one(), &xs, &self.w0x, true, false, &mut h);
+        gemm_row_tasks(n, e2, e, T::one(), &ms, &self.w0m, true, true, &mut h);
         let b0 = self.fc0.bias.as_ref().map(|b| b.to_vec());
         let (g, beta) = (self.norm.weight.to_vec(), self.norm.bias.to_vec());
         let eps = self.norm.eps;
@@ -259,19 +235,7 @@ impl<T: Real> Ffn<T> {
         let w3 = contiguous(&w3v);
         // written by the product (beta = 0) before any read
         let mut y = scratch::take(n * e);
-        T::gemm(
-            n,
-            e,
-            e2,
-            T::one(),
-            &h,
-            false,
-            &w3,
-            true,
-            false,
-            &mut y,
-            false,
-        );
+        gemm_row_tasks(n, e, e2, T::one(), &h, &w3, true, false, &mut y);
         scratch::recycle(h);
         let b3 = self.fc3.bias.as_ref().map(|b| b.to_vec());
         y.par_chunks_mut(ROW_CHUNK * e)
@@ -363,8 +327,9 @@ impl<T: Real> SelfBlock<T> {
         })
     }
 
-    /// One image's self block. Its GEMMs run on the calling thread (the two images' blocks run
-    /// in parallel); the attention runs on the pool.
+    /// One image's self block. Its GEMMs are fixed row tasks of sequential products (the two
+    /// images' blocks run in parallel, and a free core takes over the other image's rows); the
+    /// attention runs on the pool.
     fn forward(&self, x: &Array2<T>, enc: &RotaryEncoding<T>) -> NnResult<Array2<T>> {
         let qkv = self.wqkv.forward_seq(x.view())?;
         let (n, c3) = qkv.dim();

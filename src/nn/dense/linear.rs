@@ -17,8 +17,10 @@ pub fn linear<T: Real>(
 }
 
 /// [`linear`] with the product's parallelism chosen by the caller: `parallel = false` runs the
-/// GEMM on the calling thread (for callers that already run independent layers in parallel, so
-/// that faer's own thread team does not compete with them). Same result either way.
+/// GEMM as fixed row tasks of sequential products on the rayon pool ([`super::gemm_row_tasks`],
+/// for callers that already run independent layers in parallel, so that faer's own thread team
+/// does not compete with them), `true` as one faer product with its own parallelism. Both results
+/// are independent of the thread count.
 pub fn linear_with<T: Real>(
     x: ArrayView2<T>,
     weight: ArrayView2<T>,
@@ -49,19 +51,23 @@ pub fn linear_with<T: Real>(
     let ws = contiguous(&weight);
     // every element is written by the product (beta = 0) before it is read
     let mut y = super::scratch::take(n * out);
-    T::gemm(
-        n,
-        out,
-        k,
-        T::one(),
-        &xs,
-        false,
-        &ws,
-        true,
-        false,
-        &mut y,
-        parallel,
-    );
+    if parallel {
+        T::gemm(
+            n,
+            out,
+            k,
+            T::one(),
+            &xs,
+            false,
+            &ws,
+            true,
+            false,
+            &mut y,
+            true,
+        );
+    } else {
+        super::gemm_row_tasks(n, out, k, T::one(), &xs, &ws, true, false, &mut y);
+    }
     if let Some(b) = bias {
         for row in y.chunks_exact_mut(out.max(1)) {
             for (v, &bb) in row.iter_mut().zip(b.iter()) {
@@ -121,7 +127,8 @@ impl<T: Real> Linear<T> {
         linear(x, self.weight.view(), self.bias.as_ref().map(|b| b.view()))
     }
 
-    /// [`Linear::forward`] with the GEMM on the calling thread ([`linear_with`]).
+    /// [`Linear::forward`] with the GEMM as fixed row tasks of sequential products
+    /// ([`linear_with`] with `parallel = false`).
     pub fn forward_seq(&self, x: ArrayView2<T>) -> NnResult<Array2<T>> {
         linear_with(
             x,
