@@ -12,7 +12,7 @@
 //! for every block (docs/components/lightglue.md). The softmax then runs down the columns
 //! ([`exp_sub_cols_sum`]) and the output is `(S^T)^T V`.
 
-use super::simd::{exp_sub_cols_sum, exp_sub_sum_into, max_cols, max_row_cols};
+use super::simd::{exp_sub_cols_sum, exp_sub_sum, max_cols, max_row_cols};
 use super::{contiguous, scratch};
 use crate::nn::{NnError, NnResult};
 use crate::Real;
@@ -309,13 +309,11 @@ pub fn bidirectional_attention<T: Real>(
                         cm[j] = bmax[j];
                     }
                 }
-                // column-direction numerators into e (their block sums into cs)
-                for (j, (row, erow)) in s
-                    .chunks_exact(rows)
-                    .zip(e.chunks_exact_mut(rows))
-                    .enumerate()
-                {
-                    cs[j] += exp_sub_sum_into(row, cm[j], erow);
+                // column-direction numerators into e (their block sums into cs); s stays for
+                // the row direction below
+                e.copy_from_slice(s);
+                for (j, erow) in e.chunks_exact_mut(rows).enumerate() {
+                    cs[j] += exp_sub_sum(erow, cm[j]);
                 }
                 // row direction: S^T becomes the numerators in place, sums over its rows
                 let sums = &mut colsum[..rows];

@@ -111,26 +111,6 @@ fn exp_sub_sum_generic(x: &mut [f32], shift: f32) -> f32 {
     lane_sum(&acc)
 }
 
-#[inline(always)]
-fn exp_sub_sum_into_generic(x: &[f32], shift: f32, out: &mut [f32]) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let mut xc = x.chunks_exact(LANES);
-    let mut oc = out.chunks_exact_mut(LANES);
-    for (c, o) in (&mut xc).zip(&mut oc) {
-        for l in 0..LANES {
-            let e = exp_f32(c[l] - shift);
-            o[l] = e;
-            acc[l] += e;
-        }
-    }
-    for (l, (&v, o)) in xc.remainder().iter().zip(oc.into_remainder()).enumerate() {
-        let e = exp_f32(v - shift);
-        *o = e;
-        acc[l] += e;
-    }
-    lane_sum(&acc)
-}
-
 /// Columns per stripe of [`exp_sub_cols_sum_f32`] (one attention query block).
 const COL_STRIPE: usize = 64;
 /// Partial sums per column in [`exp_sub_cols_sum_f32`]: row `j` goes to partial `j mod 4`.
@@ -444,11 +424,6 @@ dispatch!(
     exp_sub_sum_f32, exp_sub_sum_generic, (x: &mut [f32], shift: f32) -> f32
 );
 dispatch!(
-    /// `out_i <- exp_f32(x_i - shift)` (`x` unchanged), returning the sum of the new values in the
-    /// order of [`exp_sub_sum_f32`].
-    exp_sub_sum_into_f32, exp_sub_sum_into_generic, (x: &[f32], shift: f32, out: &mut [f32]) -> f32
-);
-dispatch!(
     /// Column-wise form: `x_j <- exp_f32(x_j - shifts_j)`, `acc_j += x_j` (one row of a matrix
     /// whose columns are being softmaxed).
     exp_sub_cols_acc_f32, exp_sub_cols_acc_generic, (x: &mut [f32], shifts: &[f32], acc: &mut [f32]) -> ()
@@ -553,21 +528,6 @@ pub fn exp_sub_cols_sum<T: Real>(s: &mut [T], cols: usize, shifts: &[T], sums: &
     for (c, out) in sums.iter_mut().enumerate() {
         *out = (acc[c] + acc[2 * cols + c]) + (acc[cols + c] + acc[3 * cols + c]);
     }
-}
-
-/// `out_i <- e^(x_i - shift)` and the sum of the new values, `x` unchanged
-/// ([`exp_sub_sum_into_f32`] for `f32`, the platform `exp` summed in order for `f64`).
-pub fn exp_sub_sum_into<T: Real>(x: &[T], shift: T, out: &mut [T]) -> T {
-    let shift_f = shift.to_f32().unwrap_or(f32::NAN);
-    if let (Some(xf), Some(o)) = (as_f32(x), as_f32_mut(out)) {
-        return T::of(exp_sub_sum_into_f32(xf, shift_f, o) as f64);
-    }
-    let mut sum = T::zero();
-    for (o, &v) in out.iter_mut().zip(x) {
-        *o = (v - shift).exp();
-        sum += *o;
-    }
-    sum
 }
 
 /// `x_j <- e^(x_j - shifts_j)`, `acc_j += x_j` ([`exp_sub_cols_acc_f32`] for `f32`).
@@ -732,18 +692,6 @@ mod tests {
                 );
             }
         }
-        let mut into = vec![0.0f32; 1003];
-        assert_eq!(
-            exp_sub_sum_into_f32(&x, m, &mut into).to_bits(),
-            s.to_bits()
-        );
-        assert_eq!(into, y);
-        let mut into_g = vec![0.0f32; 1003];
-        assert_eq!(
-            exp_sub_sum_into_generic(&x, m, &mut into_g).to_bits(),
-            s.to_bits()
-        );
-        assert_eq!(into_g, y);
         let mut acc = vec![0.0f32; 1003];
         let shifts: Vec<f32> = (0..1003).map(|i| i as f32 * 0.01).collect();
         let mut w = x.clone();
