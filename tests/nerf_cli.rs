@@ -148,9 +148,9 @@ fn train_render_eval_on_a_generated_room() {
         "seq-02/frame-000000.color.png\nseq-02/frame-000001.color.png\n",
     )
     .unwrap();
-    // `nerf eval` of the held-out frames with `extra` flags into `dir`: its eval.json
-    let eval = |extra: &[&str], dir: &std::path::Path| -> serde_json::Value {
-        let out = bin()
+    // `nerf eval` of the frames listed in `held` with `extra` flags into `dir`
+    let run_eval = |extra: &[&str], dir: &std::path::Path| -> std::process::Output {
+        bin()
             .args(["--quiet", "nerf", "eval"])
             .args(extra)
             .arg("--model")
@@ -162,7 +162,11 @@ fn train_render_eval_on_a_generated_room() {
             .arg("--out")
             .arg(dir)
             .output()
-            .unwrap();
+            .unwrap()
+    };
+    // a successful run's eval.json
+    let eval = |extra: &[&str], dir: &std::path::Path| -> serde_json::Value {
+        let out = run_eval(extra, dir);
         assert!(
             out.status.success(),
             "{}",
@@ -185,18 +189,7 @@ fn train_render_eval_on_a_generated_room() {
 
     // a frame that is not in the scene: one clear line, exit code 1
     std::fs::write(&held, "seq-09/frame-000000.color.png\n").unwrap();
-    let out = bin()
-        .args(["--quiet", "nerf", "eval"])
-        .arg("--model")
-        .arg(&model)
-        .arg("--scene")
-        .arg(&scene)
-        .arg("--frames")
-        .arg(&held)
-        .arg("--out")
-        .arg(&ev)
-        .output()
-        .unwrap();
+    let out = run_eval(&[], &ev);
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
