@@ -79,6 +79,13 @@ pub struct Common {
     /// (`true` / `false`; each such query is named in the report).
     #[arg(long)]
     pub reliability_fallback: Option<bool>,
+    /// D2S base learning rate (both models; upstream 5e-4).
+    #[arg(long)]
+    pub d2s_lr: Option<f64>,
+    /// DSAC*-style augmented copies of each real training image for both D2S models (scale
+    /// 2/3-3/2, roll +-30 deg, brightness and contrast 0.02; 0: none, upstream's 7-Scenes default).
+    #[arg(long)]
+    pub augment_copies: Option<usize>,
     /// Seed of every random choice.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -139,6 +146,13 @@ impl Common {
         set!(min_reliability);
         set!(reliability_fallback);
         set!(seed);
+        set!(d2s_lr);
+        if let Some(c) = self.augment_copies {
+            o.augment.copies = c;
+        }
+        if !(o.d2s_lr.is_finite() && o.d2s_lr > 0.0) {
+            bail!("--d2s-lr {} is not a positive number", o.d2s_lr);
+        }
         if let Some((w, h)) = self.size {
             o.width = w;
             o.height = h;

@@ -3,9 +3,11 @@
 //!
 //! - [`model`]: the network ([`D2s`]), upstream state-dict names, torch-default initialisation.
 //! - [`loss`]: coordinate, reliability and ACE "dyntanh" reprojection losses.
+//! - [`augment`]: DSAC*-style scale / roll / brightness augmentation of labelled images.
 //! - [`data`]: the on-disk training format (one `.npz` per image + `index.json`).
 //! - [`train`]: Adam training with the step schedule, checkpoints and bit-identical resume.
 
+pub mod augment;
 pub mod data;
 pub mod localize;
 pub mod loss;

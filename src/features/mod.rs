@@ -81,6 +81,15 @@ impl<T: Real> Matches<T> {
 pub trait Extractor<T: Real>: Send + Sync {
     /// Detects and describes keypoints in an RGB image.
     fn extract(&self, image: &image::RgbImage) -> NnResult<KeypointSet<T>>;
+    /// Describes given keypoints (`K x 2`, pixels of `image`) with the extractor's dense descriptor
+    /// map sampled exactly as [`Extractor::extract`] samples it at detected keypoints: `K x D`.
+    /// Used to describe keypoints carried into a warped image (DSAC*-style training augmentation,
+    /// ais-lab/d2s `datasets/augmentation.py`), where detection would give other points.
+    fn describe(
+        &self,
+        image: &image::RgbImage,
+        keypoints: &ndarray::Array2<T>,
+    ) -> NnResult<ndarray::Array2<T>>;
     /// Descriptor dimension (256 for SuperPoint, 64 for XFeat).
     fn descriptor_dim(&self) -> usize;
     /// A short name for reports ("superpoint", "xfeat").

@@ -362,10 +362,37 @@ impl<T: Real> Extractor<T> for SuperPoint<T> {
     fn extract(&self, image: &image::RgbImage) -> NnResult<KeypointSet<T>> {
         self.detect(&grayscale_from_rgb(image))
     }
+    fn describe(&self, image: &image::RgbImage, keypoints: &Array2<T>) -> NnResult<Array2<T>> {
+        check_keypoint_array("superpoint.describe", keypoints)?;
+        let dense = self.dense(&grayscale_from_rgb(image))?;
+        let desc = l2_normalize_channels(&dense.desc_raw, 1e-12);
+        sample_descriptors(keypoints, &desc, 8)
+    }
     fn descriptor_dim(&self) -> usize {
         256
     }
     fn name(&self) -> &'static str {
         "superpoint"
     }
+}
+
+/// `K x 2` with finite entries, or a typed error naming `op`.
+pub(crate) fn check_keypoint_array<T: Real>(
+    op: &'static str,
+    keypoints: &Array2<T>,
+) -> NnResult<()> {
+    if keypoints.ncols() != 2 {
+        return Err(NnError::BadShape {
+            op,
+            shape: keypoints.shape().to_vec(),
+            why: "keypoints must be K x 2 (x, y)".into(),
+        });
+    }
+    if keypoints.iter().any(|v| !v.is_finite()) {
+        return Err(NnError::InvalidArgument {
+            op,
+            why: "keypoints hold NaN or infinite values".into(),
+        });
+    }
+    Ok(())
 }

@@ -456,14 +456,7 @@ impl<T: Real> XFeat<T> {
         order.truncate(self.config.top_k);
         order.retain(|&i| scores[i] > T::zero());
         let sel_grid: Vec<[T; 2]> = order.iter().map(|&i| grid[i]).collect();
-        let m1 = l2_normalize_channels(&dense.descriptors_raw, 1e-12);
-        let feats = sample_points(
-            m1.slice(s![0, .., .., ..]),
-            &sel_grid,
-            GridMode::Bicubic,
-            false,
-        )?;
-        let descriptors = l2_normalize_rows(&feats, 1e-12);
+        let descriptors = descriptors_at_grid(dense, &sel_grid)?;
         let k = order.len();
         let mut keypoints = Array2::<T>::zeros((k, 2));
         let mut sc = Array1::<T>::zeros(k);
@@ -480,6 +473,53 @@ impl<T: Real> XFeat<T> {
             scores: sc,
             descriptors,
         })
+    }
+}
+
+/// Descriptors at grid positions in `[-1, 1]` of the preprocessed image: the channel-normalised
+/// descriptor map sampled bicubically (`align_corners=False`) and each row L2-normalised again
+/// (upstream `detectAndCompute`'s `F.grid_sample(M1, ...)` and `F.normalize`).
+fn descriptors_at_grid<T: Real>(dense: &XFeatDense<T>, grid: &[[T; 2]]) -> NnResult<Array2<T>> {
+    let m1 = l2_normalize_channels(&dense.descriptors_raw, 1e-12);
+    let feats = sample_points(m1.slice(s![0, .., .., ..]), grid, GridMode::Bicubic, false)?;
+    Ok(l2_normalize_rows(&feats, 1e-12))
+}
+
+impl<T: Real> XFeat<T> {
+    /// Descriptors of given keypoints (`K x 2`, pixels of the `1 x C x H x W` image in [0, 255]):
+    /// the keypoint is taken back to the preprocessed image (`x / rw`, `y / rh`), normalised as
+    /// `detectAndCompute` normalises its detections (`2 x / (W' - 1) - 1` in float32) and sampled by
+    /// the same bicubic lookup, so a detected keypoint gets its detected descriptor back.
+    pub fn describe_keypoints(
+        &self,
+        image: &Array4<T>,
+        keypoints: &Array2<T>,
+    ) -> NnResult<Array2<T>> {
+        super::superpoint::check_keypoint_array("xfeat.describe", keypoints)?;
+        let (_, _, h, w) = image.dim();
+        let (dense, (w1, h1), (rw, rh)) = if h % 32 == 0 && w % 32 == 0 && h > 0 && w > 0 {
+            (self.dense(image)?, (w, h), (1.0f32, 1.0f32))
+        } else {
+            let (x, rh, rw) = self.preprocess(image)?;
+            let size = (x.dim().3, x.dim().2);
+            (self.dense(&x)?, size, (rw as f32, rh as f32))
+        };
+        let (dw, dh) = ((w1 as f32) - 1.0, (h1 as f32) - 1.0);
+        let grid: Vec<[T; 2]> = keypoints
+            .rows()
+            .into_iter()
+            .map(|k| {
+                let (x, y) = (
+                    k[0].to_f64_lossless() as f32 / rw,
+                    k[1].to_f64_lossless() as f32 / rh,
+                );
+                [
+                    T::of((2.0f32 * (x / dw) - 1.0) as f64),
+                    T::of((2.0f32 * (y / dh) - 1.0) as f64),
+                ]
+            })
+            .collect();
+        descriptors_at_grid(&dense, &grid)
     }
 }
 
@@ -561,6 +601,9 @@ pub fn tensor_from_rgb<T: Real>(img: &image::RgbImage) -> Array4<T> {
 impl<T: Real> Extractor<T> for XFeat<T> {
     fn extract(&self, image: &image::RgbImage) -> NnResult<KeypointSet<T>> {
         self.detect_and_compute(&tensor_from_rgb(image))
+    }
+    fn describe(&self, image: &image::RgbImage, keypoints: &Array2<T>) -> NnResult<Array2<T>> {
+        self.describe_keypoints(&tensor_from_rgb(image), keypoints)
     }
     fn descriptor_dim(&self) -> usize {
         64

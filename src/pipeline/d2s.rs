@@ -2,6 +2,7 @@
 //! training set only and on the real + kept synthetic sets, with the same recipe
 //! ([`d2s_config`]: schedule, iterations, seed) so that the two differ only in their data.
 
+use super::augment::AugmentedReal;
 use super::error::Result;
 use super::options::PipelineOptions;
 use super::real_labels::RealLabels;
@@ -62,21 +63,29 @@ pub fn run(
     out: &Path,
     which: Which,
     real: &RealLabels,
+    augmented: &AugmentedReal,
     synthetic: &SyntheticViews,
 ) -> Result<TrainedModel> {
     let cfg = d2s_config(o);
-    let images: Vec<TrainingImage> = match which {
-        Which::Baseline => real.set.images.clone(),
-        Which::Synthesis => [real.set.images.clone(), synthetic.images.clone()].concat(),
-    };
+    let mut images: Vec<TrainingImage> =
+        [real.set.images.clone(), augmented.images.clone()].concat();
+    if which == Which::Synthesis {
+        images.extend(synthetic.images.iter().cloned());
+    }
     let stage = Stage::new(
         out,
         &format!("d2s_{}", which.name()),
         &format!(
-            "{} {} {}",
+            "{} {} {}{}",
             serde_json::to_value(cfg)?,
             real.report.fingerprint,
-            synthetic.report.fingerprint
+            synthetic.report.fingerprint,
+            // absent when off, so that runs without augmentation keep their fingerprints
+            if augmented.images.is_empty() {
+                String::new()
+            } else {
+                format!(" {}", augmented.report.fingerprint)
+            }
         ),
     );
     if stage.finished().is_none() {

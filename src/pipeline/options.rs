@@ -218,6 +218,10 @@ pub struct PipelineOptions {
     /// filter, use that many most reliable ones instead (counted per query in the report); off,
     /// such a query is localised from the keypoints that pass (and fails below 4).
     pub reliability_fallback: bool,
+    /// DSAC*-style augmented copies of the real training images for both D2S models
+    /// ([`crate::d2s::augment`]; `copies` 0: none, upstream's 7-Scenes default).
+    #[serde(default)]
+    pub augment: crate::d2s::augment::AugmentConfig,
     pub seed: u64,
 }
 
@@ -262,6 +266,7 @@ impl PipelineOptions {
                 pnp_threshold: 12.0,
                 min_reliability: 0.6,
                 reliability_fallback: true,
+                augment: crate::d2s::augment::AugmentConfig::default(),
                 seed: 0,
             },
             PipelinePreset::Laptop => PipelineOptions {
@@ -292,6 +297,7 @@ impl PipelineOptions {
                 pnp_threshold: 12.0,
                 min_reliability: 0.6,
                 reliability_fallback: true,
+                augment: crate::d2s::augment::AugmentConfig::default(),
                 seed: 0,
             },
             PipelinePreset::Paper => PipelineOptions {
@@ -325,6 +331,7 @@ impl PipelineOptions {
                 pnp_threshold: 12.0,
                 min_reliability: 0.6,
                 reliability_fallback: false,
+                augment: crate::d2s::augment::AugmentConfig::default(),
                 seed: 0,
             },
         }

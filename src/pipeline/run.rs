@@ -7,7 +7,7 @@ use super::features::load_features;
 use super::options::PipelineOptions;
 use super::report::{self, RunReport};
 use super::synthetic::SyntheticInput;
-use super::{d2s, frames, localize, poses, real_labels, renderer, synthetic};
+use super::{augment, d2s, frames, localize, poses, real_labels, renderer, synthetic};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -19,6 +19,7 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
     let frames = frames::run(o, out)?;
     let features = load_features(&o.features, o.max_keypoints)?;
     let real = real_labels::run(o, out, &frames, &features)?;
+    let augmented = augment::run(o, out, &frames, &real, &features)?;
     let renderer = renderer::run(o, out, &frames)?;
     let poses = poses::run(o, out, &frames)?;
     let synthetic = synthetic::run(
@@ -34,11 +35,12 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
     )?;
     let models = [Which::Baseline, Which::Synthesis]
         .into_iter()
-        .map(|which| d2s::run(o, out, which, &real, &synthetic))
+        .map(|which| d2s::run(o, out, which, &real, &augmented, &synthetic))
         .collect::<Result<Vec<_>>>()?;
     let mut stages = vec![
         frames.report.clone(),
         real.report.clone(),
+        augmented.report.clone(),
         renderer.report.clone(),
         poses.report.clone(),
         synthetic.report.clone(),
