@@ -100,6 +100,13 @@ fn every_stage_runs_and_its_outputs_are_sane() {
         assert_eq!(m.num_failed, 0, "{m:?}");
         assert!(m.median_center_cm.unwrap().is_finite());
     }
+    // the structure-based reference (exact room depth, matched to all training frames) localises
+    // every test frame of the room to within a few centimetres
+    let st = rep.structure.as_ref().expect("structure-based reference");
+    assert_eq!(st.model, "structure");
+    assert_eq!((st.num_queries, st.num_failed), (3, 0), "{st:?}");
+    assert!(st.median_center_cm.unwrap() < 10.0, "{st:?}");
+    assert!(md.contains("| structure |"), "{md}");
     for f in [
         "report.json",
         "report.md",

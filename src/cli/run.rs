@@ -86,6 +86,11 @@ pub struct Common {
     /// 2/3-3/2, roll +-30 deg, brightness and contrast 0.02; 0: none, upstream's 7-Scenes default).
     #[arg(long)]
     pub augment_copies: Option<usize>,
+    /// Also localise the test frames structure-based (matched to every training frame, 3D points
+    /// from registered depth, PnP-RANSAC): the reference D2S is measured against (`true` /
+    /// `false`; default on except for the paper preset, where it costs a match per frame pair).
+    #[arg(long)]
+    pub structure_reference: Option<bool>,
     /// Seed of every random choice.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -147,6 +152,7 @@ impl Common {
         set!(reliability_fallback);
         set!(seed);
         set!(d2s_lr);
+        set!(structure_reference);
         if let Some(c) = self.augment_copies {
             o.augment.copies = c;
         }

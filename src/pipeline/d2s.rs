@@ -76,10 +76,15 @@ pub fn run(
         out,
         &format!("d2s_{}", which.name()),
         &format!(
-            "{} {} {}{}",
+            "{} {}{}{}",
             serde_json::to_value(cfg)?,
             real.report.fingerprint,
-            synthetic.report.fingerprint,
+            // the baseline does not see the synthetic views: another renderer, eta or pose
+            // synthesis reuses it
+            match which {
+                Which::Baseline => String::new(),
+                Which::Synthesis => format!(" {}", synthetic.report.fingerprint),
+            },
             // absent when off, so that runs without augmentation keep their fingerprints
             if augmented.images.is_empty() {
                 String::new()

@@ -7,7 +7,9 @@ use super::d2s::TrainedModel;
 use super::error::{invalid, Context, Result};
 use super::features::Features;
 use super::frames::{load_frame, Frames, WorkFrame};
+use super::labels::{keypoint_set_of, transfer_labels, MatchCandidate};
 use super::options::PipelineOptions;
+use super::real_labels::RealLabels;
 use super::report::{ModelResult, StageReport};
 use super::stage::Stage;
 use crate::d2s::model::D2s;
@@ -35,6 +37,7 @@ pub fn run(
     out: &Path,
     frames: &Frames,
     features: &Features,
+    real: &RealLabels,
     models: &[TrainedModel],
     earlier: &[StageReport],
 ) -> Result<Localization> {
@@ -53,6 +56,7 @@ pub fn run(
                 "pnp_threshold": o.pnp_threshold, "min_reliability": o.min_reliability,
                 "reliability_fallback": o.reliability_fallback,
                 "seed": o.seed, "width": o.width, "height": o.height,
+                "structure_reference": o.structure_reference,
             }),
             frames.test_idx,
             earlier
@@ -74,17 +78,42 @@ pub fn run(
             })
             .collect::<Result<_>>()?;
         let mut summary = serde_json::Map::new();
-        for m in models {
-            let which = m.which.name();
-            let model = D2s::<f32>::load(&m.path, o.d2s_heads)?;
+        let loaded = models
+            .iter()
+            .map(|m| {
+                Ok((
+                    m.which.name(),
+                    Some(D2s::<f32>::load(&m.path, o.d2s_heads)?),
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let structure = o.structure_reference.then_some((STRUCTURE, None));
+        let refs: Vec<KeypointSet<f32>> = if o.structure_reference {
+            real.set.images.iter().map(keypoint_set_of).collect()
+        } else {
+            Vec::new()
+        };
+        for (which, model) in loaded.into_iter().chain(structure) {
             let mut errors = Vec::new();
             let mut records = Vec::new();
             let mut estimates = Vec::new();
             let mut failures = serde_json::Map::new();
+            let pb = progress::bar(test_frames.len() as u64, &format!("localising ({which})"));
             for (f, k) in test_frames.iter().zip(&test_kps) {
-                let pred = predict(&model, k);
-                let reliable = pred.as_ref().ok().map(|p| p.reliable(o.min_reliability));
-                let (q, rec) = match pred.and_then(|p| solve(&p, f, o)) {
+                let (pred, opts) = match &model {
+                    Some(model) => (predict(model, k), o.clone()),
+                    None => (
+                        structure_prediction(k, &refs, features, real),
+                        PipelineOptions {
+                            min_reliability: 0.0,
+                            reliability_fallback: false,
+                            ..o.clone()
+                        },
+                    ),
+                };
+                pb.inc(1);
+                let reliable = pred.as_ref().ok().map(|p| p.reliable(opts.min_reliability));
+                let (q, rec) = match pred.and_then(|p| solve(&p, f, &opts)) {
                     Ok(l) => {
                         let mut q = QueryError::of(&f.name, &l.pose, &f.pose);
                         q.inliers = Some(l.inliers);
@@ -125,6 +154,7 @@ pub fn run(
                 errors.push(q);
                 records.push(rec);
             }
+            pb.finish_and_clear();
             let dir = stage.dir.join(which);
             let sum = write_reports(&dir, &errors)?;
             write_pose_list(&dir.join("poses.txt"), &estimates)?;
@@ -156,9 +186,67 @@ pub fn run(
     let report = StageReport::from_marker(&stage)?;
     let results = models
         .iter()
-        .map(|m| ModelResult::read(&stage.dir.join(m.which.name()), m.which.name()))
+        .map(|m| m.which.name())
+        .chain(o.structure_reference.then_some(STRUCTURE))
+        .map(|name| ModelResult::read(&stage.dir.join(name), name))
         .collect::<Result<_>>()?;
     Ok(Localization { results, report })
+}
+
+/// The name of the structure-based reference in `localize/` and the report.
+pub const STRUCTURE: &str = "structure";
+
+/// The structure-based reference (hloc-style, without retrieval): the test frame's keypoints are
+/// matched to every training frame with the run's matcher, each matched keypoint takes the
+/// registered-depth 3D point of its best-scoring labelled match (the rule of
+/// [`transfer_labels`]), and PnP-RANSAC runs on those correspondences (all with reliability 1).
+/// What D2S's learned map is measured against.
+fn structure_prediction(
+    k: &KeypointSet<f32>,
+    refs: &[KeypointSet<f32>],
+    features: &Features,
+    real: &RealLabels,
+) -> Result<Prediction> {
+    if k.is_empty() {
+        invalid!("no keypoints");
+    }
+    let mut candidates = Vec::new();
+    for (r, (rk, img)) in refs.iter().zip(&real.set.images).enumerate() {
+        let m = features
+            .matcher
+            .match_pair(k, rk)
+            .with_context(|| format!("matching against training frame {r}"))?;
+        for (i, j, score) in m.pairs() {
+            candidates.push(MatchCandidate {
+                view_index: i,
+                label: img.points3d[j],
+                score: score as f64,
+            });
+        }
+    }
+    let labels = transfer_labels(k.len(), &candidates);
+    let (mut p2, mut p3) = (Vec::new(), Vec::new());
+    for (i, l) in labels.iter().enumerate() {
+        if l.iter().all(|v| v.is_finite()) {
+            p2.push(Vector2::new(
+                k.keypoints[[i, 0]] as f64,
+                k.keypoints[[i, 1]] as f64,
+            ));
+            p3.push(Vector3::new(l[0], l[1], l[2]));
+        }
+    }
+    if p2.len() < 4 {
+        invalid!(
+            "{} keypoints matched a labelled training keypoint (PnP needs 4)",
+            p2.len()
+        );
+    }
+    let reliability = vec![1.0; p2.len()];
+    Ok(Prediction {
+        p2,
+        p3,
+        reliability,
+    })
 }
 
 /// Fewest reliable keypoints a query should have: with fewer, the report names the query, and

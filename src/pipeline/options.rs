@@ -222,6 +222,11 @@ pub struct PipelineOptions {
     /// ([`crate::d2s::augment`]; `copies` 0: none, upstream's 7-Scenes default).
     #[serde(default)]
     pub augment: crate::d2s::augment::AugmentConfig,
+    /// Also localise the test frames structure-based ([`crate::pipeline::localize`]: matched to
+    /// every training frame, 3D points from registered depth, PnP-RANSAC), the figure D2S is
+    /// measured against. Costs one match per test and training frame pair.
+    #[serde(default)]
+    pub structure_reference: bool,
     pub seed: u64,
 }
 
@@ -267,6 +272,7 @@ impl PipelineOptions {
                 min_reliability: 0.6,
                 reliability_fallback: true,
                 augment: crate::d2s::augment::AugmentConfig::default(),
+                structure_reference: true,
                 seed: 0,
             },
             PipelinePreset::Laptop => PipelineOptions {
@@ -298,6 +304,7 @@ impl PipelineOptions {
                 min_reliability: 0.6,
                 reliability_fallback: true,
                 augment: crate::d2s::augment::AugmentConfig::default(),
+                structure_reference: true,
                 seed: 0,
             },
             PipelinePreset::Paper => PipelineOptions {
@@ -332,6 +339,7 @@ impl PipelineOptions {
                 min_reliability: 0.6,
                 reliability_fallback: false,
                 augment: crate::d2s::augment::AugmentConfig::default(),
+                structure_reference: false,
                 seed: 0,
             },
         }

@@ -153,6 +153,9 @@ pub struct RunReport {
     pub counts: Counts,
     pub baseline: Option<ModelResult>,
     pub synthesis: Option<ModelResult>,
+    /// The structure-based reference (`--structure-reference`), when it ran.
+    #[serde(default)]
+    pub structure: Option<ModelResult>,
     /// How the two D2S models were trained: the same recipe and the same number of iterations.
     pub d2s_budget: String,
     /// What a reader must not miss: a synthetic stage that added nothing (the synthesis model
@@ -259,6 +262,7 @@ impl RunReport {
             counts,
             baseline: find("baseline"),
             synthesis: find("synthesis"),
+            structure: find(crate::pipeline::localize::STRUCTURE),
             d2s_budget,
             warnings,
         }
@@ -273,7 +277,10 @@ impl RunReport {
     pub fn table(&self) -> String {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
         let mut s = String::from("| model | median centre error (cm) | median rotation error (deg) | within 5 cm / 5 deg | failed |\n|---|---|---|---|---|\n");
-        for r in [&self.baseline, &self.synthesis].into_iter().flatten() {
+        for r in [&self.baseline, &self.synthesis, &self.structure]
+            .into_iter()
+            .flatten()
+        {
             s += &format!(
                 "| {} | {} | {} | {:.1}% | {}/{} |\n",
                 r.model,
@@ -342,7 +349,7 @@ pub fn write_all(
     }
     // cumulative error curves of both models: y in percent (as `cumulative_curve` gives it), x
     // over the paper's range (20 cm / 10 deg) widened to the largest finite error, at most 10x
-    let models: Vec<&ModelResult> = [&rep.baseline, &rep.synthesis]
+    let models: Vec<&ModelResult> = [&rep.baseline, &rep.synthesis, &rep.structure]
         .into_iter()
         .flatten()
         .collect();
@@ -401,6 +408,9 @@ pub fn write_all(
     md += "## Localisation (Table II)\n\n";
     md += &rep.table();
     md += &format!("\nD2S: {}.\n", rep.d2s_budget);
+    if rep.structure.is_some() {
+        md += "\n`structure`: the structure-based reference without D2S: each test frame matched to every training frame, 3D points from the training frames' registered depth, PnP-RANSAC at the same threshold.\n";
+    }
     for r in [&rep.baseline, &rep.synthesis].into_iter().flatten() {
         if !r.few_reliable.is_empty() {
             md += &format!(

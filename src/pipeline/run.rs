@@ -46,7 +46,7 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
         synthetic.report.clone(),
     ];
     stages.extend(models.iter().map(|m| m.report.clone()));
-    let loc = localize::run(o, out, &frames, &features, &models, &stages)?;
+    let loc = localize::run(o, out, &frames, &features, &real, &models, &stages)?;
     stages.push(loc.report);
     let rep = RunReport::assemble(o, stages, loc.results, t_all.elapsed().as_secs_f64());
     let train_poses: Vec<_> = frames.train.iter().map(|f| f.pose).collect();

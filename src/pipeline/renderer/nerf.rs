@@ -31,6 +31,21 @@ impl ViewRenderer for NerfRenderer {
     }
 }
 
+/// Whether the run's NeRF takes [`crate::nerf::train::TrainOptions::apply_real_data_defaults`]
+/// (appearance embeddings, the nearest training view's embedding for novel views, depth holes
+/// opened, scene padding): for Kinect frames, i.e. a 7-Scenes folder without the `intrinsics.txt`
+/// that `descsynth scene generate` writes, and 12-Scenes; as `nerf train` decides.
+pub fn uses_real_data_defaults(o: &PipelineOptions) -> bool {
+    use crate::pipeline::options::DataSource;
+    match &o.source {
+        DataSource::Synthetic { .. } => false,
+        DataSource::SevenScenes { root } => !root
+            .join(crate::dataset::sevenscenes::INTRINSICS_FILE)
+            .exists(),
+        DataSource::TwelveScenes { .. } => true,
+    }
+}
+
 /// Trains the NeRF of the run into `stage` unless its marker matches, then loads it. The marker
 /// records the held-out PSNR and the trainer's report.
 pub(super) fn train_or_load(
@@ -58,6 +73,9 @@ pub(super) fn train_or_load(
         topts.iterations = o.nerf_iterations;
         topts.seed = o.seed;
         topts.depth_weight = o.nerf_depth_weight;
+        if uses_real_data_defaults(o) {
+            topts.apply_real_data_defaults();
+        }
         topts.checkpoint = Some(stage.dir.clone());
         topts.resume = resume;
         topts.progress = !progress::is_quiet();
