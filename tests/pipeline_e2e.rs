@@ -125,6 +125,45 @@ fn every_stage_runs_and_its_outputs_are_sane() {
         again.baseline.as_ref().unwrap().median_center_cm,
         rep.baseline.as_ref().unwrap().median_center_cm
     );
+    // held-out evaluation during training: the D2S stages re-run in segments, record a point per
+    // segment, and the models are the same bits as without the stops
+    let model_bytes =
+        |which: &str| std::fs::read(out.join(format!("d2s_{which}/model.npz"))).unwrap();
+    let before = [model_bytes("baseline"), model_bytes("synthesis")];
+    let mut oe = o.clone();
+    oe.d2s_eval_every = 25;
+    let rep_e = run_pipeline(&oe, &out, false).expect("run with held-out curve");
+    for (which, bytes) in ["baseline", "synthesis"].iter().zip(&before) {
+        assert_eq!(
+            &model_bytes(which),
+            bytes,
+            "{which}: the stops changed the model"
+        );
+        let curve = &rep_e.stage(&format!("d2s_{which}")).unwrap().summary["heldout_curve"];
+        let its: Vec<u64> = curve
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["iteration"].as_u64().unwrap())
+            .collect();
+        assert_eq!(its, vec![25, 50, 60], "{curve}");
+        assert!(curve[2]["loss"].as_f64().unwrap().is_finite(), "{curve}");
+    }
+    assert_eq!(
+        rep_e.baseline.as_ref().unwrap().median_center_cm,
+        rep.baseline.as_ref().unwrap().median_center_cm
+    );
+    assert!(out.join("d2s_heldout_error.png").exists() && out.join("d2s_loss.png").exists());
+    // augmented copies: two per real frame, in both models' data
+    let mut oa = o.clone();
+    oa.augment.copies = 2;
+    let rep_a = run_pipeline(&oa, &out, false).expect("run with augmentation");
+    let aug = &rep_a.stage("augment_real").unwrap().summary;
+    assert_eq!(aug["images"], 10, "{aug}");
+    assert!(aug["labelled_keypoints"].as_u64().unwrap() > 500, "{aug}");
+    let base = &rep_a.stage("d2s_baseline").unwrap().summary;
+    assert_eq!(base["images"], 15, "{base}");
+    assert_ne!(model_bytes("baseline"), before[0]);
     std::fs::remove_dir_all(&out).ok();
 }
 

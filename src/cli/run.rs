@@ -91,6 +91,10 @@ pub struct Common {
     /// `false`; default on except for the paper preset, where it costs a match per frame pair).
     #[arg(long)]
     pub structure_reference: Option<bool>,
+    /// Localise the test frames every this many D2S iterations and plot loss and error against
+    /// iterations (`d2s_curves.png`; 0: off). The models do not depend on it.
+    #[arg(long)]
+    pub d2s_eval_every: Option<u64>,
     /// Seed of every random choice.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -153,6 +157,7 @@ impl Common {
         set!(seed);
         set!(d2s_lr);
         set!(structure_reference);
+        set!(d2s_eval_every);
         if let Some(c) = self.augment_copies {
             o.augment.copies = c;
         }

@@ -4,6 +4,7 @@
 
 use super::augment::AugmentedReal;
 use super::error::Result;
+use super::localize::TestSet;
 use super::options::PipelineOptions;
 use super::real_labels::RealLabels;
 use super::report::StageReport;
@@ -65,6 +66,7 @@ pub fn run(
     real: &RealLabels,
     augmented: &AugmentedReal,
     synthetic: &SyntheticViews,
+    test: Option<&TestSet>,
 ) -> Result<TrainedModel> {
     let cfg = d2s_config(o);
     let mut images: Vec<TrainingImage> =
@@ -76,9 +78,15 @@ pub fn run(
         out,
         &format!("d2s_{}", which.name()),
         &format!(
-            "{} {}{}{}",
+            "{} {}{}{}{}",
             serde_json::to_value(cfg)?,
             real.report.fingerprint,
+            // the held-out curve is part of the stage's outputs
+            if o.d2s_eval_every > 0 {
+                format!(" eval every {}", o.d2s_eval_every)
+            } else {
+                String::new()
+            },
             // the baseline does not see the synthetic views: another renderer, eta or pose
             // synthesis reuses it
             match which {
@@ -102,10 +110,18 @@ pub fn run(
             images.len()
         ));
         let set = TrainingSet::new(images)?;
-        let (_, rep) = crate::d2s::train::train::<f32>(&set, &stage.dir, &cfg, resume)?;
+        let (rep, curve) = match test {
+            Some(test) if o.d2s_eval_every > 0 => {
+                train_with_heldout(o, &stage.dir, &cfg, &set, resume, test)?
+            }
+            _ => (
+                crate::d2s::train::train::<f32>(&set, &stage.dir, &cfg, resume)?.1,
+                Vec::new(),
+            ),
+        };
         stage.finish(
             t.elapsed().as_secs_f64(),
-            serde_json::json!({"images": set.images.len(), "iterations": rep.iterations, "iterations_per_second": rep.iterations_per_second}),
+            serde_json::json!({"images": set.images.len(), "iterations": rep.iterations, "iterations_per_second": rep.iterations_per_second, "heldout_curve": curve}),
         )?;
     }
     Ok(TrainedModel {
@@ -113,4 +129,72 @@ pub fn run(
         path: stage.dir.join("model.npz"),
         report: StageReport::from_marker(&stage)?,
     })
+}
+
+/// One point of a held-out curve: after `iteration` iterations, the mean training loss of the
+/// last logging window and the median test-frame errors (`None`: more than half failed).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HeldoutPoint {
+    pub iteration: u64,
+    pub loss: f64,
+    pub coord_loss: f64,
+    pub median_center_cm: Option<f64>,
+    pub median_rotation_deg: Option<f64>,
+    pub failed: usize,
+}
+
+/// The held-out curve file of a D2S stage, rewritten atomically after each point.
+pub const HELDOUT_FILE: &str = "heldout_curve.json";
+
+/// Trains in segments of `o.d2s_eval_every` iterations (the schedule spans the whole run, so the
+/// model is bit-identical to one trained without stops) and localises the test frames after each;
+/// the points are for the report's loss and error curves, never for choosing a model. An
+/// interrupted stage resumes from its checkpoint and keeps the points already written.
+fn train_with_heldout(
+    o: &PipelineOptions,
+    dir: &Path,
+    cfg: &TrainConfig,
+    set: &TrainingSet,
+    resume: bool,
+    test: &TestSet,
+) -> Result<(crate::d2s::train::TrainReport, Vec<HeldoutPoint>)> {
+    let path = dir.join(HELDOUT_FILE);
+    let mut curve: Vec<HeldoutPoint> = if resume && path.exists() {
+        let text = std::fs::read_to_string(&path)?;
+        serde_json::from_str(&text)?
+    } else {
+        Vec::new()
+    };
+    let mut ends: Vec<u64> = (1..)
+        .map(|k| k * o.d2s_eval_every)
+        .take_while(|&e| e < cfg.iterations)
+        .collect();
+    ends.push(cfg.iterations);
+    let mut resume = resume;
+    let mut last = None;
+    for end in ends {
+        if curve.iter().any(|p| p.iteration == end) {
+            continue;
+        }
+        let (model, rep) = crate::d2s::train::train_until::<f32>(set, dir, cfg, resume, end)?;
+        resume = true;
+        let (c, r, failed) = test.median_errors(&model, o);
+        let tail = rep.loss_curve.last().copied().unwrap_or_default();
+        curve.push(HeldoutPoint {
+            iteration: rep.iterations,
+            loss: tail.total,
+            coord_loss: tail.coord,
+            median_center_cm: c,
+            median_rotation_deg: r,
+            failed,
+        });
+        crate::report::write_json(&path, &curve)?;
+        last = Some(rep);
+    }
+    let rep = match last {
+        Some(r) => r,
+        // every point was written before an interruption: the final model is on disk
+        None => crate::d2s::train::train_until::<f32>(set, dir, cfg, true, cfg.iterations)?.1,
+    };
+    Ok((rep, curve))
 }

@@ -42,11 +42,7 @@ pub fn run(
     earlier: &[StageReport],
 ) -> Result<Localization> {
     progress::status("stage localize: test frames");
-    let test_frames: Vec<WorkFrame> = frames
-        .test_idx
-        .iter()
-        .map(|&i| load_frame(&frames.dataset, i, o.width, o.height, false))
-        .collect::<Result<_>>()?;
+    let test_frames: Vec<WorkFrame> = load_test_frames(o, frames)?;
     let stage = Stage::new(
         out,
         "localize",
@@ -68,15 +64,7 @@ pub fn run(
     if stage.finished().is_none() {
         let t = Instant::now();
         stage.begin()?;
-        let test_kps: Vec<KeypointSet<f32>> = test_frames
-            .iter()
-            .map(|f| {
-                features
-                    .extractor
-                    .extract(&f.image)
-                    .with_context(|| format!("extracting {}", f.name))
-            })
-            .collect::<Result<_>>()?;
+        let test_kps = extract_all(&test_frames, features)?;
         let mut summary = serde_json::Map::new();
         let loaded = models
             .iter()
@@ -191,6 +179,63 @@ pub fn run(
         .map(|name| ModelResult::read(&stage.dir.join(name), name))
         .collect::<Result<_>>()?;
     Ok(Localization { results, report })
+}
+
+/// The test frames at the working resolution (without depth).
+fn load_test_frames(o: &PipelineOptions, frames: &Frames) -> Result<Vec<WorkFrame>> {
+    frames
+        .test_idx
+        .iter()
+        .map(|&i| load_frame(&frames.dataset, i, o.width, o.height, false))
+        .collect()
+}
+
+fn extract_all(test: &[WorkFrame], features: &Features) -> Result<Vec<KeypointSet<f32>>> {
+    test.iter()
+        .map(|f| {
+            features
+                .extractor
+                .extract(&f.image)
+                .with_context(|| format!("extracting {}", f.name))
+        })
+        .collect()
+}
+
+/// The test frames with their keypoints, for scoring a model during training.
+pub struct TestSet {
+    pub frames: Vec<WorkFrame>,
+    pub keypoints: Vec<KeypointSet<f32>>,
+}
+
+impl TestSet {
+    /// Loads the run's test frames and extracts their keypoints.
+    pub fn load(o: &PipelineOptions, frames: &Frames, features: &Features) -> Result<TestSet> {
+        let frames = load_test_frames(o, frames)?;
+        let keypoints = extract_all(&frames, features)?;
+        Ok(TestSet { frames, keypoints })
+    }
+
+    /// Median centre (cm) and rotation (deg) errors of `model` over the test frames, localised as
+    /// the `localize` stage does (failed queries count as infinite error), and the failures.
+    pub fn median_errors(
+        &self,
+        model: &D2s<f32>,
+        o: &PipelineOptions,
+    ) -> (Option<f64>, Option<f64>, usize) {
+        let errors: Vec<QueryError> = self
+            .frames
+            .iter()
+            .zip(&self.keypoints)
+            .map(
+                |(f, k)| match predict(model, k).and_then(|p| solve(&p, f, o)) {
+                    Ok(l) => QueryError::of(&f.name, &l.pose, &f.pose),
+                    Err(_) => QueryError::failed(&f.name),
+                },
+            )
+            .collect();
+        let s = crate::pnp::metrics::summarize(&errors);
+        (s.median_center_cm, s.median_rotation_deg, s.num_failed)
+    }
 }
 
 /// The name of the structure-based reference in `localize/` and the report.

@@ -227,6 +227,11 @@ pub struct PipelineOptions {
     /// measured against. Costs one match per test and training frame pair.
     #[serde(default)]
     pub structure_reference: bool,
+    /// Localise the test frames every this many D2S iterations during training and record the
+    /// curve (`heldout_curve.json` of the D2S stages and `d2s_curves.png`; 0: off). For plots
+    /// only: the model of a run never depends on it.
+    #[serde(default)]
+    pub d2s_eval_every: u64,
     pub seed: u64,
 }
 
@@ -273,6 +278,7 @@ impl PipelineOptions {
                 reliability_fallback: true,
                 augment: crate::d2s::augment::AugmentConfig::default(),
                 structure_reference: true,
+                d2s_eval_every: 0,
                 seed: 0,
             },
             PipelinePreset::Laptop => PipelineOptions {
@@ -305,6 +311,7 @@ impl PipelineOptions {
                 reliability_fallback: true,
                 augment: crate::d2s::augment::AugmentConfig::default(),
                 structure_reference: true,
+                d2s_eval_every: 0,
                 seed: 0,
             },
             PipelinePreset::Paper => PipelineOptions {
@@ -340,6 +347,7 @@ impl PipelineOptions {
                 reliability_fallback: false,
                 augment: crate::d2s::augment::AugmentConfig::default(),
                 structure_reference: false,
+                d2s_eval_every: 0,
                 seed: 0,
             },
         }

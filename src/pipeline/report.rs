@@ -377,6 +377,7 @@ pub fn write_all(
     }
     cdf_t.save_png(&out.join("cdf_translation.png"))?;
     cdf_r.save_png(&out.join("cdf_rotation.png"))?;
+    let curves_png = save_d2s_curves(rep, out)?;
     let views_png = match matches_panel(out) {
         Ok(v) => v,
         Err(e) => {
@@ -437,12 +438,16 @@ pub fn write_all(
         if let Some(o) = summary.as_object_mut() {
             o.remove("match_counts");
             o.remove("train");
+            o.remove("heldout_curve");
         }
         md += &format!("| {} | {:.1} | `{}` |\n", s.stage, s.seconds, summary);
     }
     md += "\n## Figures\n\n![camera positions](camera_positions.png)\n\n![match counts](match_counts.png)\n\n![centre error](cdf_translation.png) ![rotation error](cdf_rotation.png)\n";
     if views_png {
         md += "\n![rendered views and matches](views_and_matches.png)\n";
+    }
+    if curves_png {
+        md += "\n![D2S held-out error during training](d2s_heldout_error.png) ![D2S loss](d2s_loss.png)\n";
     }
     crate::util::atomic::write_atomic(&out.join("report.md"), md.as_bytes())?;
     Ok(())
@@ -609,6 +614,48 @@ fn reference_image(
         height,
         image::imageops::FilterType::Triangle,
     ))
+}
+
+/// `d2s_curves.png` from the D2S stages' held-out curves (`--d2s-eval-every`): the median
+/// test-frame centre error and the training loss against iterations, one series per model.
+/// Returns whether it was drawn.
+fn save_d2s_curves(rep: &RunReport, out: &Path) -> Result<bool> {
+    let mut err = LinePlot::new("D2S during training: median test-frame centre error")
+        .x_label("iteration")
+        .y_label("median centre error (cm)");
+    let mut loss = LinePlot::new("D2S during training: loss (last window)")
+        .x_label("iteration")
+        .y_label("training loss");
+    let mut any = false;
+    for which in ["baseline", "synthesis"] {
+        let Some(s) = rep.stage(&format!("d2s_{which}")) else {
+            continue;
+        };
+        let Ok(points) = serde_json::from_value::<Vec<super::d2s::HeldoutPoint>>(
+            s.summary["heldout_curve"].clone(),
+        ) else {
+            continue;
+        };
+        if points.is_empty() {
+            continue;
+        }
+        any = true;
+        let e: Vec<(f64, f64)> = points
+            .iter()
+            .filter_map(|p| p.median_center_cm.map(|c| (p.iteration as f64, c)))
+            .collect();
+        let l: Vec<(f64, f64)> = points
+            .iter()
+            .map(|p| (p.iteration as f64, p.loss))
+            .collect();
+        err = err.series(which, &e);
+        loss = loss.series(which, &l);
+    }
+    if any {
+        err.save_png(&out.join("d2s_heldout_error.png"))?;
+        loss.save_png(&out.join("d2s_loss.png"))?;
+    }
+    Ok(any)
 }
 
 #[cfg(test)]

@@ -33,9 +33,14 @@ pub fn run_pipeline(o: &PipelineOptions, out: &Path, force: bool) -> Result<RunR
             features: &features,
         },
     )?;
+    let test = if o.d2s_eval_every > 0 {
+        Some(localize::TestSet::load(o, &frames, &features)?)
+    } else {
+        None
+    };
     let models = [Which::Baseline, Which::Synthesis]
         .into_iter()
-        .map(|which| d2s::run(o, out, which, &real, &augmented, &synthetic))
+        .map(|which| d2s::run(o, out, which, &real, &augmented, &synthetic, test.as_ref()))
         .collect::<Result<Vec<_>>>()?;
     let mut stages = vec![
         frames.report.clone(),
