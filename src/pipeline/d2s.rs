@@ -58,7 +58,9 @@ pub fn d2s_config(o: &PipelineOptions) -> TrainConfig {
     cfg
 }
 
-/// Runs the stage `d2s_<which>` (resuming an interrupted training from its checkpoint).
+/// Runs the stage `d2s_<which>` (resuming an interrupted training from its checkpoint). The
+/// held-out curve (`--d2s-eval-every`) is not part of the stage's key, since the model does not
+/// depend on it: a stage finished without a curve is reused as is (`--force` redoes it).
 pub fn run(
     o: &PipelineOptions,
     out: &Path,
@@ -78,15 +80,10 @@ pub fn run(
         out,
         &format!("d2s_{}", which.name()),
         &format!(
-            "{} {}{}{}{}",
+            "{} {}{}{}",
             serde_json::to_value(cfg)?,
             real.report.fingerprint,
-            // the held-out curve is part of the stage's outputs
-            if o.d2s_eval_every > 0 {
-                format!(" eval every {}", o.d2s_eval_every)
-            } else {
-                String::new()
-            },
+
             // the baseline does not see the synthetic views: another renderer, eta or pose
             // synthesis reuses it
             match which {
@@ -165,13 +162,17 @@ fn train_with_heldout(
     } else {
         Vec::new()
     };
+    // segments end on the loss-logging windows (`iterations / 100`), so that the segments' loss
+    // curves join into the curve of one run
+    let window = (cfg.iterations / 100).max(1);
+    let every = o.d2s_eval_every.div_ceil(window) * window;
     let mut ends: Vec<u64> = (1..)
-        .map(|k| k * o.d2s_eval_every)
+        .map(|k| k * every)
         .take_while(|&e| e < cfg.iterations)
         .collect();
     ends.push(cfg.iterations);
     let mut resume = resume;
-    let mut last = None;
+    let mut last: Option<crate::d2s::train::TrainReport> = None;
     for end in ends {
         if curve.iter().any(|p| p.iteration == end) {
             continue;
@@ -189,7 +190,25 @@ fn train_with_heldout(
             failed,
         });
         crate::report::write_json(&path, &curve)?;
-        last = Some(rep);
+        last = Some(match last {
+            None => rep,
+            Some(mut m) => {
+                m.loss_curve.extend(rep.loss_curve);
+                m.seconds += rep.seconds;
+                let done = rep.iterations.saturating_sub(m.start_iteration);
+                m.iterations = rep.iterations;
+                m.iterations_per_second = if m.seconds > 0.0 {
+                    done as f64 / m.seconds
+                } else {
+                    0.0
+                };
+                m
+            }
+        });
+    }
+    // one report for the whole run (each segment wrote its own)
+    if let Some(m) = &last {
+        crate::report::write_json(&dir.join("report.json"), m)?;
     }
     let rep = match last {
         Some(r) => r,

@@ -447,7 +447,7 @@ pub fn write_all(
         md += "\n![rendered views and matches](views_and_matches.png)\n";
     }
     if curves_png {
-        md += "\n![D2S held-out error during training](d2s_heldout_error.png) ![D2S loss](d2s_loss.png)\n";
+        md += "\n![D2S loss](d2s_loss.png) ![D2S held-out error during training](d2s_heldout_error.png)\n";
     }
     crate::util::atomic::write_atomic(&out.join("report.md"), md.as_bytes())?;
     Ok(())
@@ -616,46 +616,63 @@ fn reference_image(
     ))
 }
 
-/// `d2s_curves.png` from the D2S stages' held-out curves (`--d2s-eval-every`): the median
-/// test-frame centre error and the training loss against iterations, one series per model.
-/// Returns whether it was drawn.
+/// The D2S curves: `d2s_loss.png`, the training loss (window means of each model's
+/// `report.json`) against iterations, and, where the stages recorded a held-out curve
+/// (`--d2s-eval-every`), `d2s_heldout_error.png`, the median test-frame centre error against
+/// iterations; one series per model. Returns whether the loss plot was drawn.
 fn save_d2s_curves(rep: &RunReport, out: &Path) -> Result<bool> {
     let mut err = LinePlot::new("D2S during training: median test-frame centre error")
         .x_label("iteration")
         .y_label("median centre error (cm)");
-    let mut loss = LinePlot::new("D2S during training: loss (last window)")
+    let mut loss = LinePlot::new("D2S training loss (window means)")
         .x_label("iteration")
         .y_label("training loss");
-    let mut any = false;
+    let (mut any_loss, mut any_err) = (false, false);
     for which in ["baseline", "synthesis"] {
-        let Some(s) = rep.stage(&format!("d2s_{which}")) else {
+        let stage = format!("d2s_{which}");
+        let Some(s) = rep.stage(&stage) else {
             continue;
         };
-        let Ok(points) = serde_json::from_value::<Vec<super::d2s::HeldoutPoint>>(
-            s.summary["heldout_curve"].clone(),
-        ) else {
-            continue;
-        };
-        if points.is_empty() {
-            continue;
+        let report = std::fs::read_to_string(out.join(&stage).join("report.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<crate::d2s::train::TrainReport>(&t).ok());
+        if let Some(r) = report {
+            let pts: Vec<(f64, f64)> = r
+                .loss_curve
+                .iter()
+                .enumerate()
+                .map(|(i, l)| {
+                    let end = (r.start_iteration + (i as u64 + 1) * r.window).min(r.iterations);
+                    (end as f64, l.total)
+                })
+                .collect();
+            // a report of a resumed segment covers only its own iterations: plot it only when
+            // it starts at 0
+            if !pts.is_empty() && r.start_iteration == 0 {
+                loss = loss.series(which, &pts);
+                any_loss = true;
+            }
         }
-        any = true;
-        let e: Vec<(f64, f64)> = points
-            .iter()
-            .filter_map(|p| p.median_center_cm.map(|c| (p.iteration as f64, c)))
-            .collect();
-        let l: Vec<(f64, f64)> = points
-            .iter()
-            .map(|p| (p.iteration as f64, p.loss))
-            .collect();
-        err = err.series(which, &e);
-        loss = loss.series(which, &l);
+        if let Ok(points) = serde_json::from_value::<Vec<super::d2s::HeldoutPoint>>(
+            s.summary["heldout_curve"].clone(),
+        ) {
+            let e: Vec<(f64, f64)> = points
+                .iter()
+                .filter_map(|p| p.median_center_cm.map(|c| (p.iteration as f64, c)))
+                .collect();
+            if !e.is_empty() {
+                err = err.series(which, &e);
+                any_err = true;
+            }
+        }
     }
-    if any {
+    if any_err {
         err.save_png(&out.join("d2s_heldout_error.png"))?;
+    }
+    if any_loss {
         loss.save_png(&out.join("d2s_loss.png"))?;
     }
-    Ok(any)
+    Ok(any_loss || any_err)
 }
 
 #[cfg(test)]
