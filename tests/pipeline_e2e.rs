@@ -132,6 +132,10 @@ fn every_stage_runs_and_its_outputs_are_sane() {
     let before = [model_bytes("baseline"), model_bytes("synthesis")];
     let mut oe = o.clone();
     oe.d2s_eval_every = 25;
+    // the curve is not part of the stages' key: drop their markers so that they train again
+    for which in ["baseline", "synthesis"] {
+        std::fs::remove_file(out.join(format!("d2s_{which}/stage.json"))).unwrap();
+    }
     let rep_e = run_pipeline(&oe, &out, false).expect("run with held-out curve");
     for (which, bytes) in ["baseline", "synthesis"].iter().zip(&before) {
         assert_eq!(

@@ -432,6 +432,24 @@ pub fn load_checkpoint<T: Real>(
     })
 }
 
+/// The iteration a checkpoint directory's `checkpoint.npz` holds (`None` without a checkpoint).
+pub fn checkpoint_iteration(out: &Path) -> Result<Option<u64>, D2sError> {
+    let path = out.join(CHECKPOINT);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let z = Npz::read(&path)?;
+    let st = z
+        .get("state")?
+        .to_i64_vec()
+        .filter(|v| v.len() == 3 && v[0] >= 0)
+        .ok_or_else(|| D2sError::Data {
+            path: path.clone(),
+            msg: "state must hold 3 integers".into(),
+        })?;
+    Ok(Some(st[0] as u64))
+}
+
 /// Trains D2S on `set`, writing `out/checkpoint.npz` every `checkpoint_every` iterations,
 /// `out/model.npz` (state dict, upstream names) and `out/report.json` at the end. With `resume`,
 /// continues from `out/checkpoint.npz` when it exists; the result is bit-identical to an

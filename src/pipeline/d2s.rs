@@ -83,7 +83,6 @@ pub fn run(
             "{} {}{}{}",
             serde_json::to_value(cfg)?,
             real.report.fingerprint,
-
             // the baseline does not see the synthetic views: another renderer, eta or pose
             // synthesis reuses it
             match which {
@@ -171,7 +170,23 @@ fn train_with_heldout(
         .take_while(|&e| e < cfg.iterations)
         .collect();
     ends.push(cfg.iterations);
+    // a checkpoint beyond the first missing point (a finished or forced stage trained without
+    // the curve) cannot give the points before it: train again from the start
+    let first_missing = ends
+        .iter()
+        .copied()
+        .find(|e| !curve.iter().any(|p| p.iteration == *e));
     let mut resume = resume;
+    if let (true, Some(first), Some(at)) = (
+        resume,
+        first_missing,
+        crate::d2s::train::checkpoint_iteration(dir)?,
+    ) {
+        if at > first {
+            resume = false;
+            curve.retain(|p| p.iteration < first);
+        }
+    }
     let mut last: Option<crate::d2s::train::TrainReport> = None;
     for end in ends {
         if curve.iter().any(|p| p.iteration == end) {
