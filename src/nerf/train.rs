@@ -276,6 +276,19 @@ impl Default for TrainOptions {
     }
 }
 
+/// What a training run has logged so far, saved in its checkpoint (`progress.json` inside
+/// `checkpoint.npz`) so that a resumed run reports the whole run: the curve, the last loss, the
+/// ray and sample counts and the training seconds before the interruption.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+struct TrainProgress {
+    history: Vec<HistoryPoint>,
+    last_loss: Option<f64>,
+    last_mse: Option<f64>,
+    total_samples: usize,
+    rays_done: usize,
+    seconds: f64,
+}
+
 /// One logged point of the training curve.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HistoryPoint {
@@ -1353,6 +1366,7 @@ pub fn train_with_eval<T: Real>(
         camera_v: vec![T::zero(); model.camera_adjust.len()],
     };
     let mut start = 0usize;
+    let mut progress = TrainProgress::default();
     let ckpt_path = opts.checkpoint.as_ref().map(|d| d.join("checkpoint.npz"));
     let ckpt_meta = opts.checkpoint.as_ref().map(|d| d.join("checkpoint.json"));
     if opts.resume {
@@ -1404,6 +1418,15 @@ pub fn train_with_eval<T: Real>(
                 model = loaded;
                 model.meta.step = step;
                 start = step;
+                // checkpoints written before the progress was saved resume without it
+                if let Ok(a) = npz.get("progress.json") {
+                    if let crate::io::npz::Data::U8(b) = &a.data {
+                        progress = serde_json::from_slice(b).map_err(|e| NerfError::File {
+                            path: p.clone(),
+                            why: format!("progress.json: {e}"),
+                        })?;
+                    }
+                }
             }
         }
     }
@@ -1424,10 +1447,14 @@ pub fn train_with_eval<T: Real>(
     let mut next_eval = opts
         .eval_every_s
         .filter(|e| *e > 0.0 && !heldout.is_empty());
-    let mut history: Vec<HistoryPoint> = Vec::new();
-    let (mut last_loss, mut last_mse) = (f64::NAN, f64::NAN);
-    let mut total_samples = 0usize;
-    let mut rays_done = 0usize;
+    let prior_secs = progress.seconds;
+    let mut history: Vec<HistoryPoint> = std::mem::take(&mut progress.history);
+    let (mut last_loss, mut last_mse) = (
+        progress.last_loss.unwrap_or(f64::NAN),
+        progress.last_mse.unwrap_or(f64::NAN),
+    );
+    let mut total_samples = progress.total_samples;
+    let mut rays_done = progress.rays_done;
     let end = opts
         .stop_at
         .map_or(opts.iterations, |s| s.min(opts.iterations));
@@ -1435,7 +1462,7 @@ pub fn train_with_eval<T: Real>(
     for step in start..end {
         if opts
             .time_budget_s
-            .is_some_and(|b| t0.elapsed().as_secs_f64() - eval_secs > b)
+            .is_some_and(|b| prior_secs + t0.elapsed().as_secs_f64() - eval_secs > b)
         {
             end = step;
             break;
@@ -1541,7 +1568,7 @@ pub fn train_with_eval<T: Real>(
             }
         }
         model.meta.step = t;
-        let secs = t0.elapsed().as_secs_f64() - eval_secs;
+        let secs = prior_secs + t0.elapsed().as_secs_f64() - eval_secs;
         let psnr = -10.0 * last_mse.max(1e-12).log10();
         let eval_now = next_eval.is_some_and(|e| secs >= e);
         if t.is_multiple_of(10) || t == opts.iterations || eval_now {
@@ -1575,17 +1602,33 @@ pub fn train_with_eval<T: Real>(
         pb.set_position(t as u64);
         if let (Some(p), Some(j)) = (&ckpt_path, &ckpt_meta) {
             if t.is_multiple_of(opts.checkpoint_every.max(1)) || t == end {
-                write_checkpoint(&model, &adam, p, j)?;
+                let prog = TrainProgress {
+                    history: history.clone(),
+                    last_loss: last_loss.is_finite().then_some(last_loss),
+                    last_mse: last_mse.is_finite().then_some(last_mse),
+                    total_samples,
+                    rays_done,
+                    seconds: secs,
+                };
+                write_checkpoint(&model, &adam, &prog, p, j)?;
             }
         }
     }
     pb.finish_and_clear();
     if let (Some(p), Some(j)) = (&ckpt_path, &ckpt_meta) {
         if end > start && !end.is_multiple_of(opts.checkpoint_every.max(1)) {
-            write_checkpoint(&model, &adam, p, j)?;
+            let prog = TrainProgress {
+                history: history.clone(),
+                last_loss: last_loss.is_finite().then_some(last_loss),
+                last_mse: last_mse.is_finite().then_some(last_mse),
+                total_samples,
+                rays_done,
+                seconds: prior_secs + t0.elapsed().as_secs_f64() - eval_secs,
+            };
+            write_checkpoint(&model, &adam, &prog, p, j)?;
         }
     }
-    let secs = t0.elapsed().as_secs_f64() - eval_secs;
+    let secs = prior_secs + t0.elapsed().as_secs_f64() - eval_secs;
     if !heldout.is_empty() && opts.eval_every_s.is_some() {
         let p = heldout_psnr_supersampled(&model, heldout, opts.eval_supersample)?;
         match history.last_mut() {
@@ -1616,6 +1659,7 @@ pub fn train_with_eval<T: Real>(
 fn write_checkpoint<T: Real>(
     model: &NerfModel<T>,
     adam: &AdamState<T>,
+    progress: &TrainProgress,
     npz_path: &std::path::Path,
     json_path: &std::path::Path,
 ) -> Result<(), NerfError> {
@@ -1653,6 +1697,11 @@ fn write_checkpoint<T: Real>(
         );
     }
     npz.insert("step", NdArray::i64(&[1], vec![model.meta.step as i64]));
+    let prog = serde_json::to_vec(progress).map_err(|e| NerfError::File {
+        path: npz_path.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    npz.insert("progress.json", NdArray::u8(&[prog.len()], prog));
     // npz first: the step inside it is authoritative, the JSON only carries the configuration.
     npz.write(npz_path)?;
     let json = serde_json::to_vec_pretty(&model.meta).map_err(|e| NerfError::File {
