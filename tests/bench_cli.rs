@@ -1,35 +1,27 @@
 //! `descsynth bench`: the quick on-machine timing command (real work, seeded inputs, JSON report).
 
-use std::process::Command;
+mod common;
 
-fn descsynth() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_descsynth"))
-}
+use common::{descsynth, run_err, run_ok};
 
 #[test]
 fn bench_times_the_requested_components_and_writes_json() {
-    let dir = std::env::temp_dir().join(format!("descsynth-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::tmp_dir("bench");
     let json = dir.join("bench.json");
-    let out = descsynth()
-        .args([
-            "--quiet",
-            "bench",
-            "--component",
-            "pnp",
-            "--component",
-            "d2s-forward",
-        ])
-        .args(["--keypoints", "64", "--repeats", "2", "--json"])
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        descsynth()
+            .args([
+                "--quiet",
+                "bench",
+                "--component",
+                "pnp",
+                "--component",
+                "d2s-forward",
+            ])
+            .args(["--keypoints", "64", "--repeats", "2", "--json"])
+            .arg(&json),
     );
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = common::stdout(&out);
     assert!(
         stdout.contains("pnp") && stdout.contains("d2s-forward"),
         "{stdout}"
@@ -57,13 +49,11 @@ fn bench_times_the_requested_components_and_writes_json() {
 #[test]
 fn bench_rejects_zero_repeats_and_keypoints() {
     for args in [["--repeats", "0"], ["--keypoints", "0"]] {
-        let out = descsynth()
-            .args(["--quiet", "bench", "--component", "pnp"])
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(!out.status.success());
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = run_err(
+            descsynth()
+                .args(["--quiet", "bench", "--component", "pnp"])
+                .args(args),
+        );
         assert!(err.contains("must be at least 1"), "{err}");
     }
 }
@@ -71,36 +61,28 @@ fn bench_rejects_zero_repeats_and_keypoints() {
 #[test]
 fn size_flag_rejects_zero_and_malformed_sizes() {
     for bad in ["0x240", "320", "axb"] {
-        let out = descsynth()
-            .args(["--quiet", "demo", "--size", bad, "--out"])
-            .arg(std::env::temp_dir().join("descsynth-never-written"))
-            .output()
-            .unwrap();
-        assert!(!out.status.success(), "{bad} accepted");
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = run_err(
+            descsynth()
+                .args(["--quiet", "demo", "--size", bad, "--out"])
+                .arg(std::env::temp_dir().join("descsynth-never-written")),
+        );
         assert!(err.contains("--size"), "{bad}: {err}");
     }
 }
 
 #[test]
 fn bench_reports_the_isa_and_cpu_and_takes_isa_from_flag_or_environment() {
-    let dir = std::env::temp_dir().join(format!("descsynth-bench-isa-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::tmp_dir("bench-isa");
     let json = dir.join("bench.json");
     // the flag wins over the environment
-    let out = descsynth()
-        .env("DESCSYNTH_ISA", "avx512-no-such")
-        .args(["--quiet", "bench", "--component", "pnp", "--repeats", "1"])
-        .args(["--isa", "scalar", "--json"])
-        .arg(&json)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = run_ok(
+        descsynth()
+            .env("DESCSYNTH_ISA", "avx512-no-such")
+            .args(["--quiet", "bench", "--component", "pnp", "--repeats", "1"])
+            .args(["--isa", "scalar", "--json"])
+            .arg(&json),
     );
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = common::stdout(&out);
     assert!(stdout.contains("kernels: scalar"), "{stdout}");
     assert!(stdout.contains("cpu: "), "{stdout}");
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
@@ -108,13 +90,15 @@ fn bench_reports_the_isa_and_cpu_and_takes_isa_from_flag_or_environment() {
     assert!(v["cpu"].as_str().is_some_and(|c| !c.is_empty()), "{v}");
     std::fs::remove_dir_all(&dir).unwrap();
 
-    let out = descsynth()
-        .env("DESCSYNTH_ISA", "scalar")
-        .args(["--quiet", "bench", "--component", "pnp", "--repeats", "1"])
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    assert!(String::from_utf8_lossy(&out.stdout).contains("kernels: scalar"));
+    let out = run_ok(descsynth().env("DESCSYNTH_ISA", "scalar").args([
+        "--quiet",
+        "bench",
+        "--component",
+        "pnp",
+        "--repeats",
+        "1",
+    ]));
+    assert!(common::stdout(&out).contains("kernels: scalar"));
 }
 
 #[test]
@@ -128,38 +112,39 @@ fn unknown_or_unsupported_isa_is_a_clear_error() {
         if let Some(f) = flag {
             cmd.args(["--isa", f]);
         }
-        let out = cmd.output().unwrap();
-        assert!(!out.status.success(), "{env:?} {flag:?} accepted");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains("expected scalar, avx2 or avx512"), "{err}");
+        let err = run_err(&mut cmd);
+        assert!(
+            err.contains("expected scalar, avx2 or avx512"),
+            "{env:?} {flag:?}: {err}"
+        );
     }
     // every subcommand checks the environment before any work (here before reading its input)
-    let out = descsynth()
-        .env("DESCSYNTH_ISA", "avx3")
-        .args([
-            "--quiet",
-            "localize",
-            "evaluate",
-            "--estimates",
-            "no-such-file",
-        ])
-        .args(["--truth", "no-such-file", "--out", "no-such-dir"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = run_err(
+        descsynth()
+            .env("DESCSYNTH_ISA", "avx3")
+            .args([
+                "--quiet",
+                "localize",
+                "evaluate",
+                "--estimates",
+                "no-such-file",
+            ])
+            .args(["--truth", "no-such-file", "--out", "no-such-dir"]),
+    );
     assert!(
         err.contains("DESCSYNTH_ISA") && err.contains("avx3"),
         "{err}"
     );
     let lacking = descsynth::isa::ALL.into_iter().find(|i| !i.is_supported());
     if let Some(i) = lacking {
-        let out = descsynth()
-            .args(["--quiet", "bench", "--component", "pnp", "--isa", i.name()])
-            .output()
-            .unwrap();
-        assert!(!out.status.success());
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = run_err(descsynth().args([
+            "--quiet",
+            "bench",
+            "--component",
+            "pnp",
+            "--isa",
+            i.name(),
+        ]));
         assert!(err.contains("not supported by this CPU"), "{err}");
     }
 }

@@ -3,12 +3,13 @@
 //! descriptor entry and a sample of entries of every parameter tensor.
 
 use descsynth::d2s::loss::{
-    d2s_loss, reprojection_selection, Labels, ReprojectionConfig, ReprojectionTarget,
+    d2s_loss, reprojection_selection, Labels, LossVars, ReprojectionConfig, ReprojectionTarget,
 };
+use descsynth::d2s::model::ForwardVars;
 use descsynth::d2s::{D2s, D2sConfig};
 use descsynth::geometry::pose::CamFromWorld;
 use descsynth::geometry::quaternion::Quat;
-use descsynth::nn::autograd::Tape;
+use descsynth::nn::autograd::{Tape, Var};
 use descsynth::util::rng::Rng;
 use nalgebra::Vector3;
 use ndarray::Array2;
@@ -19,17 +20,23 @@ struct Problem {
     cfg: ReprojectionConfig,
 }
 
+/// The descriptors' variable, the forward outputs and the loss (reprojection term at 90 % of
+/// the run) of `m` on `desc`, recorded on `tape`.
+fn record(
+    tape: &mut Tape<f64>,
+    m: &D2s<f64>,
+    p: &Problem,
+    desc: &Array2<f64>,
+) -> (Var, ForwardVars, LossVars) {
+    let dv = tape.input(desc.clone().into_dyn());
+    let fwd = m.forward(tape, dv).unwrap();
+    let l = d2s_loss(tape, &fwd, &p.labels, Some((&p.target, &p.cfg, 90, 100))).unwrap();
+    (dv, fwd, l)
+}
+
 fn loss(m: &D2s<f64>, p: &Problem, desc: &Array2<f64>) -> f64 {
     let mut tape = Tape::new();
-    let dv = tape.input(desc.clone().into_dyn());
-    let fwd = m.forward(&mut tape, dv).unwrap();
-    let l = d2s_loss(
-        &mut tape,
-        &fwd,
-        &p.labels,
-        Some((&p.target, &p.cfg, 90, 100)),
-    )
-    .unwrap();
+    let (_, _, l) = record(&mut tape, m, p, desc);
     tape.scalar(l.total).unwrap()
 }
 
@@ -66,15 +73,7 @@ fn whole_loss_with_reprojection_matches_finite_differences() {
 
     // analytic gradients
     let mut tape = Tape::new();
-    let dv = tape.input(desc.clone().into_dyn());
-    let fwd = model.forward(&mut tape, dv).unwrap();
-    let l = d2s_loss(
-        &mut tape,
-        &fwd,
-        &p.labels,
-        Some((&p.target, &p.cfg, 90, 100)),
-    )
-    .unwrap();
+    let (dv, fwd, l) = record(&mut tape, &model, &p, &desc);
     let repro = l
         .reprojection
         .expect("the reprojection term must be active at 90% and select keypoints");

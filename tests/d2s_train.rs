@@ -4,6 +4,8 @@
 //! format round-trips, that resume is bit-identical, and that results do not depend on the thread
 //! count.
 
+mod common;
+
 use descsynth::d2s::train::{image_at, initial_model, label_mean, lr_at, train_step, TrainState};
 use descsynth::d2s::{
     median_coordinate_error, train, train_until, D2s, D2sConfig, MappingInit, OutputInit, Preset,
@@ -184,10 +186,7 @@ fn recipe_initialisation_and_schedule() {
 }
 
 fn tmpdir(tag: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("descsynth-d2s-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    common::tmp_dir(&format!("d2s-{tag}"))
 }
 
 #[test]
@@ -279,21 +278,15 @@ fn training_lowers_the_coordinate_error() {
     // r >= 0.6 filter is lowered to 0 here
     let data = dir.join("data");
     set.write(&data).unwrap();
-    let bin = env!("CARGO_BIN_EXE_descsynth");
-    let loc = std::process::Command::new(bin)
-        .args(["--quiet", "d2s", "localize", "--model"])
-        .arg(dir.join("model.npz"))
-        .arg("--data")
-        .arg(&data)
-        .arg("--out")
-        .arg(dir.join("loc"))
-        .args(["--min-reliability", "0"])
-        .output()
-        .unwrap();
-    assert!(
-        loc.status.success(),
-        "{}",
-        String::from_utf8_lossy(&loc.stderr)
+    common::run_ok(
+        common::descsynth()
+            .args(["--quiet", "d2s", "localize", "--model"])
+            .arg(dir.join("model.npz"))
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.join("loc"))
+            .args(["--min-reliability", "0"]),
     );
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("loc/summary.json")).unwrap()).unwrap();
@@ -316,35 +309,21 @@ fn training_lowers_the_coordinate_error() {
     // ~3 cm scene-coordinate error seen from 4 m: the pose is good to a few cm
     assert!(centre[centre.len() / 2] < 15.0, "{centre:?}");
     // the CLI trainer runs, writes its outputs, and refuses missing data with one error line
-    let tr = std::process::Command::new(bin)
-        .args([
-            "--quiet",
-            "d2s",
-            "train",
-            "--iterations",
-            "2",
-            "--layers",
-            "1",
-            "--data",
-        ])
-        .arg(&data)
-        .arg("--out")
-        .arg(dir.join("cli"))
-        .output()
-        .unwrap();
-    assert!(
-        tr.status.success(),
-        "{}",
-        String::from_utf8_lossy(&tr.stderr)
+    common::run_ok(
+        common::descsynth()
+            .args(["--quiet", "d2s", "train", "--iterations", "2"])
+            .args(["--layers", "1", "--data"])
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.join("cli")),
     );
     assert!(dir.join("cli/model.npz").exists() && dir.join("cli/checkpoint.npz").exists());
-    let bad = std::process::Command::new(bin)
-        .args(["d2s", "train", "--data", "/nonexistent", "--out"])
-        .arg(dir.join("bad"))
-        .output()
-        .unwrap();
-    assert_eq!(bad.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("/nonexistent"));
+    let err = common::run_fails(
+        common::descsynth()
+            .args(["d2s", "train", "--data", "/nonexistent", "--out"])
+            .arg(dir.join("bad")),
+    );
+    assert!(err.contains("/nonexistent"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -391,11 +370,7 @@ fn steps_are_bit_identical_for_one_and_two_threads() {
         ..small_config(6)
     };
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        common::with_threads(threads, || {
             let model = D2s::<f32>::new_random(
                 D2sConfig {
                     descriptor_dim: D,

@@ -1,6 +1,8 @@
 //! LightGlue on bad weights and bad input: typed errors naming the tensor or the problem; and
 //! bit-identical outputs for 1 and 2 threads.
 
+mod common;
+
 use descsynth::features::lightglue::{GlueInput, LightGlue, LightGlueConfig};
 use descsynth::features::{KeypointSet, Matcher, XFEAT_LIGHTERGLUE_WEIGHTS};
 use descsynth::io::npz::NdArray;
@@ -114,25 +116,21 @@ fn bit_identical_for_one_and_two_threads_with_pruning_and_early_stop() {
     };
     let (a, b) = (to32(&a), to32(&b));
     let run = |t: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()
-            .unwrap()
-            .install(|| {
-                let in0 = GlueInput {
-                    keypoints: a.keypoints.view(),
-                    descriptors: a.descriptors.view(),
-                    image_size: [320.0, 240.0],
-                    scales_oris: None,
-                    f32_keypoints: true,
-                };
-                let in1 = GlueInput {
-                    keypoints: b.keypoints.view(),
-                    descriptors: b.descriptors.view(),
-                    ..in0.clone()
-                };
-                net.forward(&in0, &in1).unwrap()
-            })
+        common::with_threads(t, || {
+            let in0 = GlueInput {
+                keypoints: a.keypoints.view(),
+                descriptors: a.descriptors.view(),
+                image_size: [320.0, 240.0],
+                scales_oris: None,
+                f32_keypoints: true,
+            };
+            let in1 = GlueInput {
+                keypoints: b.keypoints.view(),
+                descriptors: b.descriptors.view(),
+                ..in0.clone()
+            };
+            net.forward(&in0, &in1).unwrap()
+        })
     };
     let (o1, o2) = (run(1), run(2));
     assert_eq!(o1.matches.matches0, o2.matches.matches0);

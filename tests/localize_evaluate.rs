@@ -1,11 +1,28 @@
 //! `descsynth localize evaluate` through the binary: CSV, JSON summary and PNG from two pose lists.
 
+mod common;
+
+use std::path::Path;
 use std::process::Command;
+
+/// `descsynth [--quiet] localize evaluate --estimates EST --truth GT --out OUT`, not yet run.
+fn evaluate(quiet: bool, est: &Path, gt: &Path, out: &Path) -> Command {
+    let mut c = common::descsynth();
+    if quiet {
+        c.arg("--quiet");
+    }
+    c.args(["localize", "evaluate", "--estimates"])
+        .arg(est)
+        .arg("--truth")
+        .arg(gt)
+        .arg("--out")
+        .arg(out);
+    c
+}
 
 #[test]
 fn evaluate_writes_csv_json_and_png() {
-    let dir = std::env::temp_dir().join(format!("descsynth-localize-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::tmp_dir("localize");
     // Truth: three queries at the origin looking down +z. Estimates: exact, 3 cm off (centre moved
     // along x with identity rotation: t = -C), and one missing.
     std::fs::write(
@@ -19,16 +36,12 @@ fn evaluate_writes_csv_json_and_png() {
     )
     .unwrap();
     let out = dir.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_descsynth"))
-        .args(["--quiet", "localize", "evaluate", "--estimates"])
-        .arg(dir.join("est.txt"))
-        .arg("--truth")
-        .arg(dir.join("gt.txt"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = common::run_ok(&mut evaluate(
+        true,
+        &dir.join("est.txt"),
+        &dir.join("gt.txt"),
+        &out,
+    ));
     let csv = std::fs::read_to_string(out.join("errors.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().collect();
     assert_eq!(rows[0], "name,center_cm,rotation_deg,inliers,time_ms");
@@ -51,20 +64,14 @@ fn evaluate_writes_csv_json_and_png() {
 
 #[test]
 fn evaluate_reports_a_malformed_list_in_one_line() {
-    let dir = std::env::temp_dir().join(format!("descsynth-localize-bad-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::tmp_dir("localize-bad");
     std::fs::write(dir.join("gt.txt"), "q0 1 0 0 0 0 0\n").unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_descsynth"))
-        .args(["localize", "evaluate", "--estimates"])
-        .arg(dir.join("gt.txt"))
-        .arg("--truth")
-        .arg(dir.join("gt.txt"))
-        .arg("--out")
-        .arg(dir.join("out"))
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = common::run_err(&mut evaluate(
+        false,
+        &dir.join("gt.txt"),
+        &dir.join("gt.txt"),
+        &dir.join("out"),
+    ));
     assert!(err.contains("gt.txt:1"), "{err}");
     assert!(!err.contains("panicked"));
 }

@@ -1,16 +1,13 @@
 //! `descsynth nerf train | render | eval` on a generated room (std::process::Command on the binary).
 
-use std::path::PathBuf;
-use std::process::Command;
+mod common;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_descsynth"))
-}
+use common::descsynth as bin;
+use std::path::PathBuf;
 
 #[test]
 fn train_render_eval_on_a_generated_room() {
-    let root = std::env::temp_dir().join(format!("descsynth-nerf-cli-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let root = common::tmp_dir("nerf-cli");
     let scene = root.join("room");
     descsynth::scene::generate(
         &scene,
@@ -104,35 +101,27 @@ fn train_render_eval_on_a_generated_room() {
     )
     .unwrap();
     let rend: PathBuf = root.join("render");
-    let out = bin()
-        .args(["--quiet", "nerf", "render"])
-        .arg("--model")
-        .arg(&model)
-        .arg("--poses")
-        .arg(&poses)
-        .arg("--out")
-        .arg(&rend)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for bad in ["0", "9", "two"] {
-        let out = bin()
-            .args(["--quiet", "nerf", "render", "--supersample", bad])
+    // `nerf render` of `poses` with `extra` flags into `out`
+    let render = |extra: &[&str], out: &std::path::Path| {
+        let mut c = bin();
+        c.args(["--quiet", "nerf", "render"])
+            .args(extra)
             .arg("--model")
             .arg(&model)
             .arg("--poses")
             .arg(&poses)
             .arg("--out")
-            .arg(root.join("render_bad"))
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
+            .arg(out);
+        c
+    };
+    common::run_ok(&mut render(&[], &rend));
+    for bad in ["0", "9", "two"] {
+        let err = common::run_err(&mut render(
+            &["--supersample", bad],
+            &root.join("render_bad"),
+        ));
         assert!(
-            !out.status.success() && err.contains("--supersample") && err.contains(bad),
+            err.contains("--supersample") && err.contains(bad),
             "{bad}: {err}"
         );
     }
@@ -205,8 +194,7 @@ fn train_render_eval_on_a_generated_room() {
 fn oracle_camera_opt_matches_the_library_and_refuses_bad_input() {
     use descsynth::io::npz::{NdArray, Npz};
     use descsynth::nerf::camera_opt::{apply_to_rays, CameraOptConfig};
-    let dir = std::env::temp_dir().join(format!("descsynth-camopt-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = common::tmp_dir("camopt");
     let adj = vec![
         0.01, -0.02, 0.03, 0.2, -0.1, 0.05, 0.0, 0.0, 0.0, 0.004, 0.0, -0.003,
     ];
@@ -231,18 +219,12 @@ fn oracle_camera_opt_matches_the_library_and_refuses_bad_input() {
     let lib = apply_to_rays(&adj, &CameraOptConfig::so3xr3(), &idx_u, &o, &d, &go, &gd).unwrap();
     for precision in ["f64", "f32"] {
         let out = dir.join(format!("out_{precision}.npz"));
-        let st = bin()
-            .args(["oracle", "camera-opt", "--precision", precision, "--input"])
-            .arg(&input)
-            .arg("--output")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
+        common::run_ok(&mut common::oracle(
+            false,
+            ["camera-opt", "--precision", precision],
+            &input,
+            &out,
+        ));
         let r = Npz::read(&out).unwrap();
         let tol = if precision == "f64" { 0.0 } else { 1e-6 };
         for (name, want) in [
@@ -266,15 +248,12 @@ fn oracle_camera_opt_matches_the_library_and_refuses_bad_input() {
     // a camera index beyond the adjustments is named
     npz.insert("camera_indices", NdArray::i64(&[5], vec![0, 1, 2, 0, 1]));
     npz.write(&input).unwrap();
-    let st = bin()
-        .args(["oracle", "camera-opt", "--input"])
-        .arg(&input)
-        .arg("--output")
-        .arg(dir.join("bad.npz"))
-        .output()
-        .unwrap();
-    assert!(!st.status.success());
-    let e = String::from_utf8_lossy(&st.stderr);
+    let e = common::run_err(&mut common::oracle(
+        false,
+        ["camera-opt"],
+        &input,
+        &dir.join("bad.npz"),
+    ));
     assert!(e.contains("camera_indices[2]"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

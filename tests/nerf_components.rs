@@ -9,7 +9,6 @@ use descsynth::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
 use descsynth::nerf::render::render_batch;
 use descsynth::nerf::sh::{self, ShConvention};
 use std::path::PathBuf;
-use std::process::Command;
 
 fn max_rel(got: &[f64], want: &[f64]) -> f64 {
     assert_eq!(got.len(), want.len());
@@ -150,14 +149,45 @@ fn volume_render_matches_nerfstudio_f64() {
     }
 }
 
-fn bin() -> Command {
-    common::descsynth()
-}
-
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("descsynth-nerf-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d.join(name)
+}
+
+/// Every array `keys` of the npz `got` within 1e-10 (relative, [`max_rel`]) of `want`'s.
+fn assert_arrays_close(got: &std::path::Path, want: &std::path::Path, keys: &[&str]) {
+    let (got, want) = (Npz::read(got).unwrap(), Npz::read(want).unwrap());
+    for k in keys {
+        let e = max_rel(
+            &got.get(k).unwrap().to_f64_vec(),
+            &want.get(k).unwrap().to_f64_vec(),
+        );
+        assert!(e < 1e-10, "{k}: {e}");
+    }
+}
+
+/// The `oracle hashgrid` flags of a grid.
+fn hashgrid_args(
+    variant: &str,
+    levels: impl ToString,
+    min_res: impl ToString,
+    max_res: impl ToString,
+    log2_table: impl ToString,
+    features: impl ToString,
+) -> Vec<String> {
+    let mut v = vec!["hashgrid".to_string(), "--variant".into(), variant.into()];
+    for (flag, value) in [
+        ("--levels", levels.to_string()),
+        ("--min-res", min_res.to_string()),
+        ("--max-res", max_res.to_string()),
+        ("--log2-table", log2_table.to_string()),
+        ("--features", features.to_string()),
+    ] {
+        v.push(flag.into());
+        v.push(value);
+    }
+    v
 }
 
 #[test]
@@ -166,33 +196,24 @@ fn oracle_hashgrid_cli_matches_reference() {
         let dir = &src.dir;
         let out = tmp("hash_out.npz");
         let cfg = ref_config(&src);
-        let st = bin()
-            .args(["--quiet", "oracle", "hashgrid", "--variant", "nerfstudio"])
-            .args(["--levels", &cfg.levels.to_string()])
-            .args(["--min-res", &cfg.min_res.to_string()])
-            .args(["--max-res", &cfg.max_res.to_string()])
-            .args(["--log2-table", &cfg.log2_table.to_string()])
-            .args(["--features", &cfg.features.to_string()])
-            .arg("--input")
-            .arg(dir.join("hashgrid_f64.npz"))
-            .arg("--output")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
+        common::run_ok(&mut common::oracle(
+            true,
+            hashgrid_args(
+                "nerfstudio",
+                cfg.levels,
+                cfg.min_res,
+                cfg.max_res,
+                cfg.log2_table,
+                cfg.features,
+            ),
+            &dir.join("hashgrid_f64.npz"),
+            &out,
+        ));
+        assert_arrays_close(
+            &out,
+            &dir.join("hashgrid_f64.npz"),
+            &["encoded", "grad_hash_table", "grad_positions"],
         );
-        let got = Npz::read(&out).unwrap();
-        let want = Npz::read(&dir.join("hashgrid_f64.npz")).unwrap();
-        for k in ["encoded", "grad_hash_table", "grad_positions"] {
-            let e = max_rel(
-                &got.get(k).unwrap().to_f64_vec(),
-                &want.get(k).unwrap().to_f64_vec(),
-            );
-            assert!(e < 1e-10, "{k}: {e}");
-        }
     }
 }
 
@@ -201,35 +222,25 @@ fn oracle_render_cli_matches_reference() {
     for src in common::sources("nerf_components") {
         let dir = &src.dir;
         let out = tmp("render_out.npz");
-        let st = bin()
-            .args(["--quiet", "oracle", "render", "--input"])
-            .arg(dir.join("volume_render_f64.npz"))
-            .arg("--output")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
+        common::run_ok(&mut common::oracle(
+            true,
+            ["render"],
+            &dir.join("volume_render_f64.npz"),
+            &out,
+        ));
+        assert_arrays_close(
+            &out,
+            &dir.join("volume_render_f64.npz"),
+            &[
+                "weights",
+                "color",
+                "depth_expected",
+                "depth_median",
+                "accumulation",
+                "grad_densities",
+                "grad_rgb",
+            ],
         );
-        let got = Npz::read(&out).unwrap();
-        let want = Npz::read(&dir.join("volume_render_f64.npz")).unwrap();
-        for k in [
-            "weights",
-            "color",
-            "depth_expected",
-            "depth_median",
-            "accumulation",
-            "grad_densities",
-            "grad_rgb",
-        ] {
-            let e = max_rel(
-                &got.get(k).unwrap().to_f64_vec(),
-                &want.get(k).unwrap().to_f64_vec(),
-            );
-            assert!(e < 1e-10, "{k}: {e}");
-        }
     }
 }
 
@@ -250,44 +261,20 @@ fn oracle_hashgrid_rejects_bad_input_with_one_line() {
         descsynth::io::npz::NdArray::f64(&[1, 16], vec![1.0; 16]),
     );
     npz.write(&p).unwrap();
-    let st = bin()
-        .args([
-            "--quiet",
-            "oracle",
-            "hashgrid",
-            "--variant",
-            "nerfstudio",
-            "--levels",
-            "8",
-        ])
-        .args([
-            "--min-res",
-            "4",
-            "--max-res",
-            "128",
-            "--log2-table",
-            "10",
-            "--features",
-            "2",
-        ])
-        .arg("--input")
-        .arg(&p)
-        .arg("--output")
-        .arg(tmp("bad_out.npz"))
-        .output()
-        .unwrap();
-    assert!(!st.status.success());
-    let err = String::from_utf8_lossy(&st.stderr);
+    let err = common::run_err(&mut common::oracle(
+        true,
+        hashgrid_args("nerfstudio", 8, 4, 128, 10, 2),
+        &p,
+        &tmp("bad_out.npz"),
+    ));
     assert!(err.contains("hash_table has 10 rows"), "{err}");
-    let missing = bin()
-        .args(["--quiet", "oracle", "render", "--input"])
-        .arg(tmp("does_not_exist.npz"))
-        .arg("--output")
-        .arg(tmp("x.npz"))
-        .output()
-        .unwrap();
-    assert!(!missing.status.success());
-    assert!(String::from_utf8_lossy(&missing.stderr).contains("does_not_exist"));
+    let err = common::run_err(&mut common::oracle(
+        true,
+        ["render"],
+        &tmp("does_not_exist.npz"),
+        &tmp("x.npz"),
+    ));
+    assert!(err.contains("does_not_exist"), "{err}");
 }
 
 #[test]
@@ -330,37 +317,12 @@ fn tcnn_packed_and_padded_layouts_agree_through_the_cli() {
             descsynth::io::npz::NdArray::f64(&[n, 8], up.clone()),
         );
         npz.write(&p).unwrap();
-        let st = bin()
-            .args([
-                "--quiet",
-                "oracle",
-                "hashgrid",
-                "--variant",
-                "tcnn",
-                "--levels",
-                "4",
-            ])
-            .args([
-                "--min-res",
-                "2",
-                "--max-res",
-                "32",
-                "--log2-table",
-                "8",
-                "--features",
-                "2",
-            ])
-            .arg("--input")
-            .arg(&p)
-            .arg("--output")
-            .arg(&o)
-            .output()
-            .unwrap();
-        assert!(
-            st.status.success(),
-            "{}",
-            String::from_utf8_lossy(&st.stderr)
-        );
+        common::run_ok(&mut common::oracle(
+            true,
+            hashgrid_args("tcnn", 4, 2, 32, 8, 2),
+            &p,
+            &o,
+        ));
         Npz::read(&o).unwrap()
     };
     let a = run(grid.table.clone(), 4 * 256, "padded");

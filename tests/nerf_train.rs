@@ -4,6 +4,8 @@
 //!
 //! The 5-minute PSNR target run is `cargo test --release --test nerf_train -- --ignored`.
 
+mod common;
+
 use descsynth::geometry::camera::Camera;
 use descsynth::nerf::camera_opt::CameraOptConfig;
 use descsynth::nerf::field::FieldConfig;
@@ -183,11 +185,7 @@ fn pose_correction_gradient_matches_finite_differences_f64() {
 }
 
 fn run_in_pool(threads: usize, vs: &[TrainingView], opts: &TrainOptions) -> NerfModel<f32> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap()
-        .install(|| train_with_report::<f32>(vs, opts).unwrap().0)
+    common::with_threads(threads, || train_with_report::<f32>(vs, opts).unwrap().0)
 }
 
 fn same_bits(a: &NerfModel<f32>, b: &NerfModel<f32>) -> bool {
@@ -300,11 +298,7 @@ fn training_is_bit_identical_for_one_and_two_threads_and_resumes_exactly() {
     let m = init_model::<f32>(&vs, &jit).unwrap();
     let rays = draw_rays(&vs, jit.rays_per_batch, jit.seed, 5);
     let in_pool = |t: usize, o: &TrainOptions| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()
-            .unwrap()
-            .install(|| batch_gradients(&m, &vs, &rays, o, 5).unwrap())
+        common::with_threads(t, || batch_gradients(&m, &vs, &rays, o, 5).unwrap())
     };
     let (g1, g2, g0) = (in_pool(1, &jit), in_pool(2, &jit), in_pool(2, &opts));
     assert_eq!(g1.loss.to_bits(), g2.loss.to_bits());

@@ -9,6 +9,8 @@
 //!
 //! (unset variables keep the preset's value).
 
+mod common;
+
 use descsynth::dataset::registration::scene_coordinates;
 use descsynth::nerf::train::{
     batch_gradients, draw_rays, heldout_psnr, heldout_psnr_supersampled, init_model,
@@ -46,6 +48,13 @@ fn env<T: std::str::FromStr>(name: &str) -> Option<T> {
     std::env::var(name).ok().and_then(|v| v.parse().ok())
 }
 
+/// `*field = $name` when that variable is set and parses.
+fn set<T: std::str::FromStr>(field: &mut T, name: &str) {
+    if let Some(v) = env(name) {
+        *field = v;
+    }
+}
+
 /// Applies the `NERF_*` environment variables to the options.
 fn options() -> TrainOptions {
     let preset: Preset = std::env::var("NERF_PRESET")
@@ -54,66 +63,28 @@ fn options() -> TrainOptions {
         .unwrap();
     let mut o = TrainOptions::preset(preset);
     o.progress = false;
-    if let Some(v) = env("NERF_T") {
-        o.field.grid.log2_table = v;
-    }
-    if let Some(v) = env("NERF_LEVELS") {
-        o.field.grid.levels = v;
-    }
-    if let Some(v) = env("NERF_MAXRES") {
-        o.field.grid.max_res = v;
-    }
-    if let Some(v) = env("NERF_MINRES") {
-        o.field.grid.min_res = v;
-    }
-    if let Some(v) = env("NERF_HIDDEN") {
-        o.field.hidden = v;
-    }
-    if let Some(v) = env("NERF_RAYS") {
-        o.rays_per_batch = v;
-    }
-    if let Some(v) = env("NERF_STEPS") {
-        o.sampler.march_steps = v;
-    }
-    if let Some(v) = env("NERF_RENDER_STEPS") {
-        o.sampler.render_steps = v;
-    }
-    if let Some(v) = env("NERF_DSAMPLES") {
-        o.sampler.depth_samples = v;
-    }
-    if let Some(v) = env("NERF_BAND") {
-        o.sampler.depth_band_steps = v;
-    }
-    if let Some(v) = env("NERF_OCC") {
-        o.occupancy_res = v;
-    }
-    if let Some(v) = env("NERF_EPS") {
-        o.early_stop_eps = v;
-    }
-    if let Some(v) = env("NERF_LR") {
-        o.lr = v;
-    }
-    if let Some(v) = env("NERF_LR_FINAL") {
-        o.lr_final = v;
-    }
-    if let Some(v) = env("NERF_DW") {
-        o.depth_weight = v;
-    }
-    if let Some(v) = env("NERF_DIST") {
-        o.distortion_weight = v;
-    }
-    if let Some(v) = env("NERF_ITERS") {
-        o.iterations = v;
-    }
+    set(&mut o.field.grid.log2_table, "NERF_T");
+    set(&mut o.field.grid.levels, "NERF_LEVELS");
+    set(&mut o.field.grid.max_res, "NERF_MAXRES");
+    set(&mut o.field.grid.min_res, "NERF_MINRES");
+    set(&mut o.field.hidden, "NERF_HIDDEN");
+    set(&mut o.rays_per_batch, "NERF_RAYS");
+    set(&mut o.sampler.march_steps, "NERF_STEPS");
+    set(&mut o.sampler.render_steps, "NERF_RENDER_STEPS");
+    set(&mut o.sampler.depth_samples, "NERF_DSAMPLES");
+    set(&mut o.sampler.depth_band_steps, "NERF_BAND");
+    set(&mut o.occupancy_res, "NERF_OCC");
+    set(&mut o.early_stop_eps, "NERF_EPS");
+    set(&mut o.lr, "NERF_LR");
+    set(&mut o.lr_final, "NERF_LR_FINAL");
+    set(&mut o.depth_weight, "NERF_DW");
+    set(&mut o.distortion_weight, "NERF_DIST");
+    set(&mut o.iterations, "NERF_ITERS");
     if let Some(v) = env::<u32>("NERF_JITTER") {
         o.pixel_jitter = v == 1;
     }
-    if let Some(v) = env("NERF_EVAL_SS") {
-        o.eval_supersample = v;
-    }
-    if let Some(v) = env("NERF_TRAIN_SS") {
-        o.train_supersample = v;
-    }
+    set(&mut o.eval_supersample, "NERF_EVAL_SS");
+    set(&mut o.train_supersample, "NERF_TRAIN_SS");
     o
 }
 
@@ -551,11 +522,10 @@ fn render_speed() {
 fn redkitchen_points() {
     use descsynth::dataset::sevenscenes::{open_7scenes, SevenScenesOptions};
     use descsynth::pipeline::renderer::{PointSplatRenderer, SourceView, ViewRenderer};
-    let Ok(data) = std::env::var("DESCSYNTH_DATA") else {
-        eprintln!("DESCSYNTH_DATA unset: skipped");
+    let Some(data) = common::data_root() else {
         return;
     };
-    let root = std::path::Path::new(&data).join("7scenes_redkitchen");
+    let root = data.join("7scenes_redkitchen");
     let ds = open_7scenes(&root, &SevenScenesOptions::default()).unwrap();
     let view = |n: usize| {
         let i = ds

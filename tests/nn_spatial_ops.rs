@@ -3,6 +3,8 @@
 //! hand-computed cases for padding and rounding, bad-input errors, proptest invariants and
 //! thread-count determinism.
 
+mod common;
+
 use descsynth::nn::spatial::*;
 use descsynth::nn::NnError;
 use ndarray::{Array1, Array4};
@@ -206,11 +208,7 @@ fn conv_is_bit_identical_for_one_and_two_threads() {
     let b = Array1::from_shape_fn(32, |i| i as f64 * 0.01);
     let c = Conv2d::new(w, Some(b), (1, 1), (1, 1), (1, 1)).unwrap();
     let run = |n: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        common::with_threads(n, || {
             let y = c.forward(&x, Activation::Relu).unwrap();
             let p = max_pool2d(&y, Pool2d::square(3, 1, 1)).unwrap();
             let s = interpolate_bilinear(&p, (100, 70)).unwrap();

@@ -45,22 +45,14 @@ fn oracle_pnp_writes_the_contract_json() {
     let input = dir.join("in.npz");
     let output = dir.join("out.json");
     let truth = write_problems(&input);
-    let st = common::descsynth()
-        .args(["--quiet", "oracle", "pnp", "--input"])
-        .arg(&input)
-        .arg("--output")
-        .arg(&output)
-        .args([
-            "--camera",
-            "525,320,240",
-            "--threshold",
-            "12",
-            "--seed",
-            "3",
-        ])
-        .status()
-        .unwrap();
-    assert!(st.success());
+    common::run_ok(common::oracle(true, ["pnp"], &input, &output).args([
+        "--camera",
+        "525,320,240",
+        "--threshold",
+        "12",
+        "--seed",
+        "3",
+    ]));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&output).unwrap()).unwrap();
     let list = v.as_array().unwrap();
@@ -84,27 +76,21 @@ fn oracle_pnp_rejects_bad_arguments_with_one_line() {
     let dir = tmp("bad");
     let input = dir.join("in.npz");
     write_problems(&input);
-    let out = common::descsynth()
-        .args(["oracle", "pnp", "--input"])
-        .arg(&input)
-        .arg("--output")
-        .arg(dir.join("o.json"))
-        .args(["--camera", "-5,320,240"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::run_err(
+        common::oracle(false, ["pnp"], &input, &dir.join("o.json"))
+            .args(["--camera", "-5,320,240"]),
+    );
     assert!(err.contains("focal") || err.contains("camera"), "{err}");
-    let out = common::descsynth()
-        .args(["oracle", "pnp", "--input"])
-        .arg(dir.join("missing.npz"))
-        .arg("--output")
-        .arg(dir.join("o.json"))
-        .args(["--camera", "525,320,240"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+    let err = common::run_err(
+        common::oracle(
+            false,
+            ["pnp"],
+            &dir.join("missing.npz"),
+            &dir.join("o.json"),
+        )
+        .args(["--camera", "525,320,240"]),
+    );
+    assert!(!err.contains("panicked"), "{err}");
 }
 
 #[test]
@@ -113,12 +99,7 @@ fn oracle_pnp_on_the_reference_problems() {
         let input = src.path("pnp_problems_f64.npz");
         let output = tmp("ref").join("out.json");
         common::run_ok(
-            common::descsynth()
-                .args(["--quiet", "oracle", "pnp", "--input"])
-                .arg(&input)
-                .arg("--output")
-                .arg(&output)
-                .args(["--camera", "525,320,240"]),
+            common::oracle(true, ["pnp"], &input, &output).args(["--camera", "525,320,240"]),
         );
         let v: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&output).unwrap()).unwrap();

@@ -2,6 +2,8 @@
 //! random configurations; with noise and outliers the estimate converges to the truth; the result
 //! does not depend on the rayon pool.
 
+mod common;
+
 use descsynth::geometry::camera::Camera;
 use descsynth::geometry::pose::{center_error, rotation_error, CamFromWorld};
 use descsynth::geometry::quaternion::Quat;
@@ -121,11 +123,7 @@ proptest! {
 fn same_seed_same_bits_for_any_thread_count() {
     let (p2, p3, _) = scene(99, 800, 0.5, 1.0);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        common::with_threads(threads, || {
             estimate_absolute_pose(
                 &p2,
                 &p3,
@@ -141,32 +139,12 @@ fn same_seed_same_bits_for_any_thread_count() {
     let (a, b, c) = (run(1), run(2), run(1));
     for r in [&b, &c] {
         assert_eq!(
-            a.pose
-                .rotation
-                .as_slice()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>(),
-            r.pose
-                .rotation
-                .as_slice()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>()
+            common::bits(a.pose.rotation.as_slice()),
+            common::bits(r.pose.rotation.as_slice())
         );
         assert_eq!(
-            a.pose
-                .translation
-                .as_slice()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>(),
-            r.pose
-                .translation
-                .as_slice()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>()
+            common::bits(a.pose.translation.as_slice()),
+            common::bits(r.pose.translation.as_slice())
         );
         assert_eq!(a.inliers, r.inliers);
         assert_eq!(a.iterations, r.iterations);

@@ -1,5 +1,7 @@
 //! The synthetic room: determinism, depth consistency between views, and the 7-Scenes loader on it.
 
+mod common;
+
 use descsynth::dataset::sevenscenes::{open_7scenes, SevenScenesOptions, Split};
 use descsynth::scene::{generate, scene_camera, training_path, GenerateOptions, Room};
 use nalgebra::Vector2;
@@ -41,17 +43,9 @@ fn files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
 #[test]
 fn same_seed_gives_identical_bytes_for_any_thread_count() {
     let (a, b, c) = (tmp("a"), tmp("b"), tmp("c"));
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap();
-    let two = rayon::ThreadPoolBuilder::new()
-        .num_threads(2)
-        .build()
-        .unwrap();
-    one.install(|| generate(&a, &opts(5))).unwrap();
-    two.install(|| generate(&b, &opts(5))).unwrap();
-    two.install(|| generate(&c, &opts(6))).unwrap();
+    common::with_threads(1, || generate(&a, &opts(5))).unwrap();
+    common::with_threads(2, || generate(&b, &opts(5))).unwrap();
+    common::with_threads(2, || generate(&c, &opts(6))).unwrap();
     let (fa, fb, fc) = (files(&a), files(&b), files(&c));
     assert_eq!(fa.len(), 3 + 3 * 8);
     assert_eq!(fa, fb, "same seed, different thread counts");
@@ -70,22 +64,17 @@ fn loader_reads_the_generated_layout() {
     assert_eq!(all.len(), 8);
     assert_eq!(all.colour_camera, cam);
     assert!(all.depth_from_colour.is_identity());
-    let train = open_7scenes(
-        &dir,
-        &SevenScenesOptions {
-            split: Split::Train,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    let test = open_7scenes(
-        &dir,
-        &SevenScenesOptions {
-            split: Split::Test,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let open = |split| {
+        open_7scenes(
+            &dir,
+            &SevenScenesOptions {
+                split,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let (train, test) = (open(Split::Train), open(Split::Test));
     assert_eq!((train.len(), test.len()), (4, 2));
     assert_eq!(train.frames[0].name, "seq-01/frame-000000.color.png");
     // poses read back match the path, and the loaded images match a fresh render

@@ -21,13 +21,9 @@ fn oracle(component: &str, weights: &std::path::Path, io: &std::path::Path, flag
     let tmp = common::tmp_dir(&format!("{component}-cli"));
     let out = tmp.join("out.npz");
     common::run_ok(
-        common::descsynth()
-            .args(["--quiet", "oracle", component, "--weights"])
+        common::oracle(true, [component], io, &out)
+            .arg("--weights")
             .arg(weights)
-            .arg("--input")
-            .arg(io)
-            .arg("--output")
-            .arg(&out)
             .args(flags),
     );
     let got = Npz::read(&out).unwrap();
@@ -95,17 +91,16 @@ fn oracle_xfeat_reproduces_reference() {
 #[test]
 fn oracle_superpoint_bad_input_is_one_clear_line() {
     let tmp = common::tmp_dir("sp-bad");
-    let o = common::descsynth()
-        .args(["oracle", "superpoint", "--weights"])
-        .arg(tmp.join("missing.npz"))
-        .arg("--input")
-        .arg(tmp.join("missing_in.npz"))
-        .arg("--output")
-        .arg(tmp.join("o.npz"))
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = common::run_err(
+        common::oracle(
+            false,
+            ["superpoint"],
+            &tmp.join("missing_in.npz"),
+            &tmp.join("o.npz"),
+        )
+        .arg("--weights")
+        .arg(tmp.join("missing.npz")),
+    );
     assert!(
         err.contains("missing_in.npz") || err.contains("input"),
         "{err}"
@@ -117,17 +112,16 @@ fn oracle_superpoint_bad_input_is_one_clear_line() {
         descsynth::io::npz::NdArray::f64(&[1, 1, 16, 16], vec![0.5; 256]),
     );
     z.write(&tmp.join("in.npz")).unwrap();
-    let o = common::descsynth()
-        .args(["oracle", "superpoint", "--weights"])
-        .arg(descsynth::features::XFEAT_WEIGHTS)
-        .arg("--input")
-        .arg(tmp.join("in.npz"))
-        .arg("--output")
-        .arg(tmp.join("o.npz"))
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
-    let err = String::from_utf8_lossy(&o.stderr);
+    let err = common::run_err(
+        common::oracle(
+            false,
+            ["superpoint"],
+            &tmp.join("in.npz"),
+            &tmp.join("o.npz"),
+        )
+        .arg("--weights")
+        .arg(descsynth::features::XFEAT_WEIGHTS),
+    );
     assert!(err.contains("conv1a.weight"), "{err}");
     std::fs::remove_dir_all(&tmp).ok();
 }

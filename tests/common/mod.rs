@@ -247,6 +247,39 @@ pub fn run_ok(cmd: &mut Command) -> Output {
     o
 }
 
+/// Runs `cmd`; panics unless it exits with a failure (any non-zero code); returns its stderr.
+pub fn run_err(cmd: &mut Command) -> String {
+    let o = cmd.output().expect("cannot start descsynth");
+    assert!(!o.status.success(), "{cmd:?} should fail");
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// `descsynth [--quiet] oracle ARGS --input IN --output OUT`, not yet run: the call shape every
+/// oracle contract shares. `quiet` passes the global `--quiet` first.
+pub fn oracle<S: AsRef<std::ffi::OsStr>>(
+    quiet: bool,
+    args: impl IntoIterator<Item = S>,
+    input: &Path,
+    output: &Path,
+) -> Command {
+    let mut c = descsynth();
+    if quiet {
+        c.arg("--quiet");
+    }
+    c.arg("oracle")
+        .args(args)
+        .arg("--input")
+        .arg(input)
+        .arg("--output")
+        .arg(output);
+    c
+}
+
+/// The standard output of `o` as text.
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 /// Runs `cmd`; panics unless it exits with code 1; returns its stderr.
 pub fn run_fails(cmd: &mut Command) -> String {
     let o = cmd.output().expect("cannot start descsynth");
@@ -269,4 +302,19 @@ pub fn rel_to_max(a: impl IntoIterator<Item = f64>, b: &[f64]) -> f64 {
     }
     assert_eq!(n, b.len(), "length differs");
     e / scale
+}
+
+/// Runs `f` inside a fresh rayon pool of `threads` threads (the determinism tests run the same
+/// work under 1 and 2 threads and compare bits).
+pub fn with_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("cannot build a rayon pool")
+        .install(f)
+}
+
+/// The bit patterns of `x` (to compare float results exactly, NaN included).
+pub fn bits(x: &[f64]) -> Vec<u64> {
+    x.iter().map(|v| v.to_bits()).collect()
 }
