@@ -207,3 +207,69 @@ fn clear_refusals() {
     ]);
     assert!(e.contains("--min-reliability"), "{e}");
 }
+
+/// The laptop preset on real Kinect frames (a 7-Scenes folder without the generator's
+/// `intrinsics.txt`) adds D2S augmentation and takes the paper's eta proportion; on a generated
+/// room it keeps the room's values. Flags override both.
+#[test]
+fn laptop_preset_real_data_defaults() {
+    let room_dir = room("real-defaults-room");
+    let o = dry_run(&room_dir, &["--fraction", "100"]);
+    assert_eq!(o["eta"], 250);
+    assert_eq!(o["augment"]["copies"], 0);
+    assert_eq!(o["structure_reference"], true);
+    let kinect = room("real-defaults-kinect");
+    std::fs::remove_file(kinect.join("intrinsics.txt")).ok();
+    let o = dry_run(&kinect, &["--fraction", "100"]);
+    assert_eq!(o["eta"], 125);
+    assert_eq!(o["augment"]["copies"], 8);
+    assert_eq!(o["augment"]["max_rotation_deg"], 30.0);
+    let o = dry_run(
+        &kinect,
+        &[
+            "--fraction",
+            "100",
+            "--augment-copies",
+            "2",
+            "--eta",
+            "300",
+            "--d2s-eval-every",
+            "500",
+        ],
+    );
+    assert_eq!(
+        (o["eta"].clone(), o["augment"]["copies"].clone()),
+        (300.into(), 2.into())
+    );
+    assert_eq!(o["d2s_eval_every"], 500);
+    // the paper preset keeps upstream's 7-Scenes configuration: no augmentation, no reference
+    let o = dry_run(
+        &kinect,
+        &[
+            "--fraction",
+            "100",
+            "--preset",
+            "paper",
+            "--superpoint-weights",
+            "a.pth",
+            "--lightglue-weights",
+            "b.pth",
+        ],
+    );
+    assert_eq!(o["augment"]["copies"], 0);
+    assert_eq!(o["structure_reference"], false);
+    let e = stderr_of_failed(&[
+        "run",
+        "--dataset",
+        "7scenes",
+        "--root",
+        kinect.to_str().unwrap(),
+        "--out",
+        kinect.join("o").to_str().unwrap(),
+        "--fraction",
+        "100",
+        "--d2s-lr=-1",
+        "--dry-run",
+    ]);
+    assert!(e.contains("--d2s-lr"), "{e}");
+}

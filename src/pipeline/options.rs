@@ -106,7 +106,9 @@ pub enum PipelinePreset {
     /// 320x240, 512 XFeat keypoints, D2S with 2 GNN layers for 2500 iterations (at 700
     /// iterations, 640x480 and 5 layers, neither model had converged and synthesis did not help;
     /// docs/results/pipeline_demo). Renders the synthetic views with the point-splatting renderer
-    /// (`--renderer nerf` trains the NeRF first, docs/PERFORMANCE.md has its cost).
+    /// (`--renderer nerf` trains the NeRF first, docs/PERFORMANCE.md has its cost). On real
+    /// Kinect frames also 8 augmented copies of each training image and eta 125 (the paper's
+    /// proportion of matches to keypoints; docs/results/pipeline_redkitchen).
     Laptop,
     /// The paper's full configuration (Bui et al., Sec. IV): SuperPoint + LightGlue (user weights)
     /// with 2048 keypoints at 640x480, eta 500, k 3, N 40, the NeRF's `quality` preset at 640x480,
@@ -235,6 +237,30 @@ pub struct PipelineOptions {
     pub seed: u64,
 }
 
+/// Whether `source` holds real Kinect RGB-D frames (7-Scenes, 12-Scenes) rather than a room that
+/// `descsynth scene generate` wrote (a 7-Scenes-layout folder with its own `intrinsics.txt`).
+/// Real frames get the real-data defaults: the NeRF's
+/// [`crate::nerf::train::TrainOptions::apply_real_data_defaults`] and, in the laptop preset, D2S
+/// augmentation and the paper's eta proportion (docs/components/d2s.md).
+pub fn is_real_data(source: &DataSource) -> bool {
+    match source {
+        DataSource::Synthetic { .. } => false,
+        DataSource::SevenScenes { root } => !root
+            .join(crate::dataset::sevenscenes::INTRINSICS_FILE)
+            .exists(),
+        DataSource::TwelveScenes { .. } => true,
+    }
+}
+
+/// Augmented copies per real training image in the laptop preset on real data: at the same
+/// 2500 iterations, 8 copies halve the baseline's median error on RedKitchen
+/// (docs/components/d2s.md).
+pub const LAPTOP_REAL_AUGMENT_COPIES: usize = 8;
+
+/// The laptop preset's eta on real data: the paper's proportion of matches to keypoints
+/// (500 of 2048, about a quarter) at its 512 keypoints.
+pub const LAPTOP_REAL_ETA: usize = 125;
+
 impl PipelineOptions {
     /// The options of `preset` for `source` (selections as the preset's defaults).
     pub fn preset(preset: PipelinePreset, source: DataSource) -> PipelineOptions {
@@ -281,39 +307,45 @@ impl PipelineOptions {
                 d2s_eval_every: 0,
                 seed: 0,
             },
-            PipelinePreset::Laptop => PipelineOptions {
-                source,
-                train,
-                test,
-                width: 320,
-                height: 240,
-                features: FeatureKind::XFeat,
-                max_keypoints: 512,
-                renderer: RendererKind::Points,
-                nerf_preset: "laptop".into(),
-                nerf_iterations: 2000,
-                nerf_width: 320,
-                nerf_height: 240,
-                nerf_depth_weight: 0.1,
-                k: 3,
-                n: 4,
-                space: SynthSpace::Extrinsic,
-                dedup: false,
-                eta: 250,
-                label_from: LabelFrom::Reference,
-                d2s_preset: crate::d2s::train::Preset::Ci,
-                d2s_iterations: 2500,
-                d2s_lr: 5e-4,
-                d2s_layers: 2,
-                d2s_heads: 4,
-                pnp_threshold: 12.0,
-                min_reliability: 0.6,
-                reliability_fallback: true,
-                augment: crate::d2s::augment::AugmentConfig::default(),
-                structure_reference: true,
-                d2s_eval_every: 0,
-                seed: 0,
-            },
+            PipelinePreset::Laptop => {
+                let real = is_real_data(&source);
+                PipelineOptions {
+                    source,
+                    train,
+                    test,
+                    width: 320,
+                    height: 240,
+                    features: FeatureKind::XFeat,
+                    max_keypoints: 512,
+                    renderer: RendererKind::Points,
+                    nerf_preset: "laptop".into(),
+                    nerf_iterations: 2000,
+                    nerf_width: 320,
+                    nerf_height: 240,
+                    nerf_depth_weight: 0.1,
+                    k: 3,
+                    n: 4,
+                    space: SynthSpace::Extrinsic,
+                    dedup: false,
+                    eta: if real { LAPTOP_REAL_ETA } else { 250 },
+                    label_from: LabelFrom::Reference,
+                    d2s_preset: crate::d2s::train::Preset::Ci,
+                    d2s_iterations: 2500,
+                    d2s_lr: 5e-4,
+                    d2s_layers: 2,
+                    d2s_heads: 4,
+                    pnp_threshold: 12.0,
+                    min_reliability: 0.6,
+                    reliability_fallback: true,
+                    augment: crate::d2s::augment::AugmentConfig {
+                        copies: if real { LAPTOP_REAL_AUGMENT_COPIES } else { 0 },
+                        ..Default::default()
+                    },
+                    structure_reference: true,
+                    d2s_eval_every: 0,
+                    seed: 0,
+                }
+            }
             PipelinePreset::Paper => PipelineOptions {
                 source,
                 train,

@@ -33,17 +33,10 @@ impl ViewRenderer for NerfRenderer {
 
 /// Whether the run's NeRF takes [`crate::nerf::train::TrainOptions::apply_real_data_defaults`]
 /// (appearance embeddings, the nearest training view's embedding for novel views, depth holes
-/// opened, scene padding): for Kinect frames, i.e. a 7-Scenes folder without the `intrinsics.txt`
-/// that `descsynth scene generate` writes, and 12-Scenes; as `nerf train` decides.
+/// opened, scene padding): for real Kinect frames ([`crate::pipeline::options::is_real_data`]),
+/// as `nerf train` decides.
 pub fn uses_real_data_defaults(o: &PipelineOptions) -> bool {
-    use crate::pipeline::options::DataSource;
-    match &o.source {
-        DataSource::Synthetic { .. } => false,
-        DataSource::SevenScenes { root } => !root
-            .join(crate::dataset::sevenscenes::INTRINSICS_FILE)
-            .exists(),
-        DataSource::TwelveScenes { .. } => true,
-    }
+    crate::pipeline::options::is_real_data(&o.source)
 }
 
 /// Trains the NeRF of the run into `stage` unless its marker matches, then loads it. The marker
