@@ -9,7 +9,7 @@ use descsynth::geometry::quaternion::Quat;
 use descsynth::geometry::synthesis::{synthesize_poses, InterpolationSpace, SynthesisOptions};
 use descsynth::geometry::upstream::{synthesize_poses_upstream, DropReason, UpstreamOptions};
 use descsynth::io::poselist::{read_pose_list, write_pose_list, PoseEntry};
-use std::io::Write;
+use descsynth::report::csv::CsvWriter;
 use std::path::{Path, PathBuf};
 
 /// Arguments of `descsynth poses`.
@@ -168,48 +168,52 @@ fn synth_upstream(poses: &Path, k: usize, n: usize, out: &Path) -> anyhow::Resul
     write_pose_list(out, &entries)?;
     let with_suffix = |suffix: &str| PathBuf::from(format!("{}{suffix}", out.display()));
     let refs = with_suffix(".refs.csv");
-    descsynth::util::atomic::write_atomic_with(&refs, |w| {
-        writeln!(w, "name,ref_i,ref_j,delta")?;
-        for (e, s) in entries.iter().zip(&synth.poses) {
-            writeln!(
-                w,
-                "{},{},{},{}",
-                e.name, train[s.ref_i].name, train[s.ref_j].name, s.t
-            )?;
-        }
-        Ok(())
-    })
-    .with_context(|| format!("writing {}", refs.display()))?;
+    refs_csv(
+        entries
+            .iter()
+            .zip(&synth.poses)
+            .map(|(e, s)| (&e.name, s.ref_i, s.ref_j, s.t)),
+        &train,
+    )?
+    .save(&refs)?;
     let up = with_suffix(".upstream.csv");
-    descsynth::util::atomic::write_atomic_with(&up, |w| {
-        writeln!(w, "name,qw,qx,qy,qz,tx,ty,tz,ref_name,ref_name2")?;
-        for s in &synth.poses {
-            let (a, b) = (&train[s.ref_i].name, &train[s.ref_j].name);
-            let (q, t) = (s.qvec, s.tvec);
-            writeln!(
-                w,
-                "synthetic_{}from_{a}_{b},{},{},{},{},{},{},{},{a},{b}",
-                s.sample, q.w, q.x, q.y, q.z, t.x, t.y, t.z
-            )?;
-        }
-        Ok(())
-    })
-    .with_context(|| format!("writing {}", up.display()))?;
+    let mut csv = CsvWriter::new(&[
+        "name",
+        "qw",
+        "qx",
+        "qy",
+        "qz",
+        "tx",
+        "ty",
+        "tz",
+        "ref_name",
+        "ref_name2",
+    ]);
+    for s in &synth.poses {
+        let (a, b) = (&train[s.ref_i].name, &train[s.ref_j].name);
+        let (q, t) = (s.qvec, s.tvec);
+        let mut row = vec![format!("synthetic_{}from_{a}_{b}", s.sample)];
+        row.extend([q.w, q.x, q.y, q.z, t.x, t.y, t.z].map(|v| v.to_string()));
+        row.extend([a.clone(), b.clone()]);
+        csv.row(&row)?;
+    }
+    csv.save(&up)?;
     let dropped = with_suffix(".dropped.csv");
-    descsynth::util::atomic::write_atomic_with(&dropped, |w| {
-        writeln!(w, "ref_name,ref_name2,reason")?;
-        for d in &synth.dropped {
-            let why = match d.reason {
-                DropReason::SameComponentSet => "same component set".to_string(),
-                DropReason::ArangeFailed { axis } => {
-                    format!("arange failed on {}", ["x", "y", "z"][axis])
-                }
-            };
-            writeln!(w, "{},{},{why}", train[d.ref_i].name, train[d.ref_j].name)?;
-        }
-        Ok(())
-    })
-    .with_context(|| format!("writing {}", dropped.display()))?;
+    let mut csv = CsvWriter::new(&["ref_name", "ref_name2", "reason"]);
+    for d in &synth.dropped {
+        let why = match d.reason {
+            DropReason::SameComponentSet => "same component set".to_string(),
+            DropReason::ArangeFailed { axis } => {
+                format!("arange failed on {}", ["x", "y", "z"][axis])
+            }
+        };
+        csv.row(&[
+            train[d.ref_i].name.clone(),
+            train[d.ref_j].name.clone(),
+            why,
+        ])?;
+    }
+    csv.save(&dropped)?;
     descsynth::util::progress::status(&format!(
         "{} training poses -> {} synthesised poses (upstream convention, {} pairs dropped) in {} (also {}, {}, {})",
         train.len(),
@@ -267,18 +271,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .collect();
             write_pose_list(&out, &entries)?;
             let refs = PathBuf::from(format!("{}.refs.csv", out.display()));
-            descsynth::util::atomic::write_atomic_with(&refs, |w| {
-                writeln!(w, "name,ref_i,ref_j,delta")?;
-                for (e, s) in entries.iter().zip(&synth) {
-                    writeln!(
-                        w,
-                        "{},{},{},{}",
-                        e.name, train[s.ref_i].name, train[s.ref_j].name, s.delta
-                    )?;
-                }
-                Ok(())
-            })
-            .with_context(|| format!("writing {}", refs.display()))?;
+            refs_csv(
+                entries
+                    .iter()
+                    .zip(&synth)
+                    .map(|(e, s)| (&e.name, s.ref_i, s.ref_j, s.delta)),
+                &train,
+            )?
+            .save(&refs)?;
             descsynth::util::progress::status(&format!(
                 "{} training poses -> {} synthesised poses in {} (references in {})",
                 train.len(),
@@ -351,4 +351,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// `OUT.refs.csv`: one row per synthesised pose, `name,ref_i,ref_j,delta`, the two reference
+/// frames by name.
+fn refs_csv<'a>(
+    rows: impl Iterator<Item = (&'a String, usize, usize, f64)>,
+    train: &[PoseEntry],
+) -> anyhow::Result<CsvWriter> {
+    let mut csv = CsvWriter::new(&["name", "ref_i", "ref_j", "delta"]);
+    for (name, i, j, delta) in rows {
+        csv.row(&[
+            name.clone(),
+            train[i].name.clone(),
+            train[j].name.clone(),
+            delta.to_string(),
+        ])?;
+    }
+    Ok(csv)
 }

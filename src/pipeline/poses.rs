@@ -13,6 +13,7 @@ use crate::geometry::synthesis::{
     synthesize_poses, InterpolationSpace, SynthPose, SynthesisOptions,
 };
 use crate::io::poselist::{write_pose_list, PoseEntry};
+use crate::report::csv::CsvWriter;
 use std::path::Path;
 use std::time::Instant;
 
@@ -55,14 +56,16 @@ pub fn run(o: &PipelineOptions, out: &Path, frames: &Frames) -> Result<Poses> {
             })
             .collect();
         write_pose_list(&stage.dir.join("synth.txt"), &entries)?;
-        let mut csv = String::from("name,ref_i,ref_j,delta\n");
-        for (i, s) in synth.iter().enumerate() {
-            csv += &format!(
-                "synth_{i:06},{},{},{}\n",
-                frames.train[s.ref_i].name, frames.train[s.ref_j].name, s.delta
-            );
+        let mut csv = CsvWriter::new(&["name", "ref_i", "ref_j", "delta"]);
+        for (e, s) in entries.iter().zip(&synth) {
+            csv.row(&[
+                e.name.clone(),
+                frames.train[s.ref_i].name.clone(),
+                frames.train[s.ref_j].name.clone(),
+                s.delta.to_string(),
+            ])?;
         }
-        crate::util::atomic::write_atomic(&stage.dir.join("synth.txt.refs.csv"), csv.as_bytes())?;
+        csv.save(&stage.dir.join("synth.txt.refs.csv"))?;
         stage.finish(
             t.elapsed().as_secs_f64(),
             serde_json::json!({"synthesised_poses": synth.len(), "k": o.k, "n": o.n}),

@@ -10,6 +10,7 @@ use crate::geometry::pose::CamFromWorld;
 use crate::geometry::synthesis::SynthPose;
 use crate::pnp::metrics::{summarize, QueryError};
 use crate::report::canvas::Color;
+use crate::report::csv::CsvTable;
 use crate::report::panel::Panel;
 use crate::report::plot::{cumulative_curve, BoxPlot, LinePlot, ScatterPlot};
 use serde::{Deserialize, Serialize};
@@ -501,7 +502,8 @@ fn matches_panel(out: &Path) -> Result<bool> {
     use crate::d2s::data::TrainingSet;
     let kept = TrainingSet::read(&out.join("synthetic").join("kept"))?;
     let real = TrainingSet::read(&out.join("labels_real"))?;
-    let refs = std::fs::read_to_string(out.join("synthetic").join("views.csv"))?;
+    let views = CsvTable::read(&out.join("synthetic").join("views.csv"))?;
+    let (name_col, ref_col) = (views.column("name")?, views.column("ref_i")?);
     let (ds, width, height) = run_dataset(out)?;
     let mut panel =
         Panel::new("Rendered views (left) and reference frames (right): transferred labels")
@@ -514,13 +516,10 @@ fn matches_panel(out: &Path) -> Result<bool> {
         .step_by((kept.images.len() / 3).max(1))
         .take(3)
     {
-        let Some(row) = refs
-            .lines()
-            .find(|l| l.starts_with(&format!("{},", img.name)))
-        else {
+        let Some(row) = views.rows.iter().find(|r| r[name_col] == img.name) else {
             continue;
         };
-        let ref_name = row.split(',').nth(1).unwrap_or("");
+        let ref_name = row[ref_col].as_str();
         let Some(reference) = real.images.iter().find(|r| r.name == ref_name) else {
             continue;
         };

@@ -22,6 +22,7 @@ use crate::d2s::data::{TrainingImage, TrainingSet};
 use crate::features::matching::filter_view;
 use crate::features::KeypointSet;
 use crate::io::image::{write_depth_png_mm, write_rgb, DepthMap};
+use crate::report::csv::CsvWriter;
 use crate::util::progress;
 use nalgebra::Vector3;
 use std::path::Path;
@@ -77,7 +78,15 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
         let pb = progress::bar(synth.len() as u64, "synthetic");
         let mut kept = Vec::new();
         let mut counts = Vec::new();
-        let mut view_rows = String::from("name,ref_i,ref_j,matches_i,matches_j,kept,labelled\n");
+        let mut view_rows = CsvWriter::new(&[
+            "name",
+            "ref_i",
+            "ref_j",
+            "matches_i",
+            "matches_j",
+            "kept",
+            "labelled",
+        ]);
         let mut label_difference_cm = Vec::new();
         let mut other_errors_cm = Vec::new();
         let mut dropped = serde_json::Map::new();
@@ -192,18 +201,19 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
                 labelled = img.num_labelled();
                 kept.push(img);
             }
-            view_rows += &format!(
-                "{name},{},{},{},{},{},{labelled}\n",
-                train[s.ref_i].name,
-                train[s.ref_j].name,
-                outcome.counts[0],
-                outcome.counts[1],
-                outcome.is_kept()
-            );
+            view_rows.row(&[
+                name,
+                train[s.ref_i].name.clone(),
+                train[s.ref_j].name.clone(),
+                outcome.counts[0].to_string(),
+                outcome.counts[1].to_string(),
+                outcome.is_kept().to_string(),
+                labelled.to_string(),
+            ])?;
             pb.inc(1);
         }
         pb.finish_and_clear();
-        crate::util::atomic::write_atomic(&stage.dir.join("views.csv"), view_rows.as_bytes())?;
+        view_rows.save(&stage.dir.join("views.csv"))?;
         let acc = room.as_ref().map(|r| label_accuracy(r, &kept));
         let labelled: usize = kept.iter().map(|i| i.num_labelled()).sum();
         let kept_n = kept.len();

@@ -170,24 +170,26 @@ pub fn evaluate_pose_lists(
 }
 
 /// The CSV of per-query errors: `name,center_cm,rotation_deg,inliers,time_ms` (empty cells for
-/// unknown values, `inf` for failed queries).
-pub fn errors_csv(errors: &[QueryError]) -> String {
-    let mut s = String::from("name,center_cm,rotation_deg,inliers,time_ms\n");
+/// unknown values, `inf` for failed queries; errors with Rust's shortest round-trip form, times
+/// with 3 decimals), written by [`CsvWriter`](crate::report::csv::CsvWriter).
+pub fn errors_csv(errors: &[QueryError]) -> Result<String, ReportError> {
+    let mut w = crate::report::csv::CsvWriter::new(&[
+        "name",
+        "center_cm",
+        "rotation_deg",
+        "inliers",
+        "time_ms",
+    ]);
     for e in errors {
-        let name = if e.name.contains([',', '"', '\n']) {
-            format!("\"{}\"", e.name.replace('"', "\"\""))
-        } else {
-            e.name.clone()
-        };
-        s += &format!(
-            "{name},{},{},{},{}\n",
-            e.center_cm,
-            e.rotation_deg,
+        w.row(&[
+            e.name.clone(),
+            e.center_cm.to_string(),
+            e.rotation_deg.to_string(),
             e.inliers.map(|v| v.to_string()).unwrap_or_default(),
-            e.time_ms.map(|v| format!("{v:.3}")).unwrap_or_default()
-        );
+            e.time_ms.map(|v| format!("{v:.3}")).unwrap_or_default(),
+        ])?;
     }
-    s
+    Ok(w.to_csv_string())
 }
 
 /// Writes `errors.csv`, `summary.json` and `cdf.png` into `dir` (atomically each).
@@ -196,7 +198,7 @@ pub fn write_reports(dir: &Path, errors: &[QueryError]) -> Result<Summary, Repor
     let summary = summarize(errors);
     std::fs::create_dir_all(dir).map_err(io(dir.to_path_buf()))?;
     let csv = dir.join("errors.csv");
-    crate::util::atomic::write_atomic(&csv, errors_csv(errors).as_bytes()).map_err(io(csv))?;
+    crate::util::atomic::write_atomic(&csv, errors_csv(errors)?.as_bytes()).map_err(io(csv))?;
     crate::report::write_json(&dir.join("summary.json"), &summary)?;
     cdf_plot(errors).save_png(&dir.join("cdf.png"))?;
     Ok(summary)
@@ -228,6 +230,35 @@ mod tests {
     use nalgebra::Vector3;
 
     #[test]
+    fn errors_csv_bytes_equal_the_row_format_it_documents() {
+        let q = |name: &str, c: f64, r: f64, i: Option<usize>, t: Option<f64>| QueryError {
+            name: name.into(),
+            center_cm: c,
+            rotation_deg: r,
+            inliers: i,
+            time_ms: t,
+        };
+        let errs = [
+            q(
+                "seq-01/frame-000000.color.png",
+                1.25,
+                0.1,
+                Some(40),
+                Some(3.14159),
+            ),
+            q("lost", f64::INFINITY, f64::INFINITY, None, None),
+            q("a,b \"c\"", 1e-7, 123456.789, Some(0), Some(0.0005)),
+        ];
+        assert_eq!(
+            errors_csv(&errs).unwrap(),
+            "name,center_cm,rotation_deg,inliers,time_ms\n\
+             seq-01/frame-000000.color.png,1.25,0.1,40,3.142\n\
+             lost,inf,inf,,\n\
+             \"a,b \"\"c\"\"\",0.0000001,123456.789,0,0.001\n"
+        );
+    }
+
+    #[test]
     fn errors_and_summary_values() {
         let gt = CamFromWorld::from_quat(&Quat::identity(), Vector3::new(0.0, 0.0, 0.0));
         // Rotation of 2 degrees about y, centre moved by 3 cm.
@@ -253,7 +284,7 @@ mod tests {
         assert!((w2.center - 1.0 / 3.0).abs() < 1e-15);
         assert!((w2.rotation - 2.0 / 3.0).abs() < 1e-15);
         assert!((s.within_5cm_5deg - 2.0 / 3.0).abs() < 1e-15);
-        let csv = errors_csv(&errs);
+        let csv = errors_csv(&errs).unwrap();
         assert!(csv.lines().nth(3).unwrap().starts_with("lost,inf,inf"));
         let png = cdf_png(&errs).unwrap();
         assert_eq!(&png[1..4], b"PNG");

@@ -40,6 +40,17 @@ pub enum ReportError {
         expected: String,
         got: usize,
     },
+    #[error("{path}: cannot read: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{what}:{line}: {msg}")]
+    Csv {
+        what: String,
+        line: usize,
+        msg: String,
+    },
 }
 
 /// Writes `value` as pretty-printed JSON (with a final newline) atomically. Non-finite floats, which
