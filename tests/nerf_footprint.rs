@@ -5,8 +5,9 @@
 
 use descsynth::geometry::camera::Camera;
 use descsynth::geometry::pose::CamFromWorld;
+use descsynth::nerf::eval::psnr;
 use descsynth::nerf::model::{pixel_ray, subpixel_offsets, MAX_SUPERSAMPLE};
-use descsynth::nerf::train::{psnr_against, train_with_report};
+use descsynth::nerf::train::train_with_report;
 use descsynth::nerf::{NerfError, NerfModel, Preset, TrainOptions};
 use descsynth::scene::room::{Room, SAMPLES};
 use descsynth::util::workloads::{room_views, RoomPath};
@@ -68,7 +69,7 @@ fn room_truth_is_area_filtered_and_the_centre_ray_is_far_from_it() {
             subpixel_offsets(8),
         ]
         .iter()
-        .map(|o| psnr_against(&room_exact(&room, &v.camera, &v.pose, o), &v.image))
+        .map(|o| psnr(&room_exact(&room, &v.camera, &v.pose, o), &v.image, None).unwrap())
         .collect();
         eprintln!(
             "view {i}: truth vs its own 5 samples unrounded {:.2} dB; exact centre ray {:.2} dB, exact k x k = 2: {:.2}, 3: {:.2}, 4: {:.2}, 8: {:.2} dB",

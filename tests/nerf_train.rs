@@ -358,18 +358,9 @@ fn training_is_bit_identical_for_one_and_two_threads_and_resumes_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The crate's PSNR ([`descsynth::nerf::eval::psnr`]) of a render against a frame.
 fn psnr(a: &[f32], b: &image::RgbImage) -> f64 {
-    let raw = b.as_raw();
-    let mse = a
-        .iter()
-        .zip(raw)
-        .map(|(x, y)| {
-            let d = *x as f64 - *y as f64 / 255.0;
-            d * d
-        })
-        .sum::<f64>()
-        / a.len() as f64;
-    -10.0 * mse.log10()
+    descsynth::nerf::eval::psnr(a, b, None).unwrap()
 }
 
 #[test]

@@ -608,14 +608,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             }
         };
         let real: Vec<f32> = v.image.as_raw().iter().map(|x| *x as f32 / 255.0).collect();
-        let mse = r
-            .rgb
-            .iter()
-            .zip(&real)
-            .map(|(x, y)| ((x - y) as f64).powi(2))
-            .sum::<f64>()
-            / real.len() as f64;
-        let psnr = -10.0 * mse.max(1e-12).log10();
+        let psnr = descsynth::nerf::eval::psnr(&r.rgb, &v.image, None)?;
         let s = ssim(&r.rgb, &real, cam.width, cam.height);
         let mask: Option<Vec<bool>> = v
             .depth
@@ -624,18 +617,9 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         let (share, psnr_v, ssim_v) = match &mask {
             Some(m) => {
                 let nv = m.iter().filter(|b| **b).count();
-                let se: f64 = m
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, b)| **b)
-                    .map(|(i, _)| {
-                        (0..3)
-                            .map(|c| ((r.rgb[3 * i + c] - real[3 * i + c]) as f64).powi(2))
-                            .sum::<f64>()
-                    })
-                    .sum();
+                // no pixel with a valid depth: no figure for them (NaN), not an error
                 let p = if nv > 0 {
-                    -10.0 * (se / (3 * nv) as f64).max(1e-12).log10()
+                    descsynth::nerf::eval::psnr(&r.rgb, &v.image, Some(m))?
                 } else {
                     f64::NAN
                 };

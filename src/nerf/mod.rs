@@ -4,6 +4,7 @@
 //! nerfstudio reference (docs/components/nerf.md).
 
 pub mod camera_opt;
+pub mod eval;
 pub mod field;
 pub mod hashgrid;
 pub mod mlp;

@@ -290,23 +290,6 @@ pub struct HistoryPoint {
     pub heldout_psnr: Option<f64>,
 }
 
-/// PSNR (dB) of linear colours `rgb` in [0, 1] against an 8-bit image:
-/// `-10 log10(mean (rgb - img / 255)^2)`.
-pub fn psnr_against(rgb: &[f32], image: &image::RgbImage) -> f64 {
-    let raw = image.as_raw();
-    let n = raw.len().min(rgb.len()).max(1);
-    let mse = rgb
-        .iter()
-        .zip(raw)
-        .map(|(x, y)| {
-            let d = *x as f64 - *y as f64 / 255.0;
-            d * d
-        })
-        .sum::<f64>()
-        / n as f64;
-    -10.0 * mse.max(1e-12).log10()
-}
-
 /// Mean held-out PSNR of `model` over `views` (each rendered with its own camera and pose, one
 /// ray through each pixel centre).
 pub fn heldout_psnr<T: Real>(
@@ -326,7 +309,7 @@ pub fn heldout_psnr_supersampled<T: Real>(
     let mut sum = 0.0;
     for v in views {
         let r = model.render_supersampled(&v.camera, &v.pose, k)?;
-        sum += psnr_against(&r.rgb, &v.image);
+        sum += super::eval::psnr(&r.rgb, &v.image, None)?;
     }
     Ok(sum / views.len().max(1) as f64)
 }

@@ -7,7 +7,7 @@
 pub mod nerf;
 pub mod points;
 
-pub use self::nerf::{psnr, NerfRenderer};
+pub use self::nerf::NerfRenderer;
 pub use points::{PointSplatRenderer, SourceView};
 
 use super::error::Result;

@@ -12,7 +12,6 @@ use crate::pipeline::frames::{load_frame, resize_depth, resize_rgb, Frames};
 use crate::pipeline::options::PipelineOptions;
 use crate::pipeline::stage::Stage;
 use crate::util::progress;
-use image::RgbImage;
 use std::time::Instant;
 
 /// The NeRF as a [`ViewRenderer`].
@@ -76,7 +75,8 @@ pub(super) fn train_or_load(
     Ok(NerfRenderer(NerfModel::<f32>::load(&stage.dir)?))
 }
 
-/// Mean PSNR of the NeRF on up to 5 held-out test frames at the working resolution.
+/// Mean PSNR ([`crate::nerf::eval::psnr`]: the float render against the frame) of the NeRF on up
+/// to 5 held-out test frames at the working resolution.
 fn heldout_psnr(
     model: &NerfModel<f32>,
     ds: &Dataset,
@@ -94,22 +94,7 @@ fn heldout_psnr(
     for &i in &pick {
         let f = load_frame(ds, i, w, h, false)?;
         let r = model.render(&f.camera, &f.pose)?;
-        sum += psnr(&r.image, &f.image);
+        sum += crate::nerf::eval::psnr(&r.rgb, &f.image, None)?;
     }
     Ok((!pick.is_empty()).then(|| sum / pick.len() as f64))
-}
-
-/// PSNR in dB of two 8-bit images (peak 255): `10 log10(255^2 / MSE)`, infinite for equal images.
-pub fn psnr(a: &RgbImage, b: &RgbImage) -> f64 {
-    let mse: f64 = a
-        .as_raw()
-        .iter()
-        .zip(b.as_raw())
-        .map(|(&x, &y)| (x as f64 - y as f64).powi(2))
-        .sum::<f64>()
-        / a.as_raw().len().max(1) as f64;
-    if mse == 0.0 {
-        return f64::INFINITY;
-    }
-    10.0 * (255.0f64 * 255.0 / mse).log10()
 }
