@@ -28,6 +28,20 @@ fn count(c: &Canvas, col: Color, x0: i64, y0: i64, x1: i64, y1: i64) -> usize {
     n
 }
 
+/// Pixels of text ink in the box: dark grey or black (anti-aliased text blends black into the
+/// white background, so its edges are grey).
+fn ink(c: &Canvas, x0: i64, y0: i64, x1: i64, y1: i64) -> usize {
+    let mut n = 0;
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            if c.get(x, y).is_some_and(|p| p.iter().all(|&v| v < 128)) {
+                n += 1;
+            }
+        }
+    }
+    n
+}
+
 fn near(c: &Canvas, col: Color, x: f64, y: f64, r: i64) -> bool {
     let (x, y) = (x.round() as i64, y.round() as i64);
     count(c, col, x - r, y - r, x + r, y + r) > 0
@@ -71,18 +85,18 @@ fn title_and_tick_labels_put_ink_inside_their_boxes() {
     let c = p.render();
     let (l, t, r, b) = f.area;
     let w = c.width() as i64;
-    // title: scale 2, centred, top at y = 6; "TITLE" is 5 glyphs = 58 px wide
-    let ink_title = count(&c, colors::BLACK, w / 2 - 30, 6, w / 2 + 30, 6 + 14);
-    assert!(ink_title > 60, "title ink {ink_title}");
-    assert_eq!(
-        count(&c, colors::BLACK, 0, 0, w - 1, 5),
-        0,
-        "nothing above the title"
+    // title: scale 2 (18 px), centred, line top at y = 6; "TITLE" is about 50 px wide
+    assert!(
+        descsynth::report::font::text_width("TITLE", 2) < 60,
+        "the box below holds the title"
     );
+    let ink_title = ink(&c, w / 2 - 30, 6, w / 2 + 30, 6 + 22);
+    assert!(ink_title > 60, "title ink {ink_title}");
+    assert_eq!(ink(&c, 0, 0, w - 1, 5), 0, "nothing above the title");
     // y tick labels: left of the plot area
-    assert!(count(&c, colors::BLACK, 0, t - 5, l - 6, b + 5) > 20);
+    assert!(ink(&c, 0, t - 8, l - 6, b + 8) > 20);
     // x tick labels: below the plot area
-    assert!(count(&c, colors::BLACK, l - 10, b + 6, r + 10, b + 16) > 20);
+    assert!(ink(&c, l - 10, b + 6, r + 10, b + 22) > 20);
 }
 
 #[test]

@@ -499,11 +499,12 @@ fn labels_section(rep: &RunReport) -> String {
 /// Figs. 4 and 5: a few kept rendered views beside their reference frames with the transferred
 /// matches drawn (from the stored views and training sets).
 fn matches_panel(out: &Path) -> Result<bool> {
-    use crate::d2s::data::TrainingSet;
+    use crate::d2s::data::{TrainingImage, TrainingSet};
     let kept = TrainingSet::read(&out.join("synthetic").join("kept"))?;
     let real = TrainingSet::read(&out.join("labels_real"))?;
     let views = CsvTable::read(&out.join("synthetic").join("views.csv"))?;
-    let (name_col, ref_col) = (views.column("name")?, views.column("ref_i")?);
+    let name_col = views.column("name")?;
+    let ref_cols = [views.column("ref_i")?, views.column("ref_j")?];
     let (ds, width, height) = run_dataset(out)?;
     let mut panel =
         Panel::new("Rendered views (left) and reference frames (right): transferred labels")
@@ -519,10 +520,23 @@ fn matches_panel(out: &Path) -> Result<bool> {
         let Some(row) = views.rows.iter().find(|r| r[name_col] == img.name) else {
             continue;
         };
-        let ref_name = row[ref_col].as_str();
-        let Some(reference) = real.images.iter().find(|r| r.name == ref_name) else {
+        // a view is labelled from whichever of its two references it matched (or from both): show
+        // the reference that gave most of its labels, so that the drawn pairs are its labels
+        let labels_from = |r: &TrainingImage| {
+            img.points3d
+                .iter()
+                .filter(|p| p[0].is_finite() && r.points3d.contains(p))
+                .count()
+        };
+        let Some(reference) = ref_cols
+            .iter()
+            .rev() // max_by_key keeps the last maximum: ref_i on a tie
+            .filter_map(|&c| real.images.iter().find(|r| r.name == row[c]))
+            .max_by_key(|r| labels_from(r))
+        else {
             continue;
         };
+        let ref_name = reference.name.as_str();
         let view = crate::io::image::read_rgb(
             &out.join("synthetic")
                 .join("views")
@@ -551,7 +565,10 @@ fn matches_panel(out: &Path) -> Result<bool> {
                 view,
                 &format!("{} ({} labelled)", img.name, img.num_labelled()),
             )
-            .image(ref_png, ref_name)
+            .image(
+                ref_png,
+                &format!("{ref_name} ({} of the labels)", labels_from(reference)),
+            )
             .matches(base, base + 1, &pairs, colours[shown % 3]);
         shown += 1;
     }

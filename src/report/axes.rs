@@ -180,10 +180,13 @@ pub const LABEL_SCALE: usize = 1;
 impl Frame {
     /// A frame of `width x height` pixels with room for a title, tick labels and axis labels.
     pub fn new(width: u32, height: u32, x: Axis, y: Axis) -> Frame {
-        let left = 16 + (font::CELL_H * LABEL_SCALE) as i64 + 9 * font::CELL_W as i64;
-        let top = 12 + (font::CELL_H * TITLE_SCALE) as i64;
+        // room for the y label, nine digits of tick labels, the title and two label lines below
+        let left = 16
+            + font::line_height(LABEL_SCALE) as i64
+            + font::text_width("000000000", LABEL_SCALE) as i64;
+        let top = 12 + font::line_height(TITLE_SCALE) as i64;
         let right = width as i64 - 20;
-        let bottom = height as i64 - (18 + 2 * (font::CELL_H * LABEL_SCALE) as i64);
+        let bottom = height as i64 - (18 + 2 * font::line_height(LABEL_SCALE) as i64);
         Frame {
             width,
             height,
@@ -279,7 +282,7 @@ impl Frame {
             return;
         }
         let (l, t, r, b) = self.area;
-        let row = (font::CELL_H * LABEL_SCALE) as i64 + 4;
+        let row = font::line_height(LABEL_SCALE) as i64 + 2;
         let key_w = 22i64;
         let text_w = entries
             .iter()
@@ -299,7 +302,7 @@ impl Frame {
         c.stroke_rect(x0, y0, x0 + w, y0 + h, colors::GREY);
         for (i, (name, col, key)) in entries.iter().enumerate() {
             let ty = y0 + 6 + row * i as i64;
-            let cy = ty as f64 + (font::GLYPH_H * LABEL_SCALE) as f64 / 2.0 - 0.5;
+            let cy = ty as f64 + font::text_height(LABEL_SCALE) as f64 / 2.0 - 0.5;
             let kx = (x0 + 8) as f64;
             match key {
                 LegendKey::Line => c.line(kx, cy, kx + key_w as f64, cy, 2.0, *col),
@@ -308,7 +311,7 @@ impl Frame {
                     x0 + 8 + 4,
                     ty,
                     x0 + 8 + key_w - 4,
-                    ty + (font::GLYPH_H * LABEL_SCALE) as i64 - 1,
+                    ty + font::text_height(LABEL_SCALE) as i64 - 1,
                     *col,
                 ),
             }

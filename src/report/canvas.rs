@@ -177,39 +177,56 @@ impl Canvas {
         }
     }
 
-    /// Draws `text` with its top-left corner at (x, y) at integer `scale` (1 = 5x7 glyphs).
-    pub fn text(&mut self, x: i64, y: i64, text: &str, scale: usize, c: Color) {
-        let s = scale.max(1) as i64;
-        for (i, ch) in text.chars().enumerate() {
-            let ox = x + i as i64 * font::CELL_W as i64 * s;
-            for gy in 0..font::GLYPH_H {
-                for gx in 0..font::GLYPH_W {
-                    if font::pixel(ch, gx, gy) {
-                        let px = ox + gx as i64 * s;
-                        let py = y + gy as i64 * s;
-                        self.fill_rect(px, py, px + s - 1, py + s - 1, c);
-                    }
-                }
-            }
+    /// Blends colour `c` into pixel (x, y) with coverage `a` (0..=255):
+    /// `dst + (c - dst) a / 255` per channel, rounded to nearest (clipped outside the canvas).
+    pub fn blend(&mut self, x: i64, y: i64, c: Color, a: u8) {
+        if a == 0 {
+            return;
+        }
+        if let Some(d) = self.get(x, y) {
+            let mix = |d: u8, s: u8| -> u8 {
+                let (d, s, a) = (d as i32, s as i32, a as i32);
+                (d + ((s - d) * a + if s >= d { 127 } else { -127 }) / 255) as u8
+            };
+            self.set(x, y, [mix(d[0], c[0]), mix(d[1], c[1]), mix(d[2], c[2])]);
         }
     }
 
-    /// Draws `text` rotated 90 degrees counter-clockwise (reading bottom to top) with the
-    /// bottom-left corner of its first glyph at (x, y) (for y-axis labels).
-    pub fn text_vertical(&mut self, x: i64, y: i64, text: &str, scale: usize, c: Color) {
-        let s = scale.max(1) as i64;
-        for (i, ch) in text.chars().enumerate() {
-            let oy = y - i as i64 * font::CELL_W as i64 * s;
-            for gy in 0..font::GLYPH_H {
-                for gx in 0..font::GLYPH_W {
-                    if font::pixel(ch, gx, gy) {
-                        // glyph column gx goes up, glyph row gy goes right
-                        let px = x + gy as i64 * s;
-                        let py = oy - (gx as i64 + 1) * s + 1;
-                        self.fill_rect(px, py, px + s - 1, py + s - 1, c);
-                    }
+    /// Draws `text` with the top of its line at `y` and its pen starting at `x`, in the face of
+    /// `scale` (1: 11 px, 2: 18 px; [`font`](super::font)).
+    pub fn text(&mut self, x: i64, y: i64, text: &str, scale: usize, c: Color) {
+        let mut pen = x;
+        for ch in text.chars() {
+            let g = font::glyph(ch, scale);
+            for gy in 0..g.h as i64 {
+                for gx in 0..g.w as i64 {
+                    self.blend(
+                        pen + g.dx as i64 + gx,
+                        y + g.dy as i64 + gy,
+                        c,
+                        g.at(gx, gy),
+                    );
                 }
             }
+            pen += g.advance as i64;
+        }
+    }
+
+    /// Draws `text` rotated 90 degrees counter-clockwise (reading bottom to top), the pen starting
+    /// at (x, y) and the top of its line at column `x` (for y-axis labels).
+    pub fn text_vertical(&mut self, x: i64, y: i64, text: &str, scale: usize, c: Color) {
+        let mut pen = y;
+        for ch in text.chars() {
+            let g = font::glyph(ch, scale);
+            for gy in 0..g.h as i64 {
+                for gx in 0..g.w as i64 {
+                    // glyph column goes up, glyph row goes right
+                    let px = x + g.dy as i64 + gy;
+                    let py = pen - (g.dx as i64 + gx);
+                    self.blend(px, py, c, g.at(gx, gy));
+                }
+            }
+            pen -= g.advance as i64;
         }
     }
 

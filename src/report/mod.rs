@@ -1,17 +1,21 @@
-//! Reports: PNG plots drawn by the crate itself (no font files, no plotting crates), JSON and CSV
-//! writers. Every file is written atomically (`util::atomic`).
+//! Reports: PNG plots drawn by the crate itself (no plotting crates, no font files read at run
+//! time), JSON and CSV writers and the CSV reader. Every file is written atomically
+//! (`util::atomic`).
 //!
 //! - [`plot`]: [`LinePlot`] (several series, optional log x; e.g. cumulative error curves, PSNR vs
 //!   wall time), [`ScatterPlot`] (2D positions, e.g. camera centres seen from above), [`BoxPlot`]
 //!   (Tukey box plots, e.g. match counts per scene against eta), [`BarPlot`].
 //! - [`panel`]: images side by side with captions, keypoints and match lines; colour maps.
-//! - [`canvas`], [`axes`], [`font`]: the raster, axes and the built-in 5x7 font underneath.
+//! - [`canvas`], [`axes`], [`font`]: the raster, axes and the text face underneath (DejaVu Sans
+//!   rasterised at 11 and 18 px into `font_data`, licence in `src/report/fonts/`).
 //! - [`csv`] and [`write_json`].
 
 pub mod axes;
 pub mod canvas;
 pub mod csv;
 pub mod font;
+#[rustfmt::skip]
+mod font_data;
 pub mod panel;
 pub mod plot;
 

@@ -230,7 +230,7 @@ impl Panel {
                     .unwrap_or(0)
             })
             .collect();
-        let cap_h = (font::CELL_H * CAPTION_SCALE) as u32 + 6;
+        let cap_h = font::line_height(CAPTION_SCALE) as u32 + 6;
         let row_h: Vec<u32> = (0..rows)
             .map(|r| {
                 self.images
@@ -246,10 +246,12 @@ impl Panel {
         let title_h = if self.title.is_empty() {
             0
         } else {
-            (font::CELL_H * TITLE_SCALE) as u32 + 8
+            font::line_height(TITLE_SCALE) as u32 + 8
         };
         let g = self.gap;
-        let width = g + cell_w.iter().map(|w| w + g).sum::<u32>();
+        // wide enough for the images and for the whole title
+        let title_w = font::text_width(&self.title, TITLE_SCALE) as u32;
+        let width = (g + cell_w.iter().map(|w| w + g).sum::<u32>()).max(title_w + 2 * g);
         let height = title_h + g + row_h.iter().map(|h| h + g).sum::<u32>();
         let mut origins = Vec::with_capacity(self.images.len());
         for k in 0..self.images.len() {
