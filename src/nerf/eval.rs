@@ -71,7 +71,7 @@ mod tests {
         // 0.5 - 128/255 = -1/510, MSE = 1/260100, PSNR = 10 log10(260100) = 54.151403521958725 dB
         let truth = RgbImage::from_pixel(2, 1, image::Rgb([128, 128, 128]));
         let p = psnr(&[0.5; 6], &truth, None).unwrap();
-        assert!((p - 54.151_403_521_958_725).abs() < 1e-9, "{p}");
+        assert!((p - 54.151_403_521_958_73).abs() < 1e-9, "{p}");
         // one pixel exact, the other off by 0.1 in red only: MSE = 0.01 / 6
         let truth = RgbImage::from_raw(2, 1, vec![0, 255, 51, 0, 255, 51]).unwrap();
         let rgb = [0.0, 1.0, 0.2, 0.1, 1.0, 0.2];

@@ -244,7 +244,7 @@ mod tests {
                 1.25,
                 0.1,
                 Some(40),
-                Some(3.14159),
+                Some(12.34567),
             ),
             q("lost", f64::INFINITY, f64::INFINITY, None, None),
             q("a,b \"c\"", 1e-7, 123456.789, Some(0), Some(0.0005)),
@@ -252,7 +252,7 @@ mod tests {
         assert_eq!(
             errors_csv(&errs).unwrap(),
             "name,center_cm,rotation_deg,inliers,time_ms\n\
-             seq-01/frame-000000.color.png,1.25,0.1,40,3.142\n\
+             seq-01/frame-000000.color.png,1.25,0.1,40,12.346\n\
              lost,inf,inf,,\n\
              \"a,b \"\"c\"\"\",0.0000001,123456.789,0,0.001\n"
         );
