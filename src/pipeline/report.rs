@@ -10,6 +10,7 @@ use crate::geometry::pose::CamFromWorld;
 use crate::geometry::synthesis::SynthPose;
 use crate::pnp::metrics::{summarize, QueryError};
 use crate::report::canvas::Color;
+use crate::report::csv::CsvTable;
 use crate::report::panel::Panel;
 use crate::report::plot::{cumulative_curve, BoxPlot, LinePlot, ScatterPlot};
 use serde::{Deserialize, Serialize};
@@ -513,10 +514,12 @@ fn labels_section(rep: &RunReport) -> String {
 /// Figs. 4 and 5: a few kept rendered views beside their reference frames with the transferred
 /// matches drawn (from the stored views and training sets).
 fn matches_panel(out: &Path) -> Result<bool> {
-    use crate::d2s::data::TrainingSet;
+    use crate::d2s::data::{TrainingImage, TrainingSet};
     let kept = TrainingSet::read(&out.join("synthetic").join("kept"))?;
     let real = TrainingSet::read(&out.join("labels_real"))?;
-    let refs = std::fs::read_to_string(out.join("synthetic").join("views.csv"))?;
+    let views = CsvTable::read(&out.join("synthetic").join("views.csv"))?;
+    let name_col = views.column("name")?;
+    let ref_cols = [views.column("ref_i")?, views.column("ref_j")?];
     let (ds, width, height) = run_dataset(out)?;
     let mut panel =
         Panel::new("Rendered views (left) and reference frames (right): transferred labels")
@@ -529,16 +532,26 @@ fn matches_panel(out: &Path) -> Result<bool> {
         .step_by((kept.images.len() / 3).max(1))
         .take(3)
     {
-        let Some(row) = refs
-            .lines()
-            .find(|l| l.starts_with(&format!("{},", img.name)))
+        let Some(row) = views.rows.iter().find(|r| r[name_col] == img.name) else {
+            continue;
+        };
+        // a view is labelled from whichever of its two references it matched (or from both): show
+        // the reference that gave most of its labels, so that the drawn pairs are its labels
+        let labels_from = |r: &TrainingImage| {
+            img.points3d
+                .iter()
+                .filter(|p| p[0].is_finite() && r.points3d.contains(p))
+                .count()
+        };
+        let Some(reference) = ref_cols
+            .iter()
+            .rev() // max_by_key keeps the last maximum: ref_i on a tie
+            .filter_map(|&c| real.images.iter().find(|r| r.name == row[c]))
+            .max_by_key(|r| labels_from(r))
         else {
             continue;
         };
-        let ref_name = row.split(',').nth(1).unwrap_or("");
-        let Some(reference) = real.images.iter().find(|r| r.name == ref_name) else {
-            continue;
-        };
+        let ref_name = reference.name.as_str();
         let view = crate::io::image::read_rgb(
             &out.join("synthetic")
                 .join("views")
@@ -567,7 +580,10 @@ fn matches_panel(out: &Path) -> Result<bool> {
                 view,
                 &format!("{} ({} labelled)", img.name, img.num_labelled()),
             )
-            .image(ref_png, ref_name)
+            .image(
+                ref_png,
+                &format!("{ref_name} ({} of the labels)", labels_from(reference)),
+            )
             .matches(base, base + 1, &pairs, colours[shown % 3]);
         shown += 1;
     }
