@@ -2,8 +2,8 @@
 //! binary (exit codes, table, summary line, JSON on stdout and to a file), and agreement of the
 //! reference's float64 files with themselves.
 
-use descsynth::io::npz::{NdArray, Npz};
-use descsynth::oracle::compare::{compare_files, compare_npz, Status, Tolerance};
+use descsynth::io::npz::{Data, NdArray, Npz};
+use descsynth::oracle::compare::{compare_arrays, compare_files, compare_npz, Status, Tolerance};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -162,6 +162,51 @@ fn binary_exit_codes_and_table() {
     assert_eq!(run(&d.join("nope.npz"), &[]).status.code(), Some(1));
     assert_eq!(run(&pa, &["--rtol", "x"]).status.code(), Some(2));
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn nan_where_finite_expected_is_named_and_worst_has_errors() {
+    let t = Tolerance {
+        rtol: 1e-3,
+        atol: 0.0,
+    };
+    let e = NdArray::f64(&[2, 2], vec![1.0, 2.0, 4.0, 8.0]);
+    let a = NdArray::f64(&[2, 2], vec![1.0, f64::NAN, 4.5, 8.0]);
+    let r = compare_arrays("x", &e, &a, t);
+    assert_eq!(r.status, Status::NanActual);
+    assert_eq!((r.nan_actual, r.mismatches), (1, 2));
+    let w = r.worst.unwrap();
+    assert_eq!(w.index, vec![0, 1]);
+    assert!(w.actual.is_nan() && w.abs_error.is_infinite());
+    // without the NaN: out of tolerance, worst at (1, 0) with 0.5 abs and 0.125 rel
+    let a = NdArray::f64(&[2, 2], vec![1.0, 2.0, 4.5, 8.0]);
+    let r = compare_arrays("x", &e, &a, t);
+    assert_eq!(r.status, Status::Fail);
+    let w = r.worst.unwrap();
+    assert_eq!(w.index, vec![1, 0]);
+    assert_eq!((w.expected, w.actual), (4.0, 4.5));
+    assert_eq!((w.abs_error, w.rel_error), (0.5, 0.125));
+}
+
+#[test]
+fn float_width_passes_noted_float_against_integer_is_a_dtype_mismatch() {
+    let t = Tolerance::default();
+    let e = NdArray::f64(&[2], vec![1.0, 2.0]);
+    let r = compare_arrays("x", &e, &NdArray::f32(&[2], vec![1.0, 2.0]), t);
+    assert_eq!(r.status, Status::Pass);
+    assert!(r.dtype_differs);
+    let r = compare_arrays("x", &e, &NdArray::i64(&[2], vec![1, 2]), t);
+    assert_eq!(r.status, Status::DtypeMismatch);
+    let r = compare_arrays(
+        "m",
+        &NdArray::i64(&[2], vec![1, 2]),
+        &NdArray {
+            shape: vec![2],
+            data: Data::I32(vec![1, 2]),
+        },
+        t,
+    );
+    assert_eq!(r.status, Status::Pass, "integer widths compare exactly");
 }
 
 #[test]
