@@ -1,25 +1,34 @@
-//! The committed golden set (`fixtures/golden/seed0/`, `descsynth oracle export --component all
-//! --seed 0` at the default flags) is what this host exports, under every instruction set it runs.
+//! The committed golden set (`fixtures/golden/seed0/`: `descsynth oracle export --component all
+//! --seed 0` at the default flags, reduced to digests, small arrays and samples) is what this host
+//! exports, under every instruction set it runs.
 //!
-//! For each ISA the host supports (`scalar`, and `avx2` / `avx512` where detected) the test runs
-//! the export with `DESCSYNTH_ISA` set for the subprocess and compares every array of every file
-//! (`weights.npz`, `input.npz`, `output.npz`) with `fixtures/golden/seed0/digests.json`:
+//! For each `DESCSYNTH_ISA` the host supports (`scalar`, and `avx2` / `avx512` where detected) the
+//! test runs the export in a subprocess and compares every array of every file (`weights.npz`,
+//! `input.npz`, `output.npz`) with `fixtures/golden/seed0/digests.json`:
 //! - same names, shapes and dtypes;
-//! - float64 values bit-identical (same FNV-1a digest of the full array), except the arrays listed
-//!   in [`ISA_DEPENDENT`], which may differ within the bound given there (far below the manifest's
-//!   f64 tolerance); the bound is checked against the committed values (the whole array, or for
-//!   large arrays a strided sample of it);
-//! - the manifest equal to the committed one but for `crate_version`.
+//! - on a host of the fixture's class (x86-64 with AVX2 and FMA, AVX-512 or not), every array
+//!   bit-identical: the FNV-1a digest of its exact values equals the committed one, so a change
+//!   of one bit of one value fails;
+//! - on any other host, the arrays docs/ORACLE.md ("Golden files on every host") calls
+//!   host-dependent ([`host_bound`]) may differ within a bound far below the f64 tolerances,
+//!   checked on the committed values (the whole array, or a strided sample of a large one); all
+//!   others must still be bit-identical;
+//! - the manifest equal to the committed one but for `crate_version` (and, on another host class,
+//!   `stats`, which are derived from the outputs checked above).
 //!
-//! It also runs each component's float32 command (`command_f32` of the manifest) under every ISA
-//! and checks it against the float64 golden output at the manifest's f32 tolerance, and reports
-//! how far the float32 outputs of different ISAs are apart. The per-ISA report is printed (run
-//! with `--nocapture` to read it). docs/ORACLE.md ("Golden files on every host") states which
-//! outputs are bit-stable across hosts and why.
+//! The float64 files must also be byte-for-byte the same under every `DESCSYNTH_ISA` (the switch
+//! governs float32 kernels only). Each component's float32 command (`command_f32` of the manifest)
+//! runs under every ISA and must meet the manifest's f32 tolerance against the float64 golden
+//! output; its outputs must be bit-identical across ISAs where docs/ORACLE.md says so
+//! ([`F32_SAME_UNDER_EVERY_ISA`], and `avx2` = `avx512` for all). The report is printed (run with
+//! `--nocapture` to read it).
 //!
 //! `DESCSYNTH_WRITE_GOLDEN=1 cargo test --release --test oracle_golden -- --ignored
 //! write_golden_set` rewrites the fixture from this host's export (after a deliberate change of an
-//! exported component; review the diff of `digests.json`).
+//! exported component; review the diff of `digests.json`). `DESCSYNTH_GOLDEN_CHECK=DIR
+//! DESCSYNTH_GOLDEN_HOST=CLASS cargo test --release --test oracle_golden -- --ignored
+//! check_an_export_from_another_host` checks an export made elsewhere (another machine, or this
+//! binary under an emulated CPU) with the rules of that host's class.
 
 use descsynth::io::npz::{Data, NdArray, Npz};
 use descsynth::oracle::compare::{compare_npz, Tolerance};
@@ -41,38 +50,30 @@ const COMPONENTS: [&str; 8] = [
 ];
 const FILES: [&str; 3] = ["weights", "input", "output"];
 
-/// Arrays (component, file, name prefix; "" = all) whose float64 values may depend on the host,
-/// with the bound `|a - e| <= atol + rtol |e|` they must meet against the committed values. Every
-/// other array must be bit-identical. docs/ORACLE.md ("Golden files on every host") says why:
-/// glibc's libm builds (FMA or SSE2) shape the random weights and inputs, faer's portable GEMM
-/// and glibc's `exp` the float64 outputs of the networks; measured under qemu at most 4.6e-16
-/// relative on weights and inputs and 9.2e-14 on outputs.
+/// Bound on weights and inputs across host classes: glibc's FMA and SSE2 builds of `ln`, `exp`,
+/// `sin`, `cos` differ in the last bit (measured under an emulated Nehalem: at most 8.8e-16
+/// relative).
 const HOST_BOUND_IO: Tolerance = Tolerance {
     rtol: 1e-14,
     atol: 0.0,
 };
+/// Bound on float64 outputs across host classes: faer's portable GEMM and glibc's `exp`, plus the
+/// inputs' last bits (measured under an emulated Nehalem: at most 1e-13 relative where values are
+/// not small, 1.5e-15 absolute; worst at 0.25 of this bound); four orders of
+/// magnitude below the manifests' f64 tolerances (1e-9 relative, 1e-6 for PnP).
 const HOST_BOUND_OUT: Tolerance = Tolerance {
     rtol: 1e-12,
     atol: 1e-15,
 };
-const ISA_DEPENDENT: &[(&str, &str, &str, Tolerance)] = &[
-    ("superpoint", "weights", "", HOST_BOUND_IO),
-    ("xfeat", "weights", "", HOST_BOUND_IO),
-    ("lightglue", "weights", "", HOST_BOUND_IO),
-    ("d2s", "weights", "", HOST_BOUND_IO),
-    ("superpoint", "input", "", HOST_BOUND_IO),
-    ("lightglue", "input", "", HOST_BOUND_IO),
-    ("d2s", "input", "", HOST_BOUND_IO),
-    ("hashgrid", "input", "", HOST_BOUND_IO),
-    ("render", "input", "", HOST_BOUND_IO),
-    ("pnp", "input", "", HOST_BOUND_IO),
-    ("poses", "input", "", HOST_BOUND_IO),
-    ("superpoint", "output", "", HOST_BOUND_OUT),
-    ("xfeat", "output", "", HOST_BOUND_OUT),
-    ("lightglue", "output", "", HOST_BOUND_OUT),
-    ("d2s", "output", "", HOST_BOUND_OUT),
-    ("render", "output", "", HOST_BOUND_OUT),
-];
+/// Components whose float64 kernels give the same bits on every host for the same inputs (no
+/// GEMM; correctly rounded `mul_add` / `floor`; docs/ORACLE.md): their outputs must be
+/// bit-identical on any host where their inputs are.
+const EXACT_KERNELS: [&str; 4] = ["hashgrid", "render", "pnp", "poses"];
+/// Components whose float32 outputs docs/ORACLE.md says are the same under every `DESCSYNTH_ISA`
+/// (no direct convolution; the softmax / GELU kernels and the hash grid fix every rounding).
+/// SuperPoint and XFeat use the direct convolution: `scalar` rounds twice where `avx2` and
+/// `avx512` fuse, so only those two must agree.
+const F32_SAME_UNDER_EVERY_ISA: [&str; 5] = ["lightglue", "d2s", "hashgrid", "render", "poses"];
 
 /// Largest array stored in full in the fixture (elements); larger ones are stored as a strided
 /// sample of about [`SAMPLE`] elements. Weights are sampled above [`WEIGHTS_FULL`].
@@ -89,6 +90,20 @@ fn tmp(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
+}
+
+/// The class of host whose float64 exports are bit-identical (docs/ORACLE.md): x86-64 with AVX2
+/// and FMA (glibc's FMA builds of its libm, faer's AVX2 or AVX-512 kernels, which agree), or
+/// otherwise the architecture alone.
+fn host_class() -> String {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return "x86_64+fma".into();
+        }
+    }
+    std::env::consts::ARCH.to_string()
 }
 
 /// The ISAs of `DESCSYNTH_ISA` this host can run.
@@ -126,23 +141,22 @@ fn descsynth(isa: &str, args: &[&str], cwd: Option<&Path>) -> std::process::Outp
 }
 
 fn export(isa: &str, out: &Path) {
-    descsynth(
-        isa,
-        &[
-            "oracle",
-            "export",
-            "--component",
-            "all",
-            "--seed",
-            "0",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        None,
-    );
+    let out = out.to_str().unwrap();
+    let args = [
+        "oracle",
+        "export",
+        "--component",
+        "all",
+        "--seed",
+        "0",
+        "--out",
+        out,
+    ];
+    descsynth(isa, &args, None);
 }
 
-/// The values of an array widened to 64 bits: float bits, or integers / bools as `i64`.
+/// The values of an array widened to 64 bits: float bits (float32 / float16 widened exactly to
+/// float64), or integers and bools as `i64`.
 fn words(a: &NdArray) -> Vec<u64> {
     match &a.data {
         Data::F64(_) | Data::F32(_) | Data::F16(_) => {
@@ -157,7 +171,8 @@ fn words(a: &NdArray) -> Vec<u64> {
     }
 }
 
-/// FNV-1a (64 bit) of the little-endian bytes of [`words`]: detects any change of any bit.
+/// FNV-1a (64 bit) of the little-endian bytes of [`words`]: any change of any bit of any value
+/// changes it (each byte is mixed in by an invertible step).
 fn digest(a: &NdArray) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for w in words(a) {
@@ -196,9 +211,26 @@ fn read(path: &Path) -> Option<Npz> {
         .then(|| Npz::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
 }
 
-fn manifest_without_version(path: &Path) -> Value {
-    let mut v: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    v.as_object_mut().unwrap().remove("crate_version");
+fn read_digests() -> Value {
+    let p = golden_dir().join("digests.json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e} (the golden set is part of the repository; see fixtures/golden/README.md)",
+            p.display()
+        )
+    });
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// The manifest without `crate_version` (and without `stats` unless `with_stats`).
+fn manifest_for_comparison(path: &Path, with_stats: bool) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut v: Value = serde_json::from_str(&text).unwrap();
+    let o = v.as_object_mut().unwrap();
+    o.remove("crate_version");
+    if !with_stats {
+        o.remove("stats");
+    }
     v
 }
 
@@ -206,56 +238,67 @@ fn manifest_without_version(path: &Path) -> Value {
 #[ignore = "rewrites fixtures/golden/seed0 (set DESCSYNTH_WRITE_GOLDEN=1)"]
 fn write_golden_set() {
     if std::env::var("DESCSYNTH_WRITE_GOLDEN").as_deref() != Ok("1") {
-        eprintln!("skipping: set DESCSYNTH_WRITE_GOLDEN=1 to rewrite fixtures/golden/seed0");
-        return;
+        panic!("set DESCSYNTH_WRITE_GOLDEN=1 to rewrite fixtures/golden/seed0");
     }
     let src = tmp("write");
-    export(host_isas().last().unwrap(), &src);
+    let isa = *host_isas().last().unwrap();
+    export(isa, &src);
     let dst = golden_dir();
     let _ = std::fs::remove_dir_all(&dst);
-    let mut digests = Map::new();
-    for c in COMPONENTS {
+    // one line per array: the diff of a deliberate change names the arrays that changed
+    let mut text = format!(
+        "{{\n  \"schema\": \"descsynth-golden-digests/1\",\n  \"made_by\": \"descsynth oracle export --component all --seed 0 (default flags)\",\n  \"host_class\": {},\n  \"isa\": {},\n  \"digest\": \"FNV-1a 64 of the little-endian bytes of each value widened to 64 bits (float64 bits; integers and bools as int64)\",\n  \"components\": {{",
+        json!(host_class()),
+        json!(isa)
+    );
+    for (ci, c) in COMPONENTS.iter().enumerate() {
         let (sd, dd) = (src.join(c), dst.join(c));
         std::fs::create_dir_all(&dd).unwrap();
         std::fs::copy(sd.join("manifest.json"), dd.join("manifest.json")).unwrap();
-        let mut per_file = Map::new();
+        text.push_str(&format!(
+            "{}\n    \"{c}\": {{",
+            if ci > 0 { "," } else { "" }
+        ));
+        let mut first_file = true;
         for f in FILES {
             let Some(z) = read(&sd.join(format!("{f}.npz"))) else {
                 continue;
             };
             let (mut full, mut sampled) = (Npz::new(), Npz::new());
-            let mut arrays = Map::new();
-            for (name, a) in &z.arrays {
+            text.push_str(&format!(
+                "{}\n      \"{f}\": {{",
+                if first_file { "" } else { "," }
+            ));
+            first_file = false;
+            for (ai, (name, a)) in z.arrays.iter().enumerate() {
                 let s = stride(f, a.len());
                 if s == 1 {
                     full.insert(name, a.clone());
                 } else {
                     sampled.insert(name, sample(a, s));
                 }
-                arrays.insert(
-                    name.clone(),
-                    json!({"shape": a.shape, "dtype": a.data.dtype_name(), "fnv1a64": digest(a),
-                           "stored": if s == 1 { "full" } else { "sample" }, "stride": s}),
-                );
+                let entry = json!({"shape": a.shape, "dtype": a.data.dtype_name(), "fnv1a64": digest(a),
+                       "stored": if s == 1 { "full" } else { "sample" }, "stride": s});
+                text.push_str(&format!(
+                    "{}\n        {}: {}",
+                    if ai > 0 { "," } else { "" },
+                    json!(name),
+                    entry
+                ));
             }
+            text.push_str("\n      }");
             if !full.arrays.is_empty() {
                 full.write(&dd.join(format!("{f}.npz"))).unwrap();
             }
             if !sampled.arrays.is_empty() {
                 sampled.write(&dd.join(format!("{f}.samples.npz"))).unwrap();
             }
-            per_file.insert(f.to_string(), Value::Object(arrays));
         }
-        digests.insert(c.to_string(), Value::Object(per_file));
+        text.push_str("\n    }");
     }
-    let text = serde_json::to_string_pretty(&json!({
-        "schema": "descsynth-golden-digests/1",
-        "made_by": "descsynth oracle export --component all --seed 0 (default flags)",
-        "digest": "FNV-1a 64 of the little-endian bytes of each value widened to 64 bits (float64 bits; integers and bools as int64)",
-        "components": digests,
-    }))
-    .unwrap()
-        + "\n";
+    text.push_str("\n  }\n}\n");
+    let check: Value = serde_json::from_str(&text).expect("digests.json is valid JSON");
+    assert!(check["components"]["render"]["output"]["weights"].is_object());
     std::fs::write(dst.join("digests.json"), text).unwrap();
     std::fs::remove_dir_all(&src).unwrap();
 }
@@ -264,8 +307,29 @@ fn write_golden_set() {
 #[derive(Debug, PartialEq)]
 enum Outcome {
     Identical,
-    /// Differs within its [`ISA_DEPENDENT`] bound; the worst `|a - e| / (atol + rtol |e|)`.
+    /// Differs within its [`host_bound`]; the worst `|a - e| / (atol + rtol |e|)`.
     WithinBound(f64),
+}
+
+/// The rules of one check: is the exporting host of the fixture's class, and (for the outputs of
+/// [`EXACT_KERNELS`]) were that component's weights and inputs bit-identical.
+#[derive(Clone, Copy, Debug)]
+struct Rules {
+    same_class: bool,
+    inputs_identical: bool,
+}
+
+/// The bound within which array `c/f` may differ from the golden one on a host of another class,
+/// or `None` where docs/ORACLE.md says it is bit-stable there too.
+fn host_bound(c: &str, f: &str, rules: Rules) -> Option<Tolerance> {
+    if rules.same_class {
+        return None;
+    }
+    match f {
+        "weights" | "input" => Some(HOST_BOUND_IO),
+        _ if !EXACT_KERNELS.contains(&c) || !rules.inputs_identical => Some(HOST_BOUND_OUT),
+        _ => None,
+    }
 }
 
 /// Compares one exported archive with the golden digests and values; `Err` says why not.
@@ -275,6 +339,7 @@ fn check_file(
     exported: Option<&Npz>,
     want: Option<&Map<String, Value>>,
     gold_dir: &Path,
+    rules: Rules,
 ) -> Result<BTreeMap<String, Outcome>, String> {
     let mut out = BTreeMap::new();
     let (z, want) = match (exported, want) {
@@ -316,14 +381,6 @@ fn check_file(
             out.insert(name.clone(), Outcome::Identical);
             continue;
         }
-        let Some(&(_, _, _, bound)) = ISA_DEPENDENT
-            .iter()
-            .find(|(cc, ff, p, _)| *cc == c && *ff == f && name.starts_with(p))
-        else {
-            return Err(format!(
-                "{c}/{f}.npz {name}: not bit-identical to the golden set, and not an ISA-dependent array"
-            ));
-        };
         let s = meta["stride"].as_u64().unwrap() as usize;
         let stored = if s == 1 { &full } else { &sampled };
         let e = stored
@@ -334,100 +391,150 @@ fn check_file(
         ez.insert(name, e.clone());
         let mut az = Npz::new();
         az.insert(name, sample(a, s));
+        let Some(bound) = host_bound(c, f, rules) else {
+            let zero = Tolerance {
+                rtol: 0.0,
+                atol: 0.0,
+            };
+            let r = compare_npz(&ez, &az, zero);
+            return Err(format!(
+                "{c}/{f}.npz {name}: not bit-identical to the golden set, and docs/ORACLE.md says it is bit-stable on this host{}:\n{}",
+                if s == 1 {
+                    String::new()
+                } else {
+                    format!(" (the values below are every {s}th element; they may all agree)")
+                },
+                r.table()
+            ));
+        };
         let r = compare_npz(&ez, &az, bound);
         if !r.passed() {
             return Err(format!(
-                "{c}/{f}.npz {name}: beyond its ISA bound:\n{}",
+                "{c}/{f}.npz {name}: beyond its host bound (rtol {:e}, atol {:e}):\n{}",
+                bound.rtol,
+                bound.atol,
                 r.table()
             ));
         }
-        let w = r.arrays[0].worst.as_ref().unwrap();
-        let ratio = w.abs_error / (bound.atol + bound.rtol * w.expected.abs());
+        let ratio = r.arrays[0].worst.as_ref().map_or(0.0, |w| {
+            w.abs_error / (bound.atol + bound.rtol * w.expected.abs())
+        });
         out.insert(name.clone(), Outcome::WithinBound(ratio));
     }
     Ok(out)
 }
 
-#[test]
-fn golden_set_is_reproduced_under_every_isa_of_this_host() {
+/// Checks an exported directory (`dir/<component>/...`) against the golden set with the rules of
+/// a host of `class`; adds failures and returns one report line.
+fn check_export(dir: &Path, class: &str, label: &str, failures: &mut Vec<String>) -> String {
+    let digests = read_digests();
     let gold = golden_dir();
-    let digests: Value =
-        serde_json::from_str(&std::fs::read_to_string(gold.join("digests.json")).unwrap()).unwrap();
-    let root = tmp("check");
-    let mut report = String::new();
-    let mut failures = Vec::new();
-    // float32 outputs per ISA, to see how far ISAs are apart
-    let mut f32_out: BTreeMap<(&str, &str), Npz> = BTreeMap::new();
-    for isa in host_isas() {
-        let dir = root.join(isa);
-        export(isa, &dir);
-        let (mut identical, mut bounded, mut worst) = (0usize, 0usize, 0.0f64);
-        for c in COMPONENTS {
-            let want = &digests["components"][c];
-            for f in FILES {
-                let z = read(&dir.join(c).join(format!("{f}.npz")));
-                match check_file(c, f, z.as_ref(), want[f].as_object(), &gold) {
-                    Ok(m) => {
-                        for o in m.values() {
-                            match o {
-                                Outcome::Identical => identical += 1,
-                                Outcome::WithinBound(r) => {
-                                    bounded += 1;
-                                    worst = worst.max(*r);
+    let fixture_class = digests["host_class"].as_str().unwrap_or("?");
+    let same_class = class == fixture_class;
+    let (mut identical, mut bounded, mut worst) = (0usize, 0usize, 0.0f64);
+    let mut bounded_names = Vec::new();
+    for c in COMPONENTS {
+        let want = &digests["components"][c];
+        let mut rules = Rules {
+            same_class,
+            inputs_identical: true,
+        };
+        for f in FILES {
+            let z = read(&dir.join(c).join(format!("{f}.npz")));
+            match check_file(c, f, z.as_ref(), want[f].as_object(), &gold, rules) {
+                Ok(m) => {
+                    for o in m.values() {
+                        match o {
+                            Outcome::Identical => identical += 1,
+                            Outcome::WithinBound(r) => {
+                                bounded += 1;
+                                worst = worst.max(*r);
+                                bounded_names.push(format!("{c}/{f}"));
+                                if f != "output" {
+                                    rules.inputs_identical = false;
                                 }
                             }
                         }
                     }
-                    Err(e) => failures.push(format!("[{isa}] {e}")),
                 }
-            }
-            let (mg, me) = (
-                manifest_without_version(&gold.join(c).join("manifest.json")),
-                manifest_without_version(&dir.join(c).join("manifest.json")),
-            );
-            if mg != me {
-                failures.push(format!(
-                    "[{isa}] {c}/manifest.json differs from the golden one"
-                ));
-            }
-            // the float32 path under this ISA against the float64 golden output
-            let m = manifest_without_version(&dir.join(c).join("manifest.json"));
-            if let Some(cmd) = m["command_f32"].as_str() {
-                let args: Vec<&str> = cmd.split_whitespace().skip(1).collect();
-                descsynth(isa, &args, Some(&dir.join(c)));
-                let t = &m["tolerances"]["f32"];
-                let tol = Tolerance {
-                    rtol: t["rtol"].as_f64().unwrap(),
-                    atol: t["atol"].as_f64().unwrap(),
-                };
-                let e = Npz::read(&dir.join(c).join("output.npz")).unwrap();
-                let a = Npz::read(&dir.join(c).join("actual_f32.npz")).unwrap();
-                let r = compare_npz(&e, &a, tol);
-                let ratio = r
-                    .arrays
-                    .iter()
-                    .filter_map(|x| {
-                        let w = x.worst.as_ref()?;
-                        Some(w.abs_error / (tol.atol + tol.rtol * w.expected.abs()))
-                    })
-                    .fold(0.0, f64::max);
-                report.push_str(&format!(
-                    "  [{isa}] {c:10} f32 vs f64 golden: {} (worst error / f32 allowance {ratio:.3})\n",
-                    if r.passed() { "pass" } else { "FAIL" }
-                ));
-                if !r.passed() {
-                    failures.push(format!("[{isa}] {c} float32 path:\n{}", r.table()));
-                }
-                f32_out.insert((isa, c), a);
+                Err(e) => failures.push(format!("[{label}] {e}")),
             }
         }
-        report.push_str(&format!(
-            "[{isa}] float64 golden set: {identical} arrays bit-identical, {bounded} within their ISA bound (worst {worst:.3} of the bound)\n"
-        ));
+        let (mg, me) = (
+            manifest_for_comparison(&gold.join(c).join("manifest.json"), same_class),
+            manifest_for_comparison(&dir.join(c).join("manifest.json"), same_class),
+        );
+        if mg != me {
+            failures.push(format!(
+                "[{label}] {c}/manifest.json differs from the golden one"
+            ));
+        }
     }
-    // on one host the float64 files do not depend on DESCSYNTH_ISA (faer picks its kernels itself,
-    // the crate's own float64 kernels are exact or not dispatched by ISA)
+    bounded_names.dedup();
+    format!(
+        "[{label}] host class {class} (golden set: {fixture_class}): {identical} arrays bit-identical, {bounded} within their host bound (worst {worst:.3} of the bound){}\n",
+        if bounded_names.is_empty() {
+            String::new()
+        } else {
+            format!(" in {}", bounded_names.join(", "))
+        }
+    )
+}
+
+#[test]
+fn golden_set_is_reproduced_under_every_isa_of_this_host() {
+    let class = host_class();
+    let root = tmp("check");
+    let mut report = String::new();
+    let mut failures = Vec::new();
     let isas = host_isas();
+    // float32 outputs per ISA, to see how far ISAs are apart
+    let mut f32_out: BTreeMap<(&str, &str), Npz> = BTreeMap::new();
+    for &isa in &isas {
+        let dir = root.join(isa);
+        export(isa, &dir);
+        report.push_str(&check_export(&dir, &class, isa, &mut failures));
+        for c in COMPONENTS {
+            // the float32 path under this ISA against the float64 golden output
+            let m = manifest_for_comparison(&dir.join(c).join("manifest.json"), true);
+            let Some(cmd) = m["command_f32"].as_str() else {
+                assert_eq!(c, "pnp", "{c}: no float32 command in the manifest");
+                continue;
+            };
+            let args: Vec<&str> = cmd.split_whitespace().skip(1).collect();
+            descsynth(isa, &args, Some(&dir.join(c)));
+            let t = &m["tolerances"]["f32"];
+            let tol = Tolerance {
+                rtol: t["rtol"].as_f64().unwrap(),
+                atol: t["atol"].as_f64().unwrap(),
+            };
+            let e = Npz::read(&dir.join(c).join("output.npz")).unwrap();
+            let a = Npz::read(&dir.join(c).join("actual_f32.npz")).unwrap();
+            let r = compare_npz(&e, &a, tol);
+            let ratio = r
+                .arrays
+                .iter()
+                .filter_map(|x| {
+                    let w = x.worst.as_ref()?;
+                    Some(w.abs_error / (tol.atol + tol.rtol * w.expected.abs()))
+                })
+                .fold(0.0, f64::max);
+            report.push_str(&format!(
+                "  [{isa}] {c:10} f32 vs f64 golden: {} (worst error / f32 allowance {ratio:.3})\n",
+                if r.passed() { "pass" } else { "FAIL" }
+            ));
+            if !r.passed() {
+                failures.push(format!("[{isa}] {c} float32 path:\n{}", r.table()));
+            }
+            f32_out.insert((isa, c), a);
+        }
+    }
+    let zero = Tolerance {
+        rtol: 0.0,
+        atol: 0.0,
+    };
+    // on one host the float64 files do not depend on DESCSYNTH_ISA (it selects float32 kernels
+    // and the hash grid's, which are exact; faer picks its own kernels from the CPU)
     for isa in &isas[1..] {
         for c in COMPONENTS {
             for f in FILES {
@@ -435,44 +542,44 @@ fn golden_set_is_reproduced_under_every_isa_of_this_host() {
                     root.join(isas[0]).join(c).join(format!("{f}.npz")),
                     root.join(isa).join(c).join(format!("{f}.npz")),
                 );
-                if let (Some(z0), Some(z1)) = (read(&p0), read(&p1)) {
-                    let zero = Tolerance {
-                        rtol: 0.0,
-                        atol: 0.0,
-                    };
-                    let r = compare_npz(&z0, &z1, zero);
-                    if !r.passed() {
-                        failures.push(format!(
-                            "{c}/{f}.npz: DESCSYNTH_ISA={isa} differs from {}:\n{}",
-                            isas[0],
-                            r.table()
-                        ));
+                match (read(&p0), read(&p1)) {
+                    (Some(z0), Some(z1)) => {
+                        let r = compare_npz(&z0, &z1, zero);
+                        if !r.passed() {
+                            failures.push(format!(
+                                "{c}/{f}.npz: DESCSYNTH_ISA={isa} differs from {}:\n{}",
+                                isas[0],
+                                r.table()
+                            ));
+                        }
                     }
+                    (None, None) => {}
+                    _ => failures.push(format!("{c}/{f}.npz: written under one ISA only")),
                 }
             }
         }
     }
-    // float32 outputs of the ISAs against the first (scalar)
+    // float32 outputs of the ISAs against each other
     for c in COMPONENTS {
-        let Some(base) = f32_out.get(&(isas[0], c)) else {
-            continue;
-        };
-        for isa in &isas[1..] {
-            let r = compare_npz(
-                base,
-                &f32_out[&(*isa, c)],
-                Tolerance {
-                    rtol: 0.0,
-                    atol: 0.0,
-                },
-            );
-            let worst_rel = r.arrays.iter().map(|x| x.max_rel).fold(0.0, f64::max);
-            report.push_str(&format!(
-                "  f32 {c:10} {isa} vs {}: {} of {} arrays bit-identical, max rel difference {worst_rel:.2e}\n",
-                isas[0],
-                r.summary.pass,
-                r.summary.arrays
-            ));
+        for (i, a) in isas.iter().enumerate() {
+            for b in &isas[i + 1..] {
+                let (Some(za), Some(zb)) = (f32_out.get(&(*a, c)), f32_out.get(&(*b, c))) else {
+                    continue;
+                };
+                let r = compare_npz(za, zb, zero);
+                let max_abs = r.arrays.iter().map(|x| x.max_abs).fold(0.0, f64::max);
+                report.push_str(&format!(
+                    "  f32 {c:10} {b} vs {a}: {} of {} arrays bit-identical, max abs difference {max_abs:.2e}\n",
+                    r.summary.pass, r.summary.arrays
+                ));
+                let must = F32_SAME_UNDER_EVERY_ISA.contains(&c) || *a != "scalar";
+                if must && !r.passed() {
+                    failures.push(format!(
+                        "{c} float32: DESCSYNTH_ISA={b} differs from {a}, docs/ORACLE.md says they agree:\n{}",
+                        r.table()
+                    ));
+                }
+            }
         }
     }
     eprintln!("{report}");
@@ -486,29 +593,170 @@ fn golden_set_is_reproduced_under_every_isa_of_this_host() {
 }
 
 #[test]
-fn a_changed_bit_is_caught_and_named() {
-    // the check itself can fail: flip the last bit of one golden value
-    let gold = golden_dir();
-    let digests: Value =
-        serde_json::from_str(&std::fs::read_to_string(gold.join("digests.json")).unwrap()).unwrap();
-    let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
-    let w = z.arrays.get_mut("weights").unwrap();
-    if let Data::F64(v) = &mut w.data {
-        v[5] = f64::from_bits(v[5].to_bits() ^ 1);
-    }
-    let want = digests["components"]["render"]["output"].as_object();
-    let err = check_file("render", "output", Some(&z), want, &gold).unwrap_err();
+#[ignore = "checks an export made elsewhere (set DESCSYNTH_GOLDEN_CHECK=DIR, DESCSYNTH_GOLDEN_HOST=CLASS)"]
+fn check_an_export_from_another_host() {
+    let (Ok(dir), Ok(class)) = (
+        std::env::var("DESCSYNTH_GOLDEN_CHECK"),
+        std::env::var("DESCSYNTH_GOLDEN_HOST"),
+    ) else {
+        panic!("set DESCSYNTH_GOLDEN_CHECK to the export's directory and DESCSYNTH_GOLDEN_HOST to its host class (x86_64+fma for x86-64 with AVX2 and FMA, else the architecture: x86_64, aarch64, ...)");
+    };
+    let mut failures = Vec::new();
+    let report = check_export(Path::new(&dir), &class, "export", &mut failures);
+    eprintln!("{report}");
     assert!(
-        err.contains("weights") && err.contains("not bit-identical"),
+        failures.is_empty(),
+        "{} problems:\n{}\n{report}",
+        failures.len(),
+        failures.join("\n")
+    );
+}
+
+/// The fixture agrees with itself: every array stored in full has the committed digest, every
+/// sampled one the committed length, and every file the digests name is there.
+#[test]
+fn golden_set_is_complete_and_consistent() {
+    let digests = read_digests();
+    let gold = golden_dir();
+    assert_eq!(digests["schema"], "descsynth-golden-digests/1");
+    let mut checked = 0;
+    for c in COMPONENTS {
+        let files = digests["components"][c]
+            .as_object()
+            .unwrap_or_else(|| panic!("{c} missing in digests.json"));
+        assert!(files.contains_key("input") && files.contains_key("output"));
+        assert!(gold.join(c).join("manifest.json").exists(), "{c} manifest");
+        for (f, arrays) in files {
+            let full = read(&gold.join(c).join(format!("{f}.npz")));
+            let sampled = read(&gold.join(c).join(format!("{f}.samples.npz")));
+            for (name, meta) in arrays.as_object().unwrap() {
+                let s = meta["stride"].as_u64().unwrap() as usize;
+                let len: usize = serde_json::from_value::<Vec<usize>>(meta["shape"].clone())
+                    .unwrap()
+                    .iter()
+                    .product();
+                if s == 1 {
+                    let a = full
+                        .as_ref()
+                        .and_then(|z| z.arrays.get(name))
+                        .unwrap_or_else(|| panic!("{c}/{f}.npz {name} missing"));
+                    assert_eq!(digest(a), meta["fnv1a64"], "{c}/{f} {name}");
+                } else {
+                    let a = sampled
+                        .as_ref()
+                        .and_then(|z| z.arrays.get(name))
+                        .unwrap_or_else(|| panic!("{c}/{f}.samples.npz {name} missing"));
+                    assert_eq!(a.len(), len.div_ceil(s), "{c}/{f} {name} sample length");
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked > 300, "only {checked} arrays in the golden set");
+}
+
+#[test]
+fn a_changed_bit_is_caught_and_named() {
+    let gold = golden_dir();
+    let digests = read_digests();
+    let want = digests["components"]["render"]["output"].as_object();
+    let same = Rules {
+        same_class: true,
+        inputs_identical: true,
+    };
+    let flip = |name: &str, i: usize| {
+        let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
+        let w = z.arrays.get_mut(name).unwrap();
+        match &mut w.data {
+            Data::F64(v) => v[i] = f64::from_bits(v[i].to_bits() ^ 1),
+            _ => panic!("render {name} is not float64"),
+        }
+        z
+    };
+    // one ulp of one value fails, on the fixture's host class and, for an exact kernel whose
+    // inputs are identical, on any other
+    let z = flip("weights", 5);
+    for rules in [
+        same,
+        Rules {
+            same_class: false,
+            inputs_identical: true,
+        },
+    ] {
+        let err = check_file("render", "output", Some(&z), want, &gold, rules).unwrap_err();
+        assert!(
+            err.contains("weights") && err.contains("not bit-identical"),
+            "{err}"
+        );
+    }
+    // on another host class with host-dependent inputs, one ulp is within the bound, 1e-9 is not
+    let other = Rules {
+        same_class: false,
+        inputs_identical: false,
+    };
+    let m = check_file("render", "output", Some(&z), want, &gold, other).unwrap();
+    assert!(matches!(m["weights"], Outcome::WithinBound(r) if r > 0.0 && r < 1e-3));
+    let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
+    if let Data::F64(v) = &mut z.arrays.get_mut("color").unwrap().data {
+        v[7] *= 1.0 + 1e-9;
+    }
+    let err = check_file("render", "output", Some(&z), want, &gold, other).unwrap_err();
+    assert!(
+        err.contains("color") && err.contains("beyond its host bound"),
+        "{err}"
+    );
+    // a sampled array (D2S's MLP gradients) changed off its sample is still caught by the digest
+    let d2s = digests["components"]["d2s"]["output"].as_object().unwrap();
+    let (name, meta) = d2s
+        .iter()
+        .find(|(_, m)| m["stride"].as_u64().unwrap() > 1)
+        .expect("a sampled D2S output");
+    let s = meta["stride"].as_u64().unwrap() as usize;
+    let len: usize = serde_json::from_value::<Vec<usize>>(meta["shape"].clone())
+        .unwrap()
+        .iter()
+        .product();
+    let mut sampled = Npz::read(&gold.join("d2s/output.samples.npz")).unwrap();
+    let smp = sampled.arrays.remove(name).unwrap().to_f64_vec();
+    // rebuild a full array that agrees with the sample and has its other values made up: its
+    // digest cannot match, so the check fails although every sampled value agrees
+    let mut v = vec![0.5; len];
+    for (k, x) in smp.iter().enumerate() {
+        v[k * s] = *x;
+    }
+    let shape: Vec<usize> = serde_json::from_value(meta["shape"].clone()).unwrap();
+    let mut z = Npz::new();
+    for (n, m) in d2s {
+        let sh: Vec<usize> = serde_json::from_value(m["shape"].clone()).unwrap();
+        let l = sh.iter().product();
+        z.insert(n, NdArray::f64(&sh, vec![0.0; l]));
+    }
+    z.insert(name, NdArray::f64(&shape, v));
+    let full = Npz::read(&gold.join("d2s/output.npz")).unwrap();
+    for (n, a) in full.arrays {
+        z.insert(&n, a);
+    }
+    let err = check_file("d2s", "output", Some(&z), Some(d2s), &gold, same).unwrap_err();
+    assert!(
+        err.contains(name.as_str()) && err.contains("not bit-identical"),
         "{err}"
     );
     // the unchanged file passes, all bit-identical
     let z = Npz::read(&gold.join("render/output.npz")).unwrap();
-    let m = check_file("render", "output", Some(&z), want, &gold).unwrap();
+    let m = check_file("render", "output", Some(&z), want, &gold, same).unwrap();
     assert!(!m.is_empty() && m.values().all(|o| *o == Outcome::Identical));
     // a missing array is named
     let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
     z.arrays.remove("depth_median");
-    let err = check_file("render", "output", Some(&z), want, &gold).unwrap_err();
+    let err = check_file("render", "output", Some(&z), want, &gold, same).unwrap_err();
     assert!(err.contains("golden set has"), "{err}");
+    // a reshaped array is named
+    let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
+    let a = z.arrays.get_mut("depth_median").unwrap();
+    a.shape = vec![a.len()];
+    let err = check_file("render", "output", Some(&z), want, &gold, same).unwrap_err();
+    assert!(
+        err.contains("depth_median") && err.contains("golden"),
+        "{err}"
+    );
 }
