@@ -1,6 +1,6 @@
 //! `oracle compare`: pass, fail, missing, shape, dtype and NaN cases through the library and the
-//! binary (exit codes, table, summary line, JSON on stdout and to a file), and agreement of the
-//! reference's float64 files with themselves.
+//! binary (exit codes, table, summary line, JSON on stdout and to a file), and agreement of an
+//! upstream float64 file (committed fixture, and the reference's when set) with itself.
 
 use descsynth::io::npz::{Data, NdArray, Npz};
 use descsynth::oracle::compare::{compare_arrays, compare_files, compare_npz, Status, Tolerance};
@@ -283,22 +283,35 @@ fn every_failure_kind_is_named_in_the_table_and_the_summary() {
     std::fs::remove_dir_all(&d).unwrap();
 }
 
+/// An upstream float64 file compares equal to itself at zero tolerance, with every error exactly
+/// 0: the committed fixture on every clone, and the reference folder's copy when
+/// `DESCSYNTH_REFERENCE` is set.
 #[test]
-fn reference_float64_file_matches_itself_exactly() {
-    let Ok(r) = std::env::var("DESCSYNTH_REFERENCE") else {
-        eprintln!("skipping: DESCSYNTH_REFERENCE unset");
-        return;
-    };
-    let p = PathBuf::from(r).join("xfeat_lighterglue/lighterglue_io_f64.npz");
-    let rep = compare_files(
-        &p,
-        &p,
-        Tolerance {
-            rtol: 0.0,
-            atol: 0.0,
-        },
-    )
-    .unwrap();
-    assert!(rep.passed(), "{}", rep.table());
-    assert!(rep.arrays.iter().all(|a| a.max_abs == 0.0));
+fn upstream_float64_file_matches_itself_exactly() {
+    let rel = "xfeat_lighterglue/lighterglue_io_f64.npz";
+    let mut files = vec![PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/upstream")
+        .join(rel)];
+    if let Some(r) = std::env::var_os("DESCSYNTH_REFERENCE") {
+        files.push(PathBuf::from(r).join(rel));
+    }
+    for p in files {
+        let rep = compare_files(
+            &p,
+            &p,
+            Tolerance {
+                rtol: 0.0,
+                atol: 0.0,
+            },
+        )
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(rep.passed(), "{}", rep.table());
+        assert!(
+            rep.arrays.len() >= 5,
+            "{}: {} arrays",
+            p.display(),
+            rep.arrays.len()
+        );
+        assert!(rep.arrays.iter().all(|a| a.max_abs == 0.0));
+    }
 }
