@@ -1,9 +1,84 @@
 //! Oracle entry points: per-component inputs and outputs in npz for checking other implementations,
 //! golden-file export and comparison.
 //!
+//! Each contract is one function from the input archive (and the component's settings) to the
+//! output archive, with the array names and shapes of docs/ORACLE.md; the command line
+//! (`descsynth oracle <component>`) only reads and writes the files.
+//!
 //! - [`compare`]: array-by-array comparison of two npz files with a tolerance (`descsynth oracle
 //!   compare`).
 //! - [`export`]: seeded random weights and inputs for golden files (`descsynth oracle export`).
+//! - [`render`]: nerfstudio's volume rendering, forward and backward (`descsynth oracle render`).
+//! - D2S's contract is [`crate::d2s::oracle`].
 
 pub mod compare;
 pub mod export;
+pub mod render;
+
+use crate::io::npz::{NdArray, NpzError};
+use crate::Real;
+
+/// Floating-point precision an oracle contract computes in (`--precision f64|f32`); inputs are
+/// read as float64 and rounded once to the working type, outputs are written in that type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Precision {
+    /// float64: the ground truth.
+    F64,
+    /// float32.
+    F32,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = OracleError;
+    fn from_str(s: &str) -> Result<Self, OracleError> {
+        match s {
+            "f64" => Ok(Precision::F64),
+            "f32" => Ok(Precision::F32),
+            other => Err(OracleError::Precision(other.to_string())),
+        }
+    }
+}
+
+/// A bad input of an oracle contract.
+#[derive(Debug, thiserror::Error)]
+pub enum OracleError {
+    /// A missing, unreadable or mis-shaped array.
+    #[error(transparent)]
+    Npz(#[from] NpzError),
+    /// A precision name other than `f64` or `f32`.
+    #[error("--precision must be f64 or f32, got '{0}'")]
+    Precision(String),
+    /// NaN or an infinity in an input array (`index` into the flattened array).
+    #[error("{name} has a non-finite value at flat index {index}")]
+    NonFinite { name: &'static str, index: usize },
+    /// Values or shapes the component cannot process; the message names the array.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+/// The first non-finite value of each named array, as [`OracleError::NonFinite`].
+pub(crate) fn check_finite(arrays: &[(&'static str, &[f64])]) -> Result<(), OracleError> {
+    for (name, v) in arrays {
+        if let Some(index) = v.iter().position(|x| !x.is_finite()) {
+            return Err(OracleError::NonFinite { name, index });
+        }
+    }
+    Ok(())
+}
+
+/// float64 values rounded once to `T`.
+pub(crate) fn to_real<T: Real>(v: &[f64]) -> Vec<T> {
+    v.iter().map(|x| T::of(*x)).collect()
+}
+
+/// An output array in the working precision: float64 for `f64`, float32 for `f32`.
+pub(crate) fn real_array<T: Real>(shape: &[usize], v: &[T]) -> NdArray {
+    if T::NAME == "f64" {
+        NdArray::f64(shape, v.iter().map(|x| x.to_f64_lossless()).collect())
+    } else {
+        NdArray::f32(
+            shape,
+            v.iter().map(|x| x.to_f64_lossless() as f32).collect(),
+        )
+    }
+}

@@ -1,0 +1,142 @@
+//! The oracle contracts of the library (`descsynth::oracle::<component>::run_oracle`), called
+//! directly as the command line, the Python bindings and other tests call them: output names,
+//! shapes and precision, the committed golden outputs reproduced bit for bit, and bad inputs
+//! named.
+
+use descsynth::io::npz::{NdArray, Npz};
+use descsynth::oracle::compare::{compare_npz, Tolerance};
+use descsynth::oracle::{render, OracleError, Precision};
+use std::path::{Path, PathBuf};
+
+fn golden(component: &str, file: &str) -> Npz {
+    let p: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/golden/seed0")
+        .join(component)
+        .join(file);
+    Npz::read(&p).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// `got` has exactly the arrays of `want`, bit for bit.
+fn assert_identical(label: &str, want: &Npz, got: &Npz) {
+    let r = compare_npz(
+        want,
+        got,
+        Tolerance {
+            rtol: 0.0,
+            atol: 0.0,
+        },
+    );
+    assert!(r.passed(), "{label}:\n{}", r.table());
+    for (name, a) in &want.arrays {
+        let b = &got.arrays[name];
+        let same = a
+            .to_f64_vec()
+            .iter()
+            .zip(b.to_f64_vec())
+            .all(|(x, y)| x.to_bits() == y.to_bits());
+        assert!(
+            same && a.data.dtype_name() == b.data.dtype_name(),
+            "{label} {name}"
+        );
+    }
+}
+
+fn render_input(r: usize, s: usize) -> Npz {
+    let mut z = Npz::new();
+    let st: Vec<f64> = (0..r * s).map(|i| (i % s) as f64 * 0.1).collect();
+    let en: Vec<f64> = st.iter().map(|x| x + 0.1).collect();
+    z.insert("starts", NdArray::f64(&[r, s, 1], st));
+    z.insert("ends", NdArray::f64(&[r, s, 1], en));
+    z.insert("densities", NdArray::f64(&[r, s, 1], vec![2.0; r * s]));
+    z.insert("rgb", NdArray::f64(&[r, s, 3], vec![0.5; r * s * 3]));
+    z.insert("background", NdArray::f64(&[3], vec![1.0, 0.0, 0.0]));
+    z.insert(
+        "upstream_grad_color",
+        NdArray::f64(&[r, 3], vec![1.0; r * 3]),
+    );
+    z.insert("upstream_grad_depth", NdArray::f64(&[r, 1], vec![1.0; r]));
+    z.insert(
+        "upstream_grad_accumulation",
+        NdArray::f64(&[r, 1], vec![1.0; r]),
+    );
+    z
+}
+
+#[test]
+fn render_reproduces_the_golden_output() {
+    let out = render::run_oracle(&golden("render", "input.npz"), Precision::F64).unwrap();
+    assert_identical("render", &golden("render", "output.npz"), &out);
+}
+
+#[test]
+fn render_outputs_have_the_contract_names_shapes_and_values() {
+    let z = render_input(2, 4);
+    let o = render::run_oracle(&z, Precision::F64).unwrap();
+    for (name, shape) in [
+        ("weights", vec![2, 4, 1]),
+        ("color", vec![2, 3]),
+        ("depth_expected", vec![2, 1]),
+        ("depth_median", vec![2, 1]),
+        ("accumulation", vec![2, 1]),
+        ("grad_densities", vec![2, 4, 1]),
+        ("grad_rgb", vec![2, 4, 3]),
+    ] {
+        let a = o.get(name).unwrap();
+        assert_eq!(a.shape, shape, "{name}");
+        assert_eq!(a.data.dtype_name(), "float64", "{name}");
+    }
+    assert_eq!(o.arrays.len(), 7);
+    // uniform density 2 over a length of 0.4: accumulation 1 - exp(-0.8), the rest red background
+    let acc = o.get("accumulation").unwrap().to_f64_vec();
+    assert!((acc[0] - (1.0 - (-0.8f64).exp())).abs() < 1e-15, "{acc:?}");
+    let col = o.get("color").unwrap().to_f64_vec();
+    assert!((col[0] - (0.5 * acc[0] + 1.0 - acc[0])).abs() < 1e-15);
+    assert!((col[1] - 0.5 * acc[0]).abs() < 1e-15);
+    let o32 = render::run_oracle(&z, Precision::F32).unwrap();
+    assert_eq!(o32.get("color").unwrap().data.dtype_name(), "float32");
+    let c32 = o32.get("color").unwrap().to_f64_vec();
+    assert!((c32[0] - col[0]).abs() < 1e-6);
+}
+
+#[test]
+fn render_bad_inputs_are_named() {
+    let mut z = render_input(1, 3);
+    z.insert(
+        "densities",
+        NdArray::f64(&[1, 3, 1], vec![1.0, f64::NAN, 1.0]),
+    );
+    let e = render::run_oracle(&z, Precision::F64).unwrap_err();
+    assert!(matches!(
+        e,
+        OracleError::NonFinite {
+            name: "densities",
+            index: 1
+        }
+    ));
+    assert_eq!(
+        e.to_string(),
+        "densities has a non-finite value at flat index 1"
+    );
+    z.insert("densities", NdArray::f64(&[1, 3, 1], vec![1.0, -1.0, 1.0]));
+    let e = render::run_oracle(&z, Precision::F64)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("non-negative (index 1)"), "{e}");
+    z.insert("densities", NdArray::f64(&[1, 2, 1], vec![1.0; 2]));
+    let e = render::run_oracle(&z, Precision::F64).unwrap_err();
+    assert!(matches!(e, OracleError::Npz(_)), "{e}");
+    assert!(e.to_string().contains("densities"), "{e}");
+    z.arrays.remove("densities");
+    let e = render::run_oracle(&z, Precision::F64)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("densities"), "{e}");
+    let mut z = render_input(1, 3);
+    z.insert("ends", NdArray::f64(&[1, 3, 1], vec![0.1, 0.05, 0.3]));
+    let e = render::run_oracle(&z, Precision::F64)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("sample 1 has end < start"), "{e}");
+    let e = "f16".parse::<Precision>().unwrap_err().to_string();
+    assert!(e.contains("'f16'"), "{e}");
+}
