@@ -4,8 +4,9 @@
 //! named.
 
 use descsynth::io::npz::{NdArray, Npz};
+use descsynth::nerf::hashgrid::{HashGridConfig, HashVariant};
 use descsynth::oracle::compare::{compare_npz, Tolerance};
-use descsynth::oracle::{render, OracleError, Precision};
+use descsynth::oracle::{hashgrid, render, OracleError, Precision};
 use std::path::{Path, PathBuf};
 
 fn golden(component: &str, file: &str) -> Npz {
@@ -14,6 +15,14 @@ fn golden(component: &str, file: &str) -> Npz {
         .join(component)
         .join(file);
     Npz::read(&p).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn manifest(component: &str) -> serde_json::Value {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/golden/seed0")
+        .join(component)
+        .join("manifest.json");
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
 /// `got` has exactly the arrays of `want`, bit for bit.
@@ -139,4 +148,86 @@ fn render_bad_inputs_are_named() {
     assert!(e.contains("sample 1 has end < start"), "{e}");
     let e = "f16".parse::<Precision>().unwrap_err().to_string();
     assert!(e.contains("'f16'"), "{e}");
+}
+
+fn golden_hashgrid_config() -> HashGridConfig {
+    let c = &manifest("hashgrid")["config"];
+    HashGridConfig {
+        variant: c["variant"].as_str().unwrap().parse().unwrap(),
+        levels: c["levels"].as_u64().unwrap() as usize,
+        min_res: c["min_res"].as_f64().unwrap(),
+        max_res: c["max_res"].as_f64().unwrap(),
+        log2_table: c["log2_table"].as_u64().unwrap() as u32,
+        features: c["features"].as_u64().unwrap() as usize,
+    }
+}
+
+#[test]
+fn hashgrid_reproduces_the_golden_output() {
+    let out = hashgrid::run_oracle(
+        golden_hashgrid_config(),
+        &golden("hashgrid", "input.npz"),
+        Precision::F64,
+    )
+    .unwrap();
+    assert_identical("hashgrid", &golden("hashgrid", "output.npz"), &out);
+    let o32 = hashgrid::run_oracle(
+        golden_hashgrid_config(),
+        &golden("hashgrid", "input.npz"),
+        Precision::F32,
+    )
+    .unwrap();
+    assert_eq!(o32.get("encoded").unwrap().data.dtype_name(), "float32");
+}
+
+#[test]
+fn hashgrid_bad_inputs_are_named() {
+    let config = HashGridConfig {
+        variant: HashVariant::Nerfstudio,
+        levels: 2,
+        min_res: 4.0,
+        max_res: 8.0,
+        log2_table: 4,
+        features: 2,
+    };
+    let mut z = Npz::new();
+    z.insert("hash_table", NdArray::f64(&[32, 2], vec![0.1; 64]));
+    z.insert("positions", NdArray::f64(&[1, 3], vec![0.5; 3]));
+    z.insert("upstream_grad", NdArray::f64(&[1, 4], vec![1.0; 4]));
+    let o = hashgrid::run_oracle(config, &z, Precision::F64).unwrap();
+    assert_eq!(o.get("encoded").unwrap().shape, vec![1, 4]);
+    assert_eq!(o.get("grad_hash_table").unwrap().shape, vec![32, 2]);
+    assert_eq!(o.get("grad_positions").unwrap().shape, vec![1, 3]);
+    // every level interpolates a constant table: the encoding is that constant
+    assert!(o
+        .get("encoded")
+        .unwrap()
+        .to_f64_vec()
+        .iter()
+        .all(|v| (v - 0.1).abs() < 1e-15));
+    let mut bad = z.clone();
+    bad.insert("hash_table", NdArray::f64(&[10, 2], vec![0.0; 20]));
+    let e = hashgrid::run_oracle(config, &bad, Precision::F64)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("hash_table has 10 rows; expected L*2^T = 32"),
+        "{e}"
+    );
+    let mut bad = z.clone();
+    bad.insert("positions", NdArray::f64(&[1, 3], vec![0.5, f64::NAN, 0.5]));
+    let e = hashgrid::run_oracle(config, &bad, Precision::F64)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("non-finite"), "{e}");
+    let e = hashgrid::run_oracle(
+        HashGridConfig {
+            levels: 0,
+            ..config
+        },
+        &z,
+        Precision::F64,
+    )
+    .unwrap_err();
+    assert!(matches!(e, OracleError::Nerf(_)), "{e}");
 }

@@ -8,11 +8,14 @@
 //! - [`compare`]: array-by-array comparison of two npz files with a tolerance (`descsynth oracle
 //!   compare`).
 //! - [`export`]: seeded random weights and inputs for golden files (`descsynth oracle export`).
+//! - [`hashgrid`]: the multiresolution hash encoding, forward and backward (`descsynth oracle
+//!   hashgrid`).
 //! - [`render`]: nerfstudio's volume rendering, forward and backward (`descsynth oracle render`).
 //! - D2S's contract is [`crate::d2s::oracle`].
 
 pub mod compare;
 pub mod export;
+pub mod hashgrid;
 pub mod render;
 
 use crate::io::npz::{NdArray, NpzError};
@@ -54,6 +57,9 @@ pub enum OracleError {
     /// Values or shapes the component cannot process; the message names the array.
     #[error("{0}")]
     Invalid(String),
+    /// A NeRF component's configuration or table the component rejects.
+    #[error(transparent)]
+    Nerf(#[from] crate::nerf::NerfError),
 }
 
 /// The first non-finite value of each named array, as [`OracleError::NonFinite`].
