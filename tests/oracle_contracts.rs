@@ -6,7 +6,7 @@
 use descsynth::io::npz::{NdArray, Npz};
 use descsynth::nerf::hashgrid::{HashGridConfig, HashVariant};
 use descsynth::oracle::compare::{compare_npz, Tolerance};
-use descsynth::oracle::{hashgrid, render, OracleError, Precision};
+use descsynth::oracle::{camera_opt, hashgrid, render, OracleError, Precision};
 use std::path::{Path, PathBuf};
 
 fn golden(component: &str, file: &str) -> Npz {
@@ -230,4 +230,121 @@ fn hashgrid_bad_inputs_are_named() {
     )
     .unwrap_err();
     assert!(matches!(e, OracleError::Nerf(_)), "{e}");
+}
+
+fn camera_opt_input() -> Npz {
+    let mut z = Npz::new();
+    let v = |k: usize, s: f64| -> Vec<f64> {
+        (0..12).map(|i| ((i * k % 7) as f64 - 3.0) * s).collect()
+    };
+    z.insert(
+        "pose_adjustment",
+        NdArray::f64(
+            &[2, 6],
+            vec![
+                0.01, -0.02, 0.03, 0.2, -0.1, 0.05, 0.0, 0.0, 0.0, 0.004, 0.0, -0.003,
+            ],
+        ),
+    );
+    z.insert("camera_indices", NdArray::i64(&[4], vec![0, 1, 1, 0]));
+    z.insert("origins", NdArray::f64(&[4, 3], v(3, 0.2)));
+    z.insert("directions", NdArray::f64(&[4, 3], v(5, 0.3)));
+    z.insert("upstream_grad_origins", NdArray::f64(&[4, 3], v(2, 0.1)));
+    z.insert(
+        "upstream_grad_directions",
+        NdArray::f64(&[4, 3], v(4, 0.15)),
+    );
+    z
+}
+
+#[test]
+fn camera_opt_is_the_library_kernel_with_the_contract_names() {
+    use descsynth::nerf::camera_opt::{apply_to_rays, CameraOptConfig};
+    let z = camera_opt_input();
+    let o = camera_opt::run_oracle(&z, Precision::F64).unwrap();
+    let f = |n: &str| z.get(n).unwrap().to_f64_vec();
+    let lib = apply_to_rays(
+        &f("pose_adjustment"),
+        &CameraOptConfig::so3xr3(),
+        &[0, 1, 1, 0],
+        &f("origins"),
+        &f("directions"),
+        &f("upstream_grad_origins"),
+        &f("upstream_grad_directions"),
+    )
+    .unwrap();
+    for (name, shape, want) in [
+        (
+            "correction_matrices",
+            vec![2, 3, 4],
+            &lib.correction_matrices,
+        ),
+        ("origins", vec![4, 3], &lib.origins),
+        ("directions", vec![4, 3], &lib.directions),
+        (
+            "grad_pose_adjustment",
+            vec![2, 6],
+            &lib.grad_pose_adjustment,
+        ),
+        ("grad_regularizer", vec![2, 6], &lib.grad_regularizer),
+    ] {
+        let a = o.get(name).unwrap();
+        assert_eq!(a.shape, shape, "{name}");
+        let same = a
+            .to_f64_vec()
+            .iter()
+            .zip(want.iter())
+            .all(|(x, y)| x.to_bits() == y.to_bits());
+        assert!(same, "{name}");
+    }
+    assert_eq!(
+        o.get("regularizer").unwrap().to_f64_vec(),
+        vec![lib.regularizer]
+    );
+    assert_eq!(o.arrays.len(), 6);
+    // camera 0 moves its rays' origins by t_0
+    let (o0, oz) = (
+        o.get("origins").unwrap().to_f64_vec(),
+        z.get("origins").unwrap().to_f64_vec(),
+    );
+    assert!((o0[0] - oz[0] - 0.01).abs() < 1e-15);
+    let o32 = camera_opt::run_oracle(&z, Precision::F32).unwrap();
+    assert_eq!(o32.get("directions").unwrap().data.dtype_name(), "float32");
+    assert_eq!(o32.get("regularizer").unwrap().data.dtype_name(), "float64");
+}
+
+#[test]
+fn camera_opt_bad_inputs_are_named() {
+    let mut z = camera_opt_input();
+    z.insert(
+        "camera_indices",
+        NdArray::f64(&[4], vec![0.0, 1.0, 0.5, 0.0]),
+    );
+    let e = camera_opt::run_oracle(&z, Precision::F64)
+        .unwrap_err()
+        .to_string();
+    assert_eq!(e, "camera_indices[2] = 0.5 is not a camera index");
+    let mut z = camera_opt_input();
+    z.insert("camera_indices", NdArray::i64(&[4], vec![0, 1, 2, 0]));
+    let e = camera_opt::run_oracle(&z, Precision::F64).unwrap_err();
+    assert!(matches!(e, OracleError::Nerf(_)), "{e}");
+    let mut z = camera_opt_input();
+    z.insert("directions", NdArray::f64(&[4, 3], vec![f64::INFINITY; 12]));
+    let e = camera_opt::run_oracle(&z, Precision::F64).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            OracleError::NonFinite {
+                name: "directions",
+                index: 0
+            }
+        ),
+        "{e}"
+    );
+    let mut z = camera_opt_input();
+    z.arrays.remove("upstream_grad_origins");
+    let e = camera_opt::run_oracle(&z, Precision::F64)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("upstream_grad_origins"), "{e}");
 }

@@ -5,6 +5,8 @@
 //! output archive, with the array names and shapes of docs/ORACLE.md; the command line
 //! (`descsynth oracle <component>`) only reads and writes the files.
 //!
+//! - [`camera_opt`]: nerfacto's camera optimizer on rays, forward and backward (`descsynth oracle
+//!   camera-opt`).
 //! - [`compare`]: array-by-array comparison of two npz files with a tolerance (`descsynth oracle
 //!   compare`).
 //! - [`export`]: seeded random weights and inputs for golden files (`descsynth oracle export`).
@@ -13,6 +15,7 @@
 //! - [`render`]: nerfstudio's volume rendering, forward and backward (`descsynth oracle render`).
 //! - D2S's contract is [`crate::d2s::oracle`].
 
+pub mod camera_opt;
 pub mod compare;
 pub mod export;
 pub mod hashgrid;
