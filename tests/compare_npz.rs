@@ -1,9 +1,9 @@
 //! `oracle compare`: pass, fail, missing, shape, dtype and NaN cases through the library and the
-//! binary (exit codes, table, summary line, JSON on stdout and to a file), and agreement of the
-//! reference's float64 files with themselves.
+//! binary (exit codes, table, summary line, JSON on stdout and to a file), and agreement of an
+//! upstream float64 file (committed fixture, and the reference's when set) with itself.
 
-use descsynth::io::npz::{NdArray, Npz};
-use descsynth::oracle::compare::{compare_files, compare_npz, Status, Tolerance};
+use descsynth::io::npz::{Data, NdArray, Npz};
+use descsynth::oracle::compare::{compare_arrays, compare_files, compare_npz, Status, Tolerance};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -165,6 +165,51 @@ fn binary_exit_codes_and_table() {
 }
 
 #[test]
+fn nan_where_finite_expected_is_named_and_worst_has_errors() {
+    let t = Tolerance {
+        rtol: 1e-3,
+        atol: 0.0,
+    };
+    let e = NdArray::f64(&[2, 2], vec![1.0, 2.0, 4.0, 8.0]);
+    let a = NdArray::f64(&[2, 2], vec![1.0, f64::NAN, 4.5, 8.0]);
+    let r = compare_arrays("x", &e, &a, t);
+    assert_eq!(r.status, Status::NanActual);
+    assert_eq!((r.nan_actual, r.mismatches), (1, 2));
+    let w = r.worst.unwrap();
+    assert_eq!(w.index, vec![0, 1]);
+    assert!(w.actual.is_nan() && w.abs_error.is_infinite());
+    // without the NaN: out of tolerance, worst at (1, 0) with 0.5 abs and 0.125 rel
+    let a = NdArray::f64(&[2, 2], vec![1.0, 2.0, 4.5, 8.0]);
+    let r = compare_arrays("x", &e, &a, t);
+    assert_eq!(r.status, Status::Fail);
+    let w = r.worst.unwrap();
+    assert_eq!(w.index, vec![1, 0]);
+    assert_eq!((w.expected, w.actual), (4.0, 4.5));
+    assert_eq!((w.abs_error, w.rel_error), (0.5, 0.125));
+}
+
+#[test]
+fn float_width_passes_noted_float_against_integer_is_a_dtype_mismatch() {
+    let t = Tolerance::default();
+    let e = NdArray::f64(&[2], vec![1.0, 2.0]);
+    let r = compare_arrays("x", &e, &NdArray::f32(&[2], vec![1.0, 2.0]), t);
+    assert_eq!(r.status, Status::Pass);
+    assert!(r.dtype_differs);
+    let r = compare_arrays("x", &e, &NdArray::i64(&[2], vec![1, 2]), t);
+    assert_eq!(r.status, Status::DtypeMismatch);
+    let r = compare_arrays(
+        "m",
+        &NdArray::i64(&[2], vec![1, 2]),
+        &NdArray {
+            shape: vec![2],
+            data: Data::I32(vec![1, 2]),
+        },
+        t,
+    );
+    assert_eq!(r.status, Status::Pass, "integer widths compare exactly");
+}
+
+#[test]
 fn every_failure_kind_is_named_in_the_table_and_the_summary() {
     // not under dir(): another test removes that one when it ends
     let d = std::env::temp_dir().join(format!("descsynth-compare-kinds-{}", std::process::id()));
@@ -238,22 +283,35 @@ fn every_failure_kind_is_named_in_the_table_and_the_summary() {
     std::fs::remove_dir_all(&d).unwrap();
 }
 
+/// An upstream float64 file compares equal to itself at zero tolerance, with every error exactly
+/// 0: the committed fixture on every clone, and the reference folder's copy when
+/// `DESCSYNTH_REFERENCE` is set.
 #[test]
-fn reference_float64_file_matches_itself_exactly() {
-    let Ok(r) = std::env::var("DESCSYNTH_REFERENCE") else {
-        eprintln!("skipping: DESCSYNTH_REFERENCE unset");
-        return;
-    };
-    let p = PathBuf::from(r).join("xfeat_lighterglue/lighterglue_io_f64.npz");
-    let rep = compare_files(
-        &p,
-        &p,
-        Tolerance {
-            rtol: 0.0,
-            atol: 0.0,
-        },
-    )
-    .unwrap();
-    assert!(rep.passed(), "{}", rep.table());
-    assert!(rep.arrays.iter().all(|a| a.max_abs == 0.0));
+fn upstream_float64_file_matches_itself_exactly() {
+    let rel = "xfeat_lighterglue/lighterglue_io_f64.npz";
+    let mut files = vec![PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/upstream")
+        .join(rel)];
+    if let Some(r) = std::env::var_os("DESCSYNTH_REFERENCE") {
+        files.push(PathBuf::from(r).join(rel));
+    }
+    for p in files {
+        let rep = compare_files(
+            &p,
+            &p,
+            Tolerance {
+                rtol: 0.0,
+                atol: 0.0,
+            },
+        )
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        assert!(rep.passed(), "{}", rep.table());
+        assert!(
+            rep.arrays.len() >= 5,
+            "{}: {} arrays",
+            p.display(),
+            rep.arrays.len()
+        );
+        assert!(rep.arrays.iter().all(|a| a.max_abs == 0.0));
+    }
 }
