@@ -282,20 +282,32 @@ mod tests {
     }
 
     #[test]
-    fn text_draws_glyph_pixels_at_scale() {
-        let mut c = Canvas::new(30, 20, colors::WHITE);
+    fn text_blends_each_glyph_coverage_at_its_offset() {
+        let mut c = Canvas::new(40, 30, colors::WHITE);
         c.text(1, 2, "L", 2, colors::BLACK);
-        // the vertical bar of L: font column 0 -> pixels x = 1..2
-        for y in 2..(2 + 14) {
-            assert_eq!(c.get(1, y), Some(colors::BLACK), "y={y}");
-            assert_eq!(c.get(2, y), Some(colors::BLACK));
+        let g = font::glyph('L', 2);
+        let mut inked = 0;
+        for y in 0..30i64 {
+            for x in 0..40i64 {
+                // black over white with coverage a: 255 + (-255 a - 127) / 255, truncated
+                let a = g.at(x - 1 - g.dx as i64, y - 2 - g.dy as i64) as i32;
+                let want = (255 + (-255 * a - 127) / 255) as u8;
+                assert_eq!(c.get(x, y), Some([want; 3]), "({x}, {y}) a = {a}");
+                inked += usize::from(a > 0);
+            }
         }
-        assert_eq!(c.get(3, 2), Some(colors::WHITE));
-        // vertical text keeps the same number of ink pixels
-        let ink = |c: &Canvas| c.img.pixels().filter(|p| p.0 == colors::BLACK).count();
-        let mut v = Canvas::new(30, 30, colors::WHITE);
-        v.text_vertical(2, 25, "L", 2, colors::BLACK);
-        assert_eq!(ink(&c), ink(&v));
+        assert!(inked > 20, "{inked}");
+        // vertical text: the same pixel values, rotated
+        let mut v = Canvas::new(40, 40, colors::WHITE);
+        v.text_vertical(2, 35, "L", 2, colors::BLACK);
+        let hist = |c: &Canvas| {
+            let mut h = [0usize; 255];
+            for p in c.img.pixels().filter(|p| p.0[0] < 255) {
+                h[p.0[0] as usize] += 1;
+            }
+            h
+        };
+        assert_eq!(hist(&c), hist(&v));
     }
 
     #[test]
