@@ -289,6 +289,27 @@ struct TrainProgress {
     seconds: f64,
 }
 
+impl TrainProgress {
+    /// The progress at a checkpoint (non-finite losses, before the first step, as `None`).
+    fn of(
+        history: &[HistoryPoint],
+        last_loss: f64,
+        last_mse: f64,
+        total_samples: usize,
+        rays_done: usize,
+        seconds: f64,
+    ) -> Self {
+        TrainProgress {
+            history: history.to_vec(),
+            last_loss: last_loss.is_finite().then_some(last_loss),
+            last_mse: last_mse.is_finite().then_some(last_mse),
+            total_samples,
+            rays_done,
+            seconds,
+        }
+    }
+}
+
 /// One logged point of the training curve.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HistoryPoint {
@@ -1585,14 +1606,14 @@ pub fn train_with_eval<T: Real>(
         pb.set_position(t as u64);
         if let (Some(p), Some(j)) = (&ckpt_path, &ckpt_meta) {
             if t.is_multiple_of(opts.checkpoint_every.max(1)) || t == end {
-                let prog = TrainProgress {
-                    history: history.clone(),
-                    last_loss: last_loss.is_finite().then_some(last_loss),
-                    last_mse: last_mse.is_finite().then_some(last_mse),
+                let prog = TrainProgress::of(
+                    &history,
+                    last_loss,
+                    last_mse,
                     total_samples,
                     rays_done,
-                    seconds: secs,
-                };
+                    secs,
+                );
                 write_checkpoint(&model, &adam, &prog, p, j)?;
             }
         }
@@ -1600,14 +1621,15 @@ pub fn train_with_eval<T: Real>(
     pb.finish_and_clear();
     if let (Some(p), Some(j)) = (&ckpt_path, &ckpt_meta) {
         if end > start && !end.is_multiple_of(opts.checkpoint_every.max(1)) {
-            let prog = TrainProgress {
-                history: history.clone(),
-                last_loss: last_loss.is_finite().then_some(last_loss),
-                last_mse: last_mse.is_finite().then_some(last_mse),
+            let secs = prior_secs + t0.elapsed().as_secs_f64() - eval_secs;
+            let prog = TrainProgress::of(
+                &history,
+                last_loss,
+                last_mse,
                 total_samples,
                 rays_done,
-                seconds: prior_secs + t0.elapsed().as_secs_f64() - eval_secs,
-            };
+                secs,
+            );
             write_checkpoint(&model, &adam, &prog, p, j)?;
         }
     }

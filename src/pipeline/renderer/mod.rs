@@ -53,7 +53,7 @@ pub fn run(o: &PipelineOptions, out: &Path, frames: &Frames) -> Result<Renderer>
         RendererKind::Nerf => serde_json::json!({
             "renderer": o.renderer, "preset": o.nerf_preset, "iterations": o.nerf_iterations,
             "width": o.nerf_width, "height": o.nerf_height, "depth_weight": o.nerf_depth_weight,
-            "seed": o.seed, "real_data_defaults": nerf::uses_real_data_defaults(o),
+            "seed": o.seed, "real_data_defaults": crate::pipeline::options::is_real_data(&o.source),
         })
         .to_string(),
     };

@@ -30,14 +30,6 @@ impl ViewRenderer for NerfRenderer {
     }
 }
 
-/// Whether the run's NeRF takes [`crate::nerf::train::TrainOptions::apply_real_data_defaults`]
-/// (appearance embeddings, the nearest training view's embedding for novel views, depth holes
-/// opened, scene padding): for real Kinect frames ([`crate::pipeline::options::is_real_data`]),
-/// as `nerf train` decides.
-pub fn uses_real_data_defaults(o: &PipelineOptions) -> bool {
-    crate::pipeline::options::is_real_data(&o.source)
-}
-
 /// Trains the NeRF of the run into `stage` unless its marker matches, then loads it. The marker
 /// records the held-out PSNR and the trainer's report.
 pub(super) fn train_or_load(
@@ -65,7 +57,8 @@ pub(super) fn train_or_load(
         topts.iterations = o.nerf_iterations;
         topts.seed = o.seed;
         topts.depth_weight = o.nerf_depth_weight;
-        if uses_real_data_defaults(o) {
+        // real Kinect frames: the defaults `nerf train` takes for them
+        if crate::pipeline::options::is_real_data(&o.source) {
             topts.apply_real_data_defaults();
         }
         topts.checkpoint = Some(stage.dir.clone());
