@@ -6,7 +6,10 @@
 
 mod common;
 
-use descsynth::d2s::train::{image_at, initial_model, label_mean, lr_at, train_step, TrainState};
+use descsynth::d2s::train::{
+    batch_gradients, image_at, image_gradients, images_at, initial_model, label_mean, lr_at,
+    train_step, train_step_batch, TrainState,
+};
 use descsynth::d2s::{
     median_coordinate_error, train, train_until, D2s, D2sConfig, MappingInit, OutputInit, Preset,
     TrainConfig, TrainingImage, TrainingSet,
@@ -458,4 +461,169 @@ fn inference_forward_equals_training_forward() {
         check::<f64>(n, 1e-12);
         check::<f32>(n, 1e-5);
     }
+}
+
+fn bits_equal(
+    a: &descsynth::nn::autograd::ParamStore<f64>,
+    b: &descsynth::nn::autograd::ParamStore<f64>,
+) -> bool {
+    (0..a.len()).all(|id| {
+        a.value(id)
+            .iter()
+            .zip(b.value(id).iter())
+            .all(|(x, y)| x.to_bits() == y.to_bits())
+    })
+}
+
+fn fresh_state(cfg: &TrainConfig, set: &TrainingSet) -> TrainState<f64> {
+    let model = initial_model::<f64>(
+        cfg,
+        D2sConfig {
+            descriptor_dim: D,
+            num_layers: cfg.num_layers,
+            num_heads: 4,
+        },
+        set,
+    )
+    .unwrap();
+    let adam = Adam::new(&model.params, cfg.adam);
+    TrainState {
+        model,
+        adam,
+        iteration: 0,
+    }
+}
+
+/// A batch of B images: the losses are the images' mean, the gradient is `(1/B) sum_b g_b` of the
+/// per-image gradients (the same bits as summing them in batch order here), a batch of one is
+/// `train_step` exactly, and the batch gradient matches central finite differences of the mean
+/// loss (f64).
+#[test]
+fn batch_gradient_is_the_mean_of_the_images_gradients() {
+    let set = synthetic_set(11, 24, 5, 10);
+    let cfg = TrainConfig {
+        reprojection: descsynth::d2s::ReprojectionConfig {
+            start_apply: 0.0,
+            ..Default::default()
+        },
+        ..small_config(10)
+    };
+    let st = fresh_state(&cfg, &set);
+    let imgs: Vec<&TrainingImage> = [0usize, 3, 1].iter().map(|&i| &set.images[i]).collect();
+    let (mean_loss, mean_grad) = batch_gradients(&st.model, &imgs, &cfg, 2).unwrap();
+    let per: Vec<_> = imgs
+        .iter()
+        .map(|img| image_gradients(&st.model, img, &cfg, 2).unwrap())
+        .collect();
+    let total: f64 = per.iter().map(|(l, _)| l.total).sum::<f64>() / 3.0;
+    assert!((mean_loss.total - total).abs() <= 1e-12 * total.abs());
+    assert!(
+        mean_loss.reprojection > 0.0,
+        "the reprojection term is active"
+    );
+    for (id, got) in mean_grad.iter().enumerate() {
+        let mut want = per[0].1[id].clone().unwrap();
+        want += per[1].1[id].as_ref().unwrap();
+        want += per[2].1[id].as_ref().unwrap();
+        want.mapv_inplace(|v| v * (1.0 / 3.0));
+        let got = got.as_ref().unwrap();
+        assert!(
+            got.iter()
+                .zip(want.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{}",
+            st.model.params.name(id)
+        );
+    }
+    // finite differences of the mean loss on a few entries of the last layer and the first
+    let loss_at = |model: &D2s<f64>| -> f64 {
+        imgs.iter()
+            .map(|img| image_gradients(model, img, &cfg, 2).unwrap().0.total)
+            .sum::<f64>()
+            / 3.0
+    };
+    for name in ["mapping.8.weight", "gnn.layers.0.mlp.0.weight"] {
+        let id = st.model.params.id(name).unwrap();
+        for flat in [0usize, 7, 21] {
+            let mut plus = D2s {
+                config: st.model.config,
+                params: st.model.params.clone(),
+            };
+            let mut minus = D2s {
+                config: st.model.config,
+                params: st.model.params.clone(),
+            };
+            let h = 1e-6;
+            plus.params.value_mut(id).as_slice_mut().unwrap()[flat] += h;
+            minus.params.value_mut(id).as_slice_mut().unwrap()[flat] -= h;
+            let fd = (loss_at(&plus) - loss_at(&minus)) / (2.0 * h);
+            let g = mean_grad[id].as_ref().unwrap().as_slice().unwrap()[flat];
+            assert!(
+                (fd - g).abs() <= 1e-6 * (1.0 + g.abs()),
+                "{name}[{flat}]: finite difference {fd} vs gradient {g}"
+            );
+        }
+    }
+    // a batch of one is train_step
+    let mut a = fresh_state(&cfg, &set);
+    let mut b = fresh_state(&cfg, &set);
+    for it in 0..3 {
+        let img = &set.images[it];
+        let la = train_step(&mut a, img, &cfg, 1e-3).unwrap();
+        let lb = train_step_batch(&mut b, &[img], &cfg, 1e-3).unwrap();
+        assert_eq!(la.total.to_bits(), lb.total.to_bits());
+    }
+    assert!(bits_equal(&a.model.params, &b.model.params));
+    // an empty batch is a typed error
+    assert!(batch_gradients::<f64>(&st.model, &[], &cfg, 0).is_err());
+}
+
+/// With B images per step: the image stream is the one-image stream cut into batches, the steps
+/// are the same bits for 1 and 2 threads, resume is bit-identical, and B = 0 is refused.
+#[test]
+fn batched_training_is_deterministic_and_resumable() {
+    assert_eq!(images_at(3, 7, 1, 5), vec![image_at(3, 7, 5)]);
+    assert_eq!(
+        images_at(3, 7, 4, 2),
+        (8..12).map(|s| image_at(3, 7, s)).collect::<Vec<_>>()
+    );
+    let set = synthetic_set(4, 20, 5, 12);
+    let cfg = TrainConfig {
+        batch_images: 3,
+        ..small_config(8)
+    };
+    let run = |threads: usize| {
+        common::with_threads(threads, || {
+            let mut st = fresh_state(&cfg, &set);
+            for it in 0..3u64 {
+                let batch: Vec<&TrainingImage> = images_at(cfg.seed, set.images.len(), 3, it)
+                    .into_iter()
+                    .map(|i| &set.images[i])
+                    .collect();
+                train_step_batch(&mut st, &batch, &cfg, 1e-3).unwrap();
+            }
+            st.model.params
+        })
+    };
+    assert!(bits_equal(&run(1), &run(2)));
+    let a = tmpdir("batch-a");
+    let (full, _) = train::<f64>(&set, &a, &cfg, false).unwrap();
+    let b = tmpdir("batch-b");
+    train_until::<f64>(&set, &b, &cfg, false, 4).unwrap();
+    let (resumed, rep) = train::<f64>(&set, &b, &cfg, true).unwrap();
+    assert_eq!(rep.start_iteration, 4);
+    assert!(bits_equal(&full.params, &resumed.params));
+    // a different batch is a different configuration: its checkpoint is refused
+    let one = TrainConfig {
+        batch_images: 1,
+        ..cfg
+    };
+    assert!(train::<f64>(&set, &b, &one, true).is_err());
+    let zero = TrainConfig {
+        batch_images: 0,
+        ..cfg
+    };
+    assert!(train::<f64>(&set, &tmpdir("batch-0"), &zero, false).is_err());
+    std::fs::remove_dir_all(&a).unwrap();
+    std::fs::remove_dir_all(&b).unwrap();
 }

@@ -54,6 +54,9 @@ pub struct TrainArgs {
     /// Fraction of the run at the base learning rate before the halvings start (upstream 0).
     #[arg(long)]
     pub lr_hold: Option<f64>,
+    /// Images per step (the paper: 4); their gradients are averaged.
+    #[arg(long)]
+    pub batch: Option<usize>,
     /// Initial xyz bias of the last layer: torch (upstream) or label-mean.
     #[arg(long, value_enum)]
     pub output_init: Option<OutputInit>,
@@ -122,6 +125,9 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     }
     if let Some(h) = a.lr_hold {
         cfg.lr_hold = h;
+    }
+    if let Some(b) = a.batch {
+        cfg.batch_images = b;
     }
     if let Some(i) = a.output_init {
         cfg.output_init = i;

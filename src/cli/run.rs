@@ -82,6 +82,10 @@ pub struct Common {
     /// D2S base learning rate (both models; upstream 5e-4).
     #[arg(long)]
     pub d2s_lr: Option<f64>,
+    /// D2S images per training step (both models; the paper: 4). The images of a step run in
+    /// parallel and their gradients are averaged.
+    #[arg(long)]
+    pub d2s_batch: Option<usize>,
     /// DSAC*-style augmented copies of each real training image for both D2S models (scale
     /// 2/3-3/2, roll +-30 deg, brightness and contrast 0.02; 0: none, upstream's 7-Scenes default).
     #[arg(long)]
@@ -156,10 +160,14 @@ impl Common {
         set!(reliability_fallback);
         set!(seed);
         set!(d2s_lr);
+        set!(d2s_batch);
         set!(structure_reference);
         set!(d2s_eval_every);
         if let Some(c) = self.augment_copies {
             o.augment.copies = c;
+        }
+        if o.d2s_batch == 0 {
+            bail!("--d2s-batch must be at least 1");
         }
         if !(o.d2s_lr.is_finite() && o.d2s_lr > 0.0) {
             bail!("--d2s-lr {} is not a positive number", o.d2s_lr);

@@ -1,9 +1,11 @@
-//! D2S training (ais-lab/d2s `runners/trainer.py`): Adam, batch of one image, learning rate halved
+//! D2S training (ais-lab/d2s `runners/trainer.py`): Adam, a batch of images per step (one unless
+//! configured: [`TrainConfig::batch_images`]), learning rate halved
 //! 7 times evenly over the run, deterministic shuffling, atomic checkpoints, bit-identical resume.
 //!
-//! Image order: iteration `it` belongs to epoch `e = it / n_images`; each epoch visits the images
-//! in the permutation drawn by `Rng::new(seed).fork(e)` (Fisher-Yates), so the order depends only
-//! on the seed and the iteration, which is what a checkpoint records as the RNG state.
+//! Image order: draw `s` of the image stream belongs to epoch `e = s / n_images`; each epoch
+//! visits the images in the permutation drawn by `Rng::new(seed).fork(e)` (Fisher-Yates), and
+//! iteration `it` with `B` images per step takes draws `it B .. (it + 1) B`, so the order depends
+//! only on the seed and the iteration, which is what a checkpoint records as the RNG state.
 
 use super::data::{TrainingImage, TrainingSet};
 use super::loss::{d2s_loss, Labels, ReprojectionConfig, ReprojectionTarget};
@@ -57,6 +59,20 @@ pub struct TrainConfig {
     /// start (spread evenly over the rest); 0 is upstream's schedule.
     #[serde(default)]
     pub lr_hold: f64,
+    /// Images per step (the paper trains with 4): the step's loss is the mean of the images'
+    /// losses (upstream's `/ B`), their gradients computed in parallel and summed in batch order.
+    /// Absent in configs written before this field, and left out of the JSON when 1, so that
+    /// one-image runs keep their checkpoints and stage keys.
+    #[serde(default = "one_image", skip_serializing_if = "is_one_image")]
+    pub batch_images: usize,
+}
+
+fn one_image() -> usize {
+    1
+}
+
+fn is_one_image(b: &usize) -> bool {
+    *b == 1
 }
 
 /// Initialisation of the regression MLP `mapping.{0,2,4,6,8}` (the GNN keeps torch's).
@@ -158,6 +174,7 @@ impl Preset {
                 MappingInit::Torch
             },
             lr_hold: if short { 0.5 } else { 0.0 },
+            batch_images: 1,
         }
     }
 }
@@ -272,6 +289,16 @@ pub fn lr_at(cfg: &TrainConfig, it: u64) -> f64 {
     StepLr::evenly(cfg.lr, 0.5, cfg.lr_halvings, cfg.iterations - hold).lr(it - hold)
 }
 
+/// The images visited at iteration `it` with `batch` images per step: positions
+/// `it * batch .. (it + 1) * batch` of the stream [`image_at`] draws (with `batch = 1`, exactly
+/// `image_at(seed, n, it)`).
+pub fn images_at(seed: u64, num_images: usize, batch: usize, it: u64) -> Vec<usize> {
+    let b = batch.max(1) as u64;
+    (it * b..(it + 1) * b)
+        .map(|s| image_at(seed, num_images, s))
+        .collect()
+}
+
 /// The image index visited at iteration `it` (see module docs).
 pub fn image_at(seed: u64, num_images: usize, it: u64) -> usize {
     let n = num_images as u64;
@@ -312,18 +339,105 @@ pub fn train_step<T: Real>(
     cfg: &TrainConfig,
     lr: f64,
 ) -> NnResult<StepLosses> {
+    let (out, grads) = image_gradients(&state.model, img, cfg, state.iteration)?;
+    state.adam.step(&mut state.model.params, &grads, lr)?;
+    state.iteration += 1;
+    Ok(out)
+}
+
+/// Loss terms and one gradient per parameter (`None`: not reached by the loss), in
+/// [`crate::nn::autograd::ParamStore`] order.
+pub type LossAndGradients<T> = (StepLosses, Vec<Option<ArrayD<T>>>);
+
+/// One step on a batch of images: [`batch_gradients`], then one Adam update. A batch of one is
+/// [`train_step`] exactly.
+pub fn train_step_batch<T: Real>(
+    state: &mut TrainState<T>,
+    imgs: &[&TrainingImage],
+    cfg: &TrainConfig,
+    lr: f64,
+) -> NnResult<StepLosses> {
+    if let [one] = imgs {
+        return train_step(state, one, cfg, lr);
+    }
+    let (losses, grads) = batch_gradients(&state.model, imgs, cfg, state.iteration)?;
+    state.adam.step(&mut state.model.params, &grads, lr)?;
+    state.iteration += 1;
+    Ok(losses)
+}
+
+/// Mean loss terms and mean parameter gradients over a batch of images, `(1/B) sum_b g_b` with
+/// `g_b` = [`image_gradients`] of image b: the images run in parallel, each on its own tape, and
+/// the sum runs in batch order, so the result does not depend on the thread count.
+pub fn batch_gradients<T: Real>(
+    model: &D2s<T>,
+    imgs: &[&TrainingImage],
+    cfg: &TrainConfig,
+    iteration: u64,
+) -> NnResult<LossAndGradients<T>> {
+    use rayon::prelude::*;
+    if imgs.is_empty() {
+        return Err(crate::nn::NnError::Input(
+            "a training step needs at least one image".into(),
+        ));
+    }
+    let per_image: Vec<NnResult<LossAndGradients<T>>> = imgs
+        .par_iter()
+        .map(|img| image_gradients(model, img, cfg, iteration))
+        .collect();
+    let b = imgs.len() as f64;
+    let scale = T::of(1.0 / b);
+    let mut sum: Vec<Option<ArrayD<T>>> = vec![None; model.params.len()];
+    let mut losses = StepLosses::default();
+    for r in per_image {
+        let (l, g) = r?;
+        losses.coord += l.coord;
+        losses.reliability += l.reliability;
+        losses.reprojection += l.reprojection;
+        losses.total += l.total;
+        for (acc, gi) in sum.iter_mut().zip(g) {
+            match (acc.as_mut(), gi) {
+                (Some(a), Some(gi)) => *a += &gi,
+                (None, Some(gi)) => *acc = Some(gi),
+                (_, None) => {}
+            }
+        }
+    }
+    for a in sum.iter_mut().flatten() {
+        a.mapv_inplace(|v| v * scale);
+    }
+    let mean = |v: f64| v / b;
+    Ok((
+        StepLosses {
+            coord: mean(losses.coord),
+            reliability: mean(losses.reliability),
+            reprojection: mean(losses.reprojection),
+            total: mean(losses.total),
+        },
+        sum,
+    ))
+}
+
+/// Loss terms and parameter gradients of `model` on one image at iteration `iteration` (the
+/// reprojection term active as [`d2s_loss`] says for `iteration / cfg.iterations`).
+pub fn image_gradients<T: Real>(
+    model: &D2s<T>,
+    img: &TrainingImage,
+    cfg: &TrainConfig,
+    iteration: u64,
+) -> NnResult<LossAndGradients<T>> {
     let mut tape = Tape::new();
     let desc = tape.constant(descriptors_dn::<T>(img).into_dyn());
-    let fwd = state.model.forward(&mut tape, desc)?;
+    let fwd = model.forward(&mut tape, desc)?;
     let labels = labels_of::<T>(img);
     let target = target_of(img);
     let loss = d2s_loss(
         &mut tape,
         &fwd,
         &labels,
-        Some((&target, &cfg.reprojection, state.iteration, cfg.iterations)),
+        Some((&target, &cfg.reprojection, iteration, cfg.iterations)),
     )?;
-    let grads = tape.backward(loss.total)?.params(state.model.params.len());
+    let grads = tape.backward(loss.total)?.params(model.params.len());
     let out = StepLosses {
         coord: tape.scalar(loss.coord)?.to_f64_lossless(),
         reliability: tape.scalar(loss.reliability)?.to_f64_lossless(),
@@ -333,10 +447,7 @@ pub fn train_step<T: Real>(
         },
         total: tape.scalar(loss.total)?.to_f64_lossless(),
     };
-    drop(tape);
-    state.adam.step(&mut state.model.params, &grads, lr)?;
-    state.iteration += 1;
-    Ok(out)
+    Ok((out, grads))
 }
 
 const CHECKPOINT: &str = "checkpoint.npz";
@@ -479,6 +590,9 @@ pub fn train_until<T: Real>(
             "training needs at least one iteration and one image".into(),
         ));
     }
+    if cfg.batch_images == 0 {
+        return Err(D2sError::Invalid("batch_images must be at least 1".into()));
+    }
     if !(0.0..1.0).contains(&cfg.lr_hold) {
         return Err(D2sError::Invalid(format!(
             "lr_hold must lie in [0, 1), got {}",
@@ -512,17 +626,28 @@ pub fn train_until<T: Real>(
     let t0 = std::time::Instant::now();
     while state.iteration < stop_at {
         let it = state.iteration;
-        let img = &set.images[image_at(cfg.seed, set.images.len(), it)];
-        let l = train_step(&mut state, img, cfg, lr_at(cfg, it)).map_err(|e| match e {
+        let batch: Vec<&TrainingImage> =
+            images_at(cfg.seed, set.images.len(), cfg.batch_images, it)
+                .into_iter()
+                .map(|i| &set.images[i])
+                .collect();
+        let names = || {
+            batch
+                .iter()
+                .map(|i| i.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let l = train_step_batch(&mut state, &batch, cfg, lr_at(cfg, it)).map_err(|e| match e {
             crate::nn::NnError::Input(msg) => {
-                D2sError::Invalid(format!("image {}: {msg}", img.name))
+                D2sError::Invalid(format!("image {}: {msg}", names()))
             }
             other => D2sError::Nn(other),
         })?;
         if !l.total.is_finite() {
             return Err(D2sError::Invalid(format!(
                 "loss became non-finite at iteration {it} (image {})",
-                img.name
+                names()
             )));
         }
         acc.coord += l.coord;

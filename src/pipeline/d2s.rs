@@ -51,6 +51,7 @@ pub fn d2s_config(o: &PipelineOptions) -> TrainConfig {
     cfg.iterations = o.d2s_iterations;
     cfg.lr = o.d2s_lr;
     cfg.adam.lr = o.d2s_lr;
+    cfg.batch_images = o.d2s_batch;
     cfg.num_layers = o.d2s_layers;
     cfg.num_heads = o.d2s_heads;
     cfg.seed = o.seed;
@@ -137,6 +138,10 @@ pub struct HeldoutPoint {
     pub median_center_cm: Option<f64>,
     pub median_rotation_deg: Option<f64>,
     pub failed: usize,
+    /// The scene-coordinate errors at the test frames' depth-labelled keypoints
+    /// ([`TestSet::coordinate_errors`]; absent in curves written before it).
+    #[serde(default)]
+    pub coordinates: Option<super::localize::CoordinateErrors>,
 }
 
 /// The held-out curve file of a D2S stage, rewritten atomically after each point.
@@ -195,6 +200,7 @@ fn train_with_heldout(
         let (model, rep) = crate::d2s::train::train_until::<f32>(set, dir, cfg, resume, end)?;
         resume = true;
         let (c, r, failed) = test.median_errors(&model, o);
+        let coordinates = test.coordinate_errors(&model)?;
         let tail = rep.loss_curve.last().copied().unwrap_or_default();
         curve.push(HeldoutPoint {
             iteration: rep.iterations,
@@ -203,6 +209,7 @@ fn train_with_heldout(
             median_center_cm: c,
             median_rotation_deg: r,
             failed,
+            coordinates,
         });
         crate::report::write_json(&path, &curve)?;
         last = Some(match last {

@@ -65,6 +65,7 @@ pub fn run(
         let t = Instant::now();
         stage.begin()?;
         let test_kps = extract_all(&test_frames, features)?;
+        let test_labels = depth_labels(&test_frames, &test_kps);
         let mut summary = serde_json::Map::new();
         let loaded = models
             .iter()
@@ -148,6 +149,10 @@ pub fn run(
             write_pose_list(&dir.join("poses.txt"), &estimates)?;
             crate::report::write_json(&dir.join(QUERIES_FILE), &records)?;
             let mut v = serde_json::to_value(&sum)?;
+            if let Some(model) = &model {
+                v["coordinates"] =
+                    serde_json::to_value(coordinate_errors(model, &test_kps, &test_labels)?)?;
+            }
             v["failures"] = serde_json::Value::Object(failures);
             v["reliability_fallback"] =
                 serde_json::json!(records.iter().filter(|r| r.fallback).count());
@@ -181,13 +186,59 @@ pub fn run(
     Ok(Localization { results, report })
 }
 
-/// The test frames at the working resolution (without depth).
+/// The test frames at the working resolution, with their depth (for the scene-coordinate errors;
+/// `None` where the dataset has none).
 fn load_test_frames(o: &PipelineOptions, frames: &Frames) -> Result<Vec<WorkFrame>> {
     frames
         .test_idx
         .iter()
-        .map(|&i| load_frame(&frames.dataset, i, o.width, o.height, false))
+        .map(|&i| load_frame(&frames.dataset, i, o.width, o.height, true))
         .collect()
+}
+
+/// The world point behind each keypoint of each test frame from its registered depth
+/// ([`super::labels::labels_from_depth`]; NaN where the depth has none or the frame has no depth).
+fn depth_labels(frames: &[WorkFrame], keypoints: &[KeypointSet<f32>]) -> Vec<Vec<[f64; 3]>> {
+    frames
+        .iter()
+        .zip(keypoints)
+        .map(|(f, k)| {
+            let kps = super::labels::keypoint_list(k);
+            match &f.depth {
+                Some(d) => super::labels::labels_from_depth(&kps, d, &f.camera, &f.pose),
+                None => vec![[f64::NAN; 3]; kps.len()],
+            }
+        })
+        .collect()
+}
+
+/// The scene-coordinate errors of `model` at the depth-labelled keypoints of the test frames
+/// (`None` when no keypoint has a label).
+fn coordinate_errors(
+    model: &D2s<f32>,
+    keypoints: &[KeypointSet<f32>],
+    labels: &[Vec<[f64; 3]>],
+) -> Result<Option<CoordinateErrors>> {
+    let mut errs = Vec::new();
+    for (k, labels) in keypoints.iter().zip(labels) {
+        if k.is_empty() {
+            continue;
+        }
+        let p = predict(model, k)?;
+        for (x, y) in p.p3.iter().zip(labels) {
+            if y.iter().all(|v| v.is_finite()) {
+                errs.push((x - Vector3::new(y[0], y[1], y[2])).norm() * 100.0);
+            }
+        }
+    }
+    let within = errs.iter().filter(|&&e| e <= 10.0).count() as f64 / errs.len().max(1) as f64;
+    Ok(
+        crate::pnp::metrics::median(&errs).map(|m| CoordinateErrors {
+            labelled: errs.len(),
+            median_cm: m,
+            within_10cm: within,
+        }),
+    )
 }
 
 fn extract_all(test: &[WorkFrame], features: &Features) -> Result<Vec<KeypointSet<f32>>> {
@@ -205,14 +256,41 @@ fn extract_all(test: &[WorkFrame], features: &Features) -> Result<Vec<KeypointSe
 pub struct TestSet {
     pub frames: Vec<WorkFrame>,
     pub keypoints: Vec<KeypointSet<f32>>,
+    /// Per frame and keypoint, the world point behind it from the frame's registered depth
+    /// ([`super::labels::labels_from_depth`]; NaN where the depth has none or the frame has no
+    /// depth): the truth of [`TestSet::coordinate_errors`].
+    pub labels: Vec<Vec<[f64; 3]>>,
+}
+
+/// How close a model's scene coordinates come to the test frames' depth-derived points.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CoordinateErrors {
+    /// Keypoints with a depth label, over all test frames.
+    pub labelled: usize,
+    /// Median Euclidean error (cm) of the predicted coordinate over them.
+    pub median_cm: f64,
+    /// Share of them predicted within 10 cm (what PnP-RANSAC's inliers come from).
+    pub within_10cm: f64,
 }
 
 impl TestSet {
-    /// Loads the run's test frames and extracts their keypoints.
+    /// Loads the run's test frames, extracts their keypoints and labels them from depth.
     pub fn load(o: &PipelineOptions, frames: &Frames, features: &Features) -> Result<TestSet> {
         let frames = load_test_frames(o, frames)?;
         let keypoints = extract_all(&frames, features)?;
-        Ok(TestSet { frames, keypoints })
+        let labels = depth_labels(&frames, &keypoints);
+        Ok(TestSet {
+            frames,
+            keypoints,
+            labels,
+        })
+    }
+
+    /// The scene-coordinate errors of `model` at the test frames' depth-labelled keypoints: a
+    /// held-out measure of the regression itself, free of RANSAC's randomness (`None` when no
+    /// keypoint has a label).
+    pub fn coordinate_errors(&self, model: &D2s<f32>) -> Result<Option<CoordinateErrors>> {
+        coordinate_errors(model, &self.keypoints, &self.labels)
     }
 
     /// Median centre (cm) and rotation (deg) errors of `model` over the test frames, localised as

@@ -211,6 +211,10 @@ pub struct PipelineOptions {
     pub d2s_preset: crate::d2s::train::Preset,
     pub d2s_iterations: u64,
     pub d2s_lr: f64,
+    /// Images per D2S step ([`crate::d2s::train::TrainConfig::batch_images`]; absent in options
+    /// written before it: 1).
+    #[serde(default = "one_image")]
+    pub d2s_batch: usize,
     pub d2s_layers: usize,
     pub d2s_heads: usize,
     /// PnP: reprojection threshold (px) and reliability filter.
@@ -297,6 +301,7 @@ impl PipelineOptions {
                 d2s_preset: crate::d2s::train::Preset::Ci,
                 d2s_iterations: 300,
                 d2s_lr: 5e-4,
+                d2s_batch: 1,
                 d2s_layers: 2,
                 d2s_heads: 4,
                 pnp_threshold: 12.0,
@@ -332,6 +337,7 @@ impl PipelineOptions {
                     d2s_preset: crate::d2s::train::Preset::Ci,
                     d2s_iterations: 2500,
                     d2s_lr: 5e-4,
+                    d2s_batch: 1,
                     d2s_layers: 2,
                     d2s_heads: 4,
                     pnp_threshold: 12.0,
@@ -372,6 +378,7 @@ impl PipelineOptions {
                 d2s_preset: crate::d2s::train::Preset::Paper,
                 d2s_iterations: crate::d2s::train::Preset::Paper.config().iterations,
                 d2s_lr: 5e-4,
+                d2s_batch: 1,
                 d2s_layers: 5,
                 d2s_heads: 4,
                 pnp_threshold: 12.0,
@@ -390,3 +397,7 @@ impl PipelineOptions {
 pub const PAPER_SUPERPOINT_WEIGHTS: &str = "superpoint_v1.pth";
 /// The SuperPoint-LightGlue weight file `--preset paper` names unless told otherwise.
 pub const PAPER_LIGHTGLUE_WEIGHTS: &str = "superpoint_lightglue.pth";
+
+fn one_image() -> usize {
+    1
+}

@@ -246,8 +246,14 @@ impl RunReport {
             .collect();
         let d2s_budget = format!(
             "both models: the same D2S recipe ({:?} preset initialisation and schedule, lr {}, {} \
-             layers, {} heads, seed {}) and the same number of iterations ({})",
-            o.d2s_preset, o.d2s_lr, o.d2s_layers, o.d2s_heads, o.seed, o.d2s_iterations
+             layers, {} heads, {} image(s) per step, seed {}) and the same number of iterations ({})",
+            o.d2s_preset,
+            o.d2s_lr,
+            o.d2s_layers,
+            o.d2s_heads,
+            o.d2s_batch,
+            o.seed,
+            o.d2s_iterations
         );
         if iterations.iter().any(|i| *i != Some(o.d2s_iterations)) {
             warnings.push(format!(
