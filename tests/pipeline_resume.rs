@@ -98,7 +98,6 @@ fn report(out: &Path) -> serde_json::Value {
 }
 
 #[test]
-#[ignore = "after merging the tests/common and figure changes the kill no longer catches any stage (only `report`): the detection of a stage under way needs fixing"]
 fn killed_in_each_stage_and_resumed_gives_the_same_report() {
     let base: PathBuf =
         std::env::temp_dir().join(format!("descsynth-resume-{}", std::process::id()));
