@@ -152,7 +152,30 @@ fn every_stage_runs_and_its_outputs_are_sane() {
             .collect();
         assert_eq!(its, vec![25, 50, 60], "{curve}");
         assert!(curve[2]["loss"].as_f64().unwrap().is_finite(), "{curve}");
+        // the scene-coordinate error at the test frames' depth-labelled keypoints
+        let c = &curve[2]["coordinates"];
+        assert!(c["labelled"].as_u64().unwrap() > 100, "{curve}");
+        let median = c["median_cm"].as_f64().unwrap();
+        assert!(median.is_finite() && median > 0.0, "{curve}");
+        let within = c["within_10cm"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&within), "{curve}");
     }
+    // the final model's coordinate errors reach the report, equal to the localize stage's file
+    let b = rep_e
+        .baseline
+        .as_ref()
+        .unwrap()
+        .coordinates
+        .expect("baseline coordinates");
+    let file: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("localize/baseline/coordinates.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(file["median_cm"].as_f64().unwrap(), b.median_cm);
+    assert!(b.labelled > 100 && b.median_cm > 0.0, "{b:?}");
+    assert!(out.join("d2s_heldout_coordinates.png").exists());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("](d2s_heldout_coordinates.png)"), "{md}");
     assert_eq!(
         rep_e.baseline.as_ref().unwrap().median_center_cm,
         rep.baseline.as_ref().unwrap().median_center_cm

@@ -150,8 +150,9 @@ pub fn run(
             crate::report::write_json(&dir.join(QUERIES_FILE), &records)?;
             let mut v = serde_json::to_value(&sum)?;
             if let Some(model) = &model {
-                v["coordinates"] =
-                    serde_json::to_value(coordinate_errors(model, &test_kps, &test_labels)?)?;
+                let c = coordinate_errors(model, &test_kps, &test_labels)?;
+                crate::report::write_json(&dir.join(COORDINATES_FILE), &c)?;
+                v["coordinates"] = serde_json::to_value(c)?;
             }
             v["failures"] = serde_json::Value::Object(failures);
             v["reliability_fallback"] =
@@ -379,6 +380,9 @@ pub const MIN_RELIABLE: usize = 64;
 
 /// The file of per-query records in `localize/<model>/`.
 pub const QUERIES_FILE: &str = "queries.json";
+
+/// The file of a model's [`CoordinateErrors`] at the test frames (JSON; `null` without labels).
+pub const COORDINATES_FILE: &str = "coordinates.json";
 
 /// What localisation did with one test frame (`localize/<model>/queries.json`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -3,7 +3,9 @@
 //! cumulative error curves).
 
 use super::error::{Context, Result};
-use super::localize::{QueryRecord, MIN_RELIABLE, QUERIES_FILE};
+use super::localize::{
+    CoordinateErrors, QueryRecord, COORDINATES_FILE, MIN_RELIABLE, QUERIES_FILE,
+};
 use super::options::PipelineOptions;
 use super::stage::Stage;
 use crate::geometry::pose::CamFromWorld;
@@ -85,6 +87,10 @@ pub struct ModelResult {
     pub reliability_fallback: Vec<String>,
     /// Per-frame errors (CSV, relative to the run folder).
     pub per_frame: String,
+    /// The model's scene-coordinate errors at the test frames' depth-labelled keypoints (`None`
+    /// for the structure-based reference, without depth, or in results written before it).
+    #[serde(default)]
+    pub coordinates: Option<CoordinateErrors>,
     #[serde(skip)]
     pub center_cm: Vec<f64>,
     #[serde(skip)]
@@ -101,7 +107,15 @@ impl ModelResult {
             .with_context(|| format!("reading {}", path.display()))?;
         let records: Vec<QueryRecord> =
             serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-        Ok(ModelResult::of(model, &records))
+        let mut r = ModelResult::of(model, &records);
+        let cpath = dir.join(COORDINATES_FILE);
+        if cpath.exists() {
+            let text = std::fs::read_to_string(&cpath)
+                .with_context(|| format!("reading {}", cpath.display()))?;
+            r.coordinates = serde_json::from_str(&text)
+                .with_context(|| format!("parsing {}", cpath.display()))?;
+        }
+        Ok(r)
     }
 
     /// The result of `model` from its per-query records.
@@ -138,6 +152,7 @@ impl ModelResult {
                 .map(|r| r.name.clone())
                 .collect(),
             per_frame: format!("localize/{model}/errors.csv"),
+            coordinates: None,
             center_cm: errors.iter().map(|e| e.center_cm).collect(),
             rotation_deg: errors.iter().map(|e| e.rotation_deg).collect(),
         }
@@ -283,19 +298,22 @@ impl RunReport {
     /// The baseline vs synthesis table as text.
     pub fn table(&self) -> String {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
-        let mut s = String::from("| model | median centre error (cm) | median rotation error (deg) | within 5 cm / 5 deg | failed |\n|---|---|---|---|---|\n");
+        let mut s = String::from("| model | median centre error (cm) | median rotation error (deg) | within 5 cm / 5 deg | failed | scene coordinates: median error (cm), within 10 cm |\n|---|---|---|---|---|---|\n");
         for r in [&self.baseline, &self.synthesis, &self.structure]
             .into_iter()
             .flatten()
         {
             s += &format!(
-                "| {} | {} | {} | {:.1}% | {}/{} |\n",
+                "| {} | {} | {} | {:.1}% | {}/{} | {} |\n",
                 r.model,
                 f(r.median_center_cm),
                 f(r.median_rotation_deg),
                 100.0 * r.within_5cm_5deg,
                 r.num_failed,
-                r.num_queries
+                r.num_queries,
+                r.coordinates
+                    .map(|c| format!("{:.1}, {:.1}%", c.median_cm, 100.0 * c.within_10cm))
+                    .unwrap_or_else(|| "-".into())
             );
         }
         s
@@ -384,7 +402,7 @@ pub fn write_all(
     }
     cdf_t.save_png(&out.join("cdf_translation.png"))?;
     cdf_r.save_png(&out.join("cdf_rotation.png"))?;
-    let curves_png = save_d2s_curves(rep, out)?;
+    let curves = save_d2s_curves(rep, out)?;
     let views_png = match matches_panel(out) {
         Ok(v) => v,
         Err(e) => {
@@ -453,8 +471,12 @@ pub fn write_all(
     if views_png {
         md += "\n![rendered views and matches](views_and_matches.png)\n";
     }
-    if curves_png {
-        md += "\n![D2S loss](d2s_loss.png) ![D2S held-out error during training](d2s_heldout_error.png)\n";
+    if !curves.is_empty() {
+        md += "\n";
+        for (file, alt) in &curves {
+            md += &format!("![{alt}]({file}) ");
+        }
+        md += "\n";
     }
     crate::util::atomic::write_atomic(&out.join("report.md"), md.as_bytes())?;
     Ok(())
@@ -640,16 +662,21 @@ fn reference_image(
 
 /// The D2S curves: `d2s_loss.png`, the training loss (window means of each model's
 /// `report.json`) against iterations, and, where the stages recorded a held-out curve
-/// (`--d2s-eval-every`), `d2s_heldout_error.png`, the median test-frame centre error against
-/// iterations; one series per model. Returns whether the loss plot was drawn.
-fn save_d2s_curves(rep: &RunReport, out: &Path) -> Result<bool> {
+/// (`--d2s-eval-every`), `d2s_heldout_error.png`, the median test-frame centre error, and
+/// `d2s_heldout_coordinates.png`, the median scene-coordinate error at the test frames'
+/// depth-labelled keypoints, against iterations; one series per model. Returns the figures
+/// drawn, as (file name, caption).
+fn save_d2s_curves(rep: &RunReport, out: &Path) -> Result<Vec<(&'static str, &'static str)>> {
     let mut err = LinePlot::new("D2S during training: median test-frame centre error")
         .x_label("iteration")
         .y_label("median centre error (cm)");
     let mut loss = LinePlot::new("D2S training loss (window means)")
         .x_label("iteration")
         .y_label("training loss");
-    let (mut any_loss, mut any_err) = (false, false);
+    let mut coords = LinePlot::new("D2S during training: test-frame scene-coordinate error")
+        .x_label("iteration")
+        .y_label("median coordinate error (cm)");
+    let (mut any_loss, mut any_err, mut any_coords) = (false, false, false);
     for which in ["baseline", "synthesis"] {
         let stage = format!("d2s_{which}");
         let Some(s) = rep.stage(&stage) else {
@@ -686,15 +713,36 @@ fn save_d2s_curves(rep: &RunReport, out: &Path) -> Result<bool> {
                 err = err.series(which, &e);
                 any_err = true;
             }
+            let c: Vec<(f64, f64)> = points
+                .iter()
+                .filter_map(|p| p.coordinates.map(|c| (p.iteration as f64, c.median_cm)))
+                .collect();
+            if !c.is_empty() {
+                coords = coords.series(which, &c);
+                any_coords = true;
+            }
         }
+    }
+    let mut drawn = Vec::new();
+    if any_loss {
+        loss.save_png(&out.join("d2s_loss.png"))?;
+        drawn.push(("d2s_loss.png", "D2S loss"));
     }
     if any_err {
         err.save_png(&out.join("d2s_heldout_error.png"))?;
+        drawn.push((
+            "d2s_heldout_error.png",
+            "D2S held-out error during training",
+        ));
     }
-    if any_loss {
-        loss.save_png(&out.join("d2s_loss.png"))?;
+    if any_coords {
+        coords.save_png(&out.join("d2s_heldout_coordinates.png"))?;
+        drawn.push((
+            "d2s_heldout_coordinates.png",
+            "D2S scene-coordinate error during training",
+        ));
     }
-    Ok(any_loss || any_err)
+    Ok(drawn)
 }
 
 #[cfg(test)]
