@@ -9,17 +9,31 @@
 //!   camera-opt`).
 //! - [`compare`]: array-by-array comparison of two npz files with a tolerance (`descsynth oracle
 //!   compare`).
-//! - [`export`]: seeded random weights and inputs for golden files (`descsynth oracle export`).
+//! - [`export`]: seeded random weights and inputs for golden files.
+//! - [`golden`]: one component's golden set (weights, inputs, the contract's float64 outputs, the
+//!   manifest; `descsynth oracle export`).
 //! - [`hashgrid`]: the multiresolution hash encoding, forward and backward (`descsynth oracle
 //!   hashgrid`).
+//! - [`lightglue`]: the LightGlue / LighterGlue forward pass (`descsynth oracle lightglue`).
+//! - [`pnp`]: PnP-RANSAC on 2D-3D problems (`descsynth oracle pnp`).
+//! - [`poses`]: pose synthesis, the paper's equations or the published script's
+//!   (`descsynth oracle poses`).
 //! - [`render`]: nerfstudio's volume rendering, forward and backward (`descsynth oracle render`).
+//! - [`superpoint`]: SuperPoint's forward pass (`descsynth oracle superpoint`).
+//! - [`xfeat`]: XFeat's `detectAndCompute` (`descsynth oracle xfeat`).
 //! - D2S's contract is [`crate::d2s::oracle`].
 
 pub mod camera_opt;
 pub mod compare;
 pub mod export;
+pub mod golden;
 pub mod hashgrid;
+pub mod lightglue;
+pub mod pnp;
+pub mod poses;
 pub mod render;
+pub mod superpoint;
+pub mod xfeat;
 
 use crate::io::npz::{NdArray, NpzError};
 use crate::Real;
@@ -63,6 +77,21 @@ pub enum OracleError {
     /// A NeRF component's configuration or table the component rejects.
     #[error(transparent)]
     Nerf(#[from] crate::nerf::NerfError),
+    /// A network's weights or input the network rejects (SuperPoint, XFeat, LightGlue).
+    #[error(transparent)]
+    Nn(#[from] crate::nn::NnError),
+    /// Weights that are missing, misnamed or mis-shaped.
+    #[error(transparent)]
+    Weights(#[from] crate::io::weights::WeightsError),
+    /// D2S's contract or weights ([`crate::d2s::oracle`]).
+    #[error(transparent)]
+    D2s(#[from] crate::d2s::D2sError),
+    /// Poses or settings the pose synthesis rejects.
+    #[error(transparent)]
+    Geometry(#[from] crate::geometry::GeometryError),
+    /// Sizes or settings the golden-file generators reject.
+    #[error(transparent)]
+    Export(#[from] export::ExportError),
 }
 
 /// The first non-finite value of each named array, as [`OracleError::NonFinite`].

@@ -1,16 +1,10 @@
 //! `descsynth oracle d2s`: D2S forward, losses and gradients (contract in `descsynth::d2s::oracle`).
 
+use super::PrecisionArg;
 use anyhow::Context;
 use descsynth::d2s::{oracle::run_oracle, D2s};
 use descsynth::io::npz::Npz;
 use std::path::PathBuf;
-
-/// Floating-point precision of the computation.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Precision {
-    F64,
-    F32,
-}
 
 /// Arguments of `descsynth oracle d2s`.
 #[derive(clap::Args, Debug)]
@@ -25,7 +19,7 @@ pub struct Args {
     #[arg(long)]
     pub output: PathBuf,
     #[arg(long, value_enum, default_value = "f64")]
-    pub precision: Precision,
+    pub precision: PrecisionArg,
     /// Attention heads (not stored in checkpoints; upstream uses 4).
     #[arg(long, default_value_t = 4)]
     pub heads: usize,
@@ -43,7 +37,7 @@ fn go<T: descsynth::Real>(args: &Args) -> anyhow::Result<()> {
 /// Runs `descsynth oracle d2s`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.precision {
-        Precision::F64 => go::<f64>(&args),
-        Precision::F32 => go::<f32>(&args),
+        PrecisionArg::F64 => go::<f64>(&args),
+        PrecisionArg::F32 => go::<f32>(&args),
     }
 }

@@ -2,6 +2,7 @@
 //! external checks (docs/ORACLE.md). One file per component.
 
 use clap::Subcommand;
+use descsynth::oracle::Precision;
 
 pub mod camera_opt;
 pub mod compare;
@@ -14,6 +15,22 @@ pub mod poses;
 pub mod render;
 pub mod superpoint;
 pub mod xfeat;
+
+/// `--precision f64|f32` of the entry points that take it as a value enum.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PrecisionArg {
+    F64,
+    F32,
+}
+
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Precision {
+        match p {
+            PrecisionArg::F64 => Precision::F64,
+            PrecisionArg::F32 => Precision::F32,
+        }
+    }
+}
 
 /// Arguments of `descsynth oracle`.
 #[derive(clap::Args, Debug)]

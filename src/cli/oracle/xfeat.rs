@@ -1,11 +1,13 @@
 //! `descsynth oracle xfeat`: XFeat `detectAndCompute` on `image_rgb_u8` (HxWx3 uint8, used as
-//! float in [0, 255]) of an npz, writing `keypoints` (Kx2), `scores` (K), `descriptors` (Kx64).
+//! float in [0, 255]) of an npz, writing `keypoints` (Kx2), `scores` (K), `descriptors` (Kx64)
+//! (contract in `descsynth::oracle::xfeat`).
 
-use super::superpoint::Precision;
+use super::PrecisionArg;
 use anyhow::Context;
-use descsynth::features::xfeat::{XFeat, XFeatConfig};
-use descsynth::io::npz::{NdArray, Npz};
-use descsynth::Real;
+use descsynth::features::xfeat::XFeatConfig;
+use descsynth::io::npz::Npz;
+use descsynth::io::weights::Weights;
+use descsynth::oracle::xfeat::run_oracle;
 use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle xfeat`.
@@ -28,58 +30,18 @@ pub struct Args {
     pub detection_threshold: f64,
     /// Arithmetic precision.
     #[arg(long, value_enum, default_value = "f64")]
-    pub precision: Precision,
-}
-
-fn run_t<T: Real>(args: &Args, z: &Npz) -> anyhow::Result<Npz> {
-    let net = XFeat::<T>::load(
-        &args.weights,
-        XFeatConfig {
-            top_k: args.top_k,
-            detection_threshold: args.detection_threshold,
-        },
-    )?;
-    let (v, shape) = z.get_f64("image_rgb_u8", &[None, None, Some(3)])?;
-    let (h, w) = (shape[0], shape[1]);
-    let img =
-        ndarray::Array4::from_shape_fn((1, 3, h, w), |(_, c, y, x)| T::of(v[(y * w + x) * 3 + c]));
-    let kp = net.detect_and_compute(&img)?;
-    let k = kp.len();
-    let mut out = Npz::new();
-    let put = |out: &mut Npz, name: &str, shape: &[usize], vals: Vec<T>| {
-        let a = if T::NAME == "f32" {
-            NdArray::f32(
-                shape,
-                vals.iter().map(|v| v.to_f64_lossless() as f32).collect(),
-            )
-        } else {
-            NdArray::f64(shape, vals.iter().map(|v| v.to_f64_lossless()).collect())
-        };
-        out.insert(name, a);
-    };
-    put(
-        &mut out,
-        "keypoints",
-        &[k, 2],
-        kp.keypoints.iter().copied().collect(),
-    );
-    put(&mut out, "scores", &[k], kp.scores.to_vec());
-    put(
-        &mut out,
-        "descriptors",
-        &[k, 64],
-        kp.descriptors.iter().copied().collect(),
-    );
-    Ok(out)
+    pub precision: PrecisionArg,
 }
 
 /// Runs `descsynth oracle xfeat`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let z = Npz::read(&args.input).with_context(|| "reading the input npz")?;
-    let out = match args.precision {
-        Precision::F64 => run_t::<f64>(&args, &z)?,
-        Precision::F32 => run_t::<f32>(&args, &z)?,
+    let config = XFeatConfig {
+        top_k: args.top_k,
+        detection_threshold: args.detection_threshold,
     };
+    let z = Npz::read(&args.input).with_context(|| "reading the input npz")?;
+    let weights = Weights::load(&args.weights)?;
+    let out = run_oracle(&weights, config, &z, args.precision.into())?;
     out.write(&args.output)?;
     Ok(())
 }
