@@ -12,6 +12,7 @@
 //!
 //! The scalar factors are computed in `f64` as Python does, then rounded to `T` where torch casts
 //! them to the tensor's dtype. [`StepLr`] is `torch.optim.lr_scheduler.StepLR`: `lr = lr0 gamma^(floor(t / S))`.
+//! [`SparseAdam`] is instant-ngp's Adam with a row-sparse update, as the NeRF trainer uses it.
 
 use crate::nn::autograd::ParamStore;
 use crate::nn::{NnError, NnResult};
@@ -158,6 +159,83 @@ impl StepLr {
     }
 }
 
+/// Adam in the form instant-ngp and the NeRF trainer use ([`crate::nerf::train`]), for dense
+/// parameters and for the rows of a table that a batch touched (instant-ngp's sparse update: rows
+/// the batch did not touch keep their parameters and moments, their moments are not decayed):
+///
+/// ```text
+/// m <- b1 m + (1 - b1) g
+/// v <- b2 v + (1 - b2) g^2
+/// p <- p - lr (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)
+/// ```
+///
+/// The step's factors are computed in `f64` and rounded to `T` once ([`SparseAdam::new`]); the
+/// update is evaluated in `T` in the order written. No weight decay. This is not [`Adam`] with
+/// other defaults: torch's form (`lerp`, `sqrt(v) / sqrt(1 - b2^t)`) rounds differently.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SparseAdam<T> {
+    b1: T,
+    b2: T,
+    bc1: T,
+    bc2: T,
+    lr: T,
+    eps: T,
+}
+
+impl<T: Real> SparseAdam<T> {
+    /// The update of step `t` (1-based) with learning rate `lr`: bias corrections `1 - b1^t`,
+    /// `1 - b2^t`.
+    pub fn new(beta1: f64, beta2: f64, eps: f64, lr: f64, t: usize) -> Self {
+        SparseAdam {
+            b1: T::of(beta1),
+            b2: T::of(beta2),
+            bc1: T::of(1.0 - beta1.powi(t as i32)),
+            bc2: T::of(1.0 - beta2.powi(t as i32)),
+            lr: T::of(lr),
+            eps: T::of(eps),
+        }
+    }
+
+    /// The same step with learning rate `lr` (a parameter group on its own schedule).
+    pub fn with_lr(self, lr: f64) -> Self {
+        SparseAdam {
+            lr: T::of(lr),
+            ..self
+        }
+    }
+
+    /// Updates one parameter `p` with gradient `g` and its moments `m`, `v`.
+    #[inline]
+    pub fn update(&self, p: &mut T, g: T, m: &mut T, v: &mut T) {
+        *m = self.b1 * *m + (T::one() - self.b1) * g;
+        *v = self.b2 * *v + (T::one() - self.b2) * g * g;
+        let mhat = *m / self.bc1;
+        let vhat = *v / self.bc2;
+        *p -= self.lr * mhat / (vhat.sqrt() + self.eps);
+    }
+
+    /// The sparse update: each of `rows` (row `r` is `params[r F..(r + 1) F]`, `F = features`) is
+    /// updated from the same rows of `grads`, `m`, `v` (all shaped like `params`), and its
+    /// gradient is reset to zero for the next batch; every other row is left as it is. A row
+    /// listed twice is updated twice.
+    pub fn update_rows(
+        &self,
+        params: &mut [T],
+        grads: &mut [T],
+        m: &mut [T],
+        v: &mut [T],
+        rows: impl IntoIterator<Item = usize>,
+        features: usize,
+    ) {
+        for row in rows {
+            for i in row * features..(row + 1) * features {
+                self.update(&mut params[i], grads[i], &mut m[i], &mut v[i]);
+                grads[i] = T::zero();
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -176,5 +254,81 @@ mod tests {
         assert_eq!(s.lr(99), 5e-4);
         assert_eq!(s.lr(100), 2.5e-4);
         assert_eq!(s.lr(699), 5e-4 / 64.0);
+    }
+    /// The update the NeRF trainer wrote inline before [`SparseAdam`] (kept verbatim as the
+    /// reference its bits are checked against).
+    struct InlineConsts<T> {
+        b1: T,
+        b2: T,
+        bc1: T,
+        bc2: T,
+        lr: T,
+        eps: T,
+    }
+
+    fn inline_update<T: Real>(p: &mut T, g: T, m: &mut T, v: &mut T, c: &InlineConsts<T>) {
+        *m = c.b1 * *m + (T::one() - c.b1) * g;
+        *v = c.b2 * *v + (T::one() - c.b2) * g * g;
+        let mhat = *m / c.bc1;
+        let vhat = *v / c.bc2;
+        *p -= c.lr * mhat / (vhat.sqrt() + c.eps);
+    }
+
+    fn sparse_adam_matches_the_inline_update<T: Real>() {
+        let mut rng = crate::util::rng::Rng::new(7);
+        let n = 64;
+        let mut draw = |k: usize, s: f64| -> Vec<T> {
+            (0..k)
+                .map(|_| T::of((rng.uniform() * 2.0 - 1.0) * s))
+                .collect()
+        };
+        let (mut p, mut m, mut v) = (draw(n, 1e-2), vec![T::zero(); n], vec![T::zero(); n]);
+        let (mut q, mut mq, mut vq) = (p.clone(), m.clone(), v.clone());
+        let (b1, b2, eps) = (0.9, 0.99, 1e-15);
+        for t in 1..=12 {
+            let lr = 1e-2 * (0.1f64).powf(t as f64 / 12.0);
+            let g = draw(n, 1e-3);
+            let c = InlineConsts {
+                b1: T::of(b1),
+                b2: T::of(b2),
+                bc1: T::of(1.0 - b1.powi(t as i32)),
+                bc2: T::of(1.0 - b2.powi(t as i32)),
+                lr: T::of(lr),
+                eps: T::of(eps),
+            };
+            // rows 0, 3, 5 of 16 rows of 4 features touched
+            let rows = [0usize, 3, 5];
+            for &r in &rows {
+                for i in 4 * r..4 * r + 4 {
+                    inline_update(&mut q[i], g[i], &mut mq[i], &mut vq[i], &c);
+                }
+            }
+            let mut gs = g.clone();
+            let a = SparseAdam::<T>::new(b1, b2, eps, 1.0, t).with_lr(lr);
+            a.update_rows(&mut p, &mut gs, &mut m, &mut v, rows, 4);
+            for i in 0..n {
+                let touched = rows.contains(&(i / 4));
+                assert_eq!(gs[i], if touched { T::zero() } else { g[i] }, "grad {i}");
+            }
+            // the dense form on the remaining rows
+            for i in 24..n {
+                a.update(&mut p[i], g[i], &mut m[i], &mut v[i]);
+                inline_update(&mut q[i], g[i], &mut mq[i], &mut vq[i], &c);
+            }
+        }
+        let bits = |x: &[T]| {
+            x.iter()
+                .map(|v| v.to_f64_lossless().to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&p), bits(&q));
+        assert_eq!(bits(&m), bits(&mq));
+        assert_eq!(bits(&v), bits(&vq));
+    }
+
+    #[test]
+    fn sparse_adam_gives_the_inline_update_bits_f32_and_f64() {
+        sparse_adam_matches_the_inline_update::<f32>();
+        sparse_adam_matches_the_inline_update::<f64>();
     }
 }

@@ -1,0 +1,186 @@
+//! Checkpoints: the optimiser state and training progress saved beside the model
+//! (`checkpoint.npz`, `checkpoint.json`), written atomically, and resuming from them.
+
+use super::evaluation::HistoryPoint;
+use crate::io::npz::NdArray;
+use crate::io::npz::Npz;
+use crate::nerf::model::{ModelMeta, NerfModel};
+use crate::nerf::NerfError;
+use crate::Real;
+use std::path::Path;
+
+/// What a training run has logged so far, saved in its checkpoint (`progress.json` inside
+/// `checkpoint.npz`) so that a resumed run reports the whole run: the curve, the last loss, the
+/// ray and sample counts and the training seconds before the interruption.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub(super) struct TrainProgress {
+    pub(super) history: Vec<HistoryPoint>,
+    pub(super) last_loss: Option<f64>,
+    pub(super) last_mse: Option<f64>,
+    pub(super) total_samples: usize,
+    pub(super) rays_done: usize,
+    pub(super) seconds: f64,
+}
+
+impl TrainProgress {
+    /// The progress at a checkpoint (non-finite losses, before the first step, as `None`).
+    pub(super) fn of(
+        history: &[HistoryPoint],
+        last_loss: f64,
+        last_mse: f64,
+        total_samples: usize,
+        rays_done: usize,
+        seconds: f64,
+    ) -> Self {
+        TrainProgress {
+            history: history.to_vec(),
+            last_loss: last_loss.is_finite().then_some(last_loss),
+            last_mse: last_mse.is_finite().then_some(last_mse),
+            total_samples,
+            rays_done,
+            seconds,
+        }
+    }
+}
+
+/// Adam state (first and second moments) shaped like the parameters.
+#[derive(Clone, Debug)]
+pub(super) struct AdamState<T: Real> {
+    pub(super) table_m: Vec<T>,
+    pub(super) table_v: Vec<T>,
+    pub(super) dense_m: Vec<T>,
+    pub(super) dense_v: Vec<T>,
+    pub(super) camera_m: Vec<T>,
+    pub(super) camera_v: Vec<T>,
+}
+
+/// Continues from the checkpoint `npz_path` / `json_path` when both exist: replaces `model` by the
+/// saved one (at its step) and fills `adam` (whose dense moments hold `dense_len` values); returns
+/// the step to continue from and the progress logged so far (default for checkpoints written
+/// before the progress was saved), or `None` without a checkpoint. A checkpoint of another model
+/// configuration or another number of pose corrections is an error.
+pub(super) fn resume<T: Real>(
+    model: &mut NerfModel<T>,
+    adam: &mut AdamState<T>,
+    dense_len: usize,
+    npz_path: &Path,
+    json_path: &Path,
+) -> Result<Option<(usize, TrainProgress)>, NerfError> {
+    let (p, j) = (npz_path, json_path);
+    if !(p.exists() && j.exists()) {
+        return Ok(None);
+    }
+    let mut progress = TrainProgress::default();
+    let bytes = std::fs::read(j).map_err(|e| NerfError::File {
+        path: j.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    let meta: ModelMeta = serde_json::from_slice(&bytes).map_err(|e| NerfError::File {
+        path: j.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    if meta.field != model.meta.field || meta.camera_opt != model.meta.camera_opt {
+        return Err(NerfError::Config(format!(
+            "{}: checkpoint was made with a different model configuration",
+            j.display()
+        )));
+    }
+    let npz = Npz::read(p)?;
+    let loaded = NerfModel::<T>::from_npz(meta, &npz)?;
+    let get = |name: &str, len: usize| -> Result<Vec<T>, NerfError> {
+        Ok(npz
+            .get_f64(name, &[Some(len)])?
+            .0
+            .into_iter()
+            .map(T::of)
+            .collect())
+    };
+    adam.table_m = get("adam.table_m", adam.table_m.len())?;
+    adam.table_v = get("adam.table_v", adam.table_v.len())?;
+    adam.dense_m = get("adam.dense_m", dense_len)?;
+    adam.dense_v = get("adam.dense_v", dense_len)?;
+    let cam_len = model.camera_adjust.len();
+    if cam_len > 0 {
+        adam.camera_m = get("adam.camera_m", cam_len)?;
+        adam.camera_v = get("adam.camera_v", cam_len)?;
+    }
+    if loaded.camera_adjust.len() != cam_len {
+        return Err(NerfError::Config(format!(
+            "{}: checkpoint has {} pose corrections, the run has {}",
+            p.display(),
+            loaded.camera_adjust.len() / 6,
+            cam_len / 6
+        )));
+    }
+    let step = npz.get_f64("step", &[Some(1)])?.0[0] as usize;
+    *model = loaded;
+    model.meta.step = step;
+    // checkpoints written before the progress was saved resume without it
+    if let Ok(a) = npz.get("progress.json") {
+        if let crate::io::npz::Data::U8(b) = &a.data {
+            progress = serde_json::from_slice(b).map_err(|e| NerfError::File {
+                path: p.to_path_buf(),
+                why: format!("progress.json: {e}"),
+            })?;
+        }
+    }
+    Ok(Some((step, progress)))
+}
+
+pub(super) fn write_checkpoint<T: Real>(
+    model: &NerfModel<T>,
+    adam: &AdamState<T>,
+    progress: &TrainProgress,
+    npz_path: &std::path::Path,
+    json_path: &std::path::Path,
+) -> Result<(), NerfError> {
+    let mut npz = Npz::new();
+    model.insert_params(&mut npz);
+    let f = |v: &[T]| {
+        v.iter()
+            .map(|x| x.to_f64_lossless() as f32)
+            .collect::<Vec<f32>>()
+    };
+    npz.insert(
+        "adam.table_m",
+        NdArray::f32(&[adam.table_m.len()], f(&adam.table_m)),
+    );
+    npz.insert(
+        "adam.table_v",
+        NdArray::f32(&[adam.table_v.len()], f(&adam.table_v)),
+    );
+    npz.insert(
+        "adam.dense_m",
+        NdArray::f32(&[adam.dense_m.len()], f(&adam.dense_m)),
+    );
+    npz.insert(
+        "adam.dense_v",
+        NdArray::f32(&[adam.dense_v.len()], f(&adam.dense_v)),
+    );
+    if !adam.camera_m.is_empty() {
+        npz.insert(
+            "adam.camera_m",
+            NdArray::f32(&[adam.camera_m.len()], f(&adam.camera_m)),
+        );
+        npz.insert(
+            "adam.camera_v",
+            NdArray::f32(&[adam.camera_v.len()], f(&adam.camera_v)),
+        );
+    }
+    npz.insert("step", NdArray::i64(&[1], vec![model.meta.step as i64]));
+    let prog = serde_json::to_vec(progress).map_err(|e| NerfError::File {
+        path: npz_path.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    npz.insert("progress.json", NdArray::u8(&[prog.len()], prog));
+    // npz first: the step inside it is authoritative, the JSON only carries the configuration.
+    npz.write(npz_path)?;
+    let json = serde_json::to_vec_pretty(&model.meta).map_err(|e| NerfError::File {
+        path: json_path.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    crate::util::atomic::write_atomic(json_path, &json).map_err(|e| NerfError::File {
+        path: json_path.to_path_buf(),
+        why: e.to_string(),
+    })
+}
