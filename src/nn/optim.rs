@@ -218,6 +218,8 @@ impl<T: Real> SparseAdam<T> {
     /// updated from the same rows of `grads`, `m`, `v` (all shaped like `params`), and its
     /// gradient is reset to zero for the next batch; every other row is left as it is. A row
     /// listed twice is updated twice.
+    // one index into four arrays of the same shape reads more plainly than a four-way zip
+    #[allow(clippy::needless_range_loop)]
     pub fn update_rows(
         &self,
         params: &mut [T],
@@ -274,6 +276,7 @@ mod tests {
         *p -= c.lr * mhat / (vhat.sqrt() + c.eps);
     }
 
+    #[allow(clippy::needless_range_loop)]
     fn sparse_adam_matches_the_inline_update<T: Real>() {
         let mut rng = crate::util::rng::Rng::new(7);
         let n = 64;
