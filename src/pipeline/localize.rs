@@ -87,8 +87,9 @@ pub fn run(
             let mut records = Vec::new();
             let mut estimates = Vec::new();
             let mut failures = serde_json::Map::new();
+            let mut label_errors = Vec::new();
             let pb = progress::bar(test_frames.len() as u64, &format!("localising ({which})"));
-            for (f, k) in test_frames.iter().zip(&test_kps) {
+            for ((f, k), labels) in test_frames.iter().zip(&test_kps).zip(&test_labels) {
                 let (pred, opts) = match &model {
                     Some(model) => (predict(model, k), o.clone()),
                     None => (
@@ -101,6 +102,9 @@ pub fn run(
                     ),
                 };
                 pb.inc(1);
+                if let (Some(_), Ok(p)) = (&model, &pred) {
+                    push_label_errors(p, labels, &mut label_errors);
+                }
                 let reliable = pred.as_ref().ok().map(|p| p.reliable(opts.min_reliability));
                 let (q, rec) = match pred.and_then(|p| solve(&p, f, &opts)) {
                     Ok(l) => {
@@ -149,8 +153,8 @@ pub fn run(
             write_pose_list(&dir.join("poses.txt"), &estimates)?;
             crate::report::write_json(&dir.join(QUERIES_FILE), &records)?;
             let mut v = serde_json::to_value(&sum)?;
-            if let Some(model) = &model {
-                let c = coordinate_errors(model, &test_kps, &test_labels)?;
+            if model.is_some() {
+                let c = summarize_label_errors(&label_errors);
                 crate::report::write_json(&dir.join(COORDINATES_FILE), &c)?;
                 v["coordinates"] = serde_json::to_value(c)?;
             }
@@ -225,21 +229,29 @@ fn coordinate_errors(
         if k.is_empty() {
             continue;
         }
-        let p = predict(model, k)?;
-        for (x, y) in p.p3.iter().zip(labels) {
-            if y.iter().all(|v| v.is_finite()) {
-                errs.push((x - Vector3::new(y[0], y[1], y[2])).norm() * 100.0);
-            }
+        push_label_errors(&predict(model, k)?, labels, &mut errs);
+    }
+    Ok(summarize_label_errors(&errs))
+}
+
+/// Appends to `errs` the distance (cm) of each predicted coordinate of `p` from its depth label,
+/// for the keypoints that have one.
+fn push_label_errors(p: &Prediction, labels: &[[f64; 3]], errs: &mut Vec<f64>) {
+    for (x, y) in p.p3.iter().zip(labels) {
+        if y.iter().all(|v| v.is_finite()) {
+            errs.push((x - Vector3::new(y[0], y[1], y[2])).norm() * 100.0);
         }
     }
+}
+
+/// Median and share within 10 cm of the label errors (`None` when there are none).
+fn summarize_label_errors(errs: &[f64]) -> Option<CoordinateErrors> {
     let within = errs.iter().filter(|&&e| e <= 10.0).count() as f64 / errs.len().max(1) as f64;
-    Ok(
-        crate::pnp::metrics::median(&errs).map(|m| CoordinateErrors {
-            labelled: errs.len(),
-            median_cm: m,
-            within_10cm: within,
-        }),
-    )
+    crate::pnp::metrics::median(errs).map(|m| CoordinateErrors {
+        labelled: errs.len(),
+        median_cm: m,
+        within_10cm: within,
+    })
 }
 
 fn extract_all(test: &[WorkFrame], features: &Features) -> Result<Vec<KeypointSet<f32>>> {

@@ -97,23 +97,23 @@ pub struct ModelResult {
     pub rotation_deg: Vec<f64>,
 }
 
+/// Reads `path` as typed JSON; a missing or malformed file is an error naming it.
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
 impl ModelResult {
     /// The result of `model` from the per-query records the `localize` stage wrote
     /// (`queries.json`, read as typed JSON: a malformed file is an error). A query that was not
     /// localised counts as failed, with infinite errors in the cumulative curves.
     pub fn read(dir: &Path, model: &str) -> Result<ModelResult> {
-        let path = dir.join(QUERIES_FILE);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("reading {}", path.display()))?;
-        let records: Vec<QueryRecord> =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let records: Vec<QueryRecord> = read_json(&dir.join(QUERIES_FILE))?;
         let mut r = ModelResult::of(model, &records);
-        let cpath = dir.join(COORDINATES_FILE);
-        if cpath.exists() {
-            let text = std::fs::read_to_string(&cpath)
-                .with_context(|| format!("reading {}", cpath.display()))?;
-            r.coordinates = serde_json::from_str(&text)
-                .with_context(|| format!("parsing {}", cpath.display()))?;
+        let coordinates = dir.join(COORDINATES_FILE);
+        if coordinates.exists() {
+            r.coordinates = read_json(&coordinates)?;
         }
         Ok(r)
     }
