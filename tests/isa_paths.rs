@@ -97,7 +97,7 @@ fn attention_and_hash_grid_give_the_same_bits_under_every_isa() {
     let hg = under_each(|| {
         let mut enc = vec![0.0f32; pts * cfg.out_dim()];
         grid.forward_batch(&pos, &mut enc);
-        let mut gt = vec![0.0f32; grid.table.len()];
+        let mut gt = vec![0.0f32; grid.table().len()];
         grid.backward_table(&pos, &up, &mut gt, None);
         let mut gp = vec![0.0f32; 3 * pts];
         grid.backward_positions(&pos, &up, &mut gp);

@@ -51,14 +51,14 @@ fn hashgrid_matches_nerfstudio_f64() {
         let (up, _) = npz.get_f64("upstream_grad", &[None, Some(width)]).unwrap();
         let (scalings, _) = npz.get_f64("scalings", &[Some(cfg.levels)]).unwrap();
         let grid = HashGrid::<f64>::from_table(cfg, table).unwrap();
-        let ours: Vec<f64> = grid.levels.iter().map(|l| l.scale).collect();
+        let ours: Vec<f64> = grid.levels().iter().map(|l| l.scale).collect();
         assert_eq!(ours, scalings);
         let n = pos.len() / 3;
         let mut enc = vec![0.0; n * width];
         grid.forward(&pos, &mut enc);
         let mut gp = vec![0.0; n * 3];
         grid.backward_positions(&pos, &up, &mut gp);
-        let mut gt = vec![0.0; grid.table.len()];
+        let mut gt = vec![0.0; grid.table().len()];
         grid.backward_table(&pos, &up, &mut gt, None);
         let want = |k: &str| npz.get(k).unwrap().to_f64_vec();
         let e = max_rel(&enc, &want("encoded"));
@@ -68,7 +68,7 @@ fn hashgrid_matches_nerfstudio_f64() {
         assert!(e < 1e-10 && p < 1e-10 && t < 1e-10, "{src}");
 
         // f32 path within 1e-4 relative
-        let g32 = HashGrid::<f32>::from_table(cfg, grid.table.iter().map(|v| *v as f32).collect())
+        let g32 = HashGrid::<f32>::from_table(cfg, grid.table().iter().map(|v| *v as f32).collect())
             .unwrap();
         let p32: Vec<f32> = pos.iter().map(|v| *v as f32).collect();
         let mut e32 = vec![0.0f32; n * width];
@@ -293,9 +293,9 @@ fn tcnn_packed_and_padded_layouts_agree_through_the_cli() {
     let grid = HashGrid::<f64>::new(cfg, 0.5, &mut rng).unwrap();
     let offs = grid.tcnn_packed_offsets();
     let mut packed = vec![0.0; offs[4] * 2];
-    for (l, lv) in grid.levels.iter().enumerate() {
+    for (l, lv) in grid.levels().iter().enumerate() {
         packed[offs[l] * 2..(offs[l] + lv.size) * 2]
-            .copy_from_slice(&grid.table[lv.offset * 2..(lv.offset + lv.size) * 2]);
+            .copy_from_slice(&grid.table()[lv.offset * 2..(lv.offset + lv.size) * 2]);
     }
     let n = 20;
     let pos: Vec<f64> = (0..n * 3).map(|_| rng.uniform()).collect();
@@ -325,7 +325,7 @@ fn tcnn_packed_and_padded_layouts_agree_through_the_cli() {
         ));
         Npz::read(&o).unwrap()
     };
-    let a = run(grid.table.clone(), 4 * 256, "padded");
+    let a = run(grid.table().to_vec(), 4 * 256, "padded");
     let b = run(packed, offs[4], "packed");
     assert_eq!(
         a.get("encoded").unwrap().to_f64_vec(),
@@ -333,7 +333,7 @@ fn tcnn_packed_and_padded_layouts_agree_through_the_cli() {
     );
     let ga = a.get("grad_hash_table").unwrap().to_f64_vec();
     let gb = b.get("grad_hash_table").unwrap().to_f64_vec();
-    for (l, lv) in grid.levels.iter().enumerate() {
+    for (l, lv) in grid.levels().iter().enumerate() {
         assert_eq!(
             &ga[lv.offset * 2..(lv.offset + lv.size) * 2],
             &gb[offs[l] * 2..(offs[l] + lv.size) * 2]

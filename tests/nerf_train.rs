@@ -78,10 +78,10 @@ fn check_training_loss_gradient(train_supersample: usize) {
     let rays = draw_rays(&vs, opts.rays_per_batch, opts.seed, 3);
     let g = batch_gradients(&model, &vs, &rays, &opts, 3).unwrap();
     assert!(g.samples > 100, "{} samples", g.samples);
-    let mut gt = vec![0.0; model.field.grid.table.len()];
+    let mut gt = vec![0.0; model.field().grid().table().len()];
     model
-        .field
-        .grid
+        .field()
+        .grid()
         .backward_table(&g.positions, &g.grad_enc, &mut gt, None);
     let loss = |m: &NerfModel<f64>| batch_gradients(m, &vs, &rays, &opts, 3).unwrap().loss;
     let h = 1e-6;
@@ -96,8 +96,8 @@ fn check_training_loss_gradient(train_supersample: usize) {
     idx.sort_by(|a, b| gt[*b].abs().partial_cmp(&gt[*a].abs()).unwrap());
     for &i in idx.iter().take(12) {
         let (mut a, mut b) = (model.clone(), model.clone());
-        a.field.grid.table[i] += h;
-        b.field.grid.table[i] -= h;
+        a.params_mut().field.table[i] += h;
+        b.params_mut().field.table[i] -= h;
         close(
             (loss(&a) - loss(&b)) / (2.0 * h),
             gt[i],
@@ -105,10 +105,10 @@ fn check_training_loss_gradient(train_supersample: usize) {
         );
     }
     for l in 0..2 {
-        for i in (0..model.field.density_mlp.weights[l].len()).step_by(11) {
+        for i in (0..model.field().density_mlp().weights()[l].len()).step_by(11) {
             let (mut a, mut b) = (model.clone(), model.clone());
-            a.field.density_mlp.weights[l][i] += h;
-            b.field.density_mlp.weights[l][i] -= h;
+            a.params_mut().field.density_mlp[l][i] += h;
+            b.params_mut().field.density_mlp[l][i] -= h;
             close(
                 (loss(&a) - loss(&b)) / (2.0 * h),
                 g.dense.density_mlp[l][i],
@@ -117,10 +117,10 @@ fn check_training_loss_gradient(train_supersample: usize) {
         }
     }
     for l in 0..3 {
-        for i in (0..model.field.color_mlp.weights[l].len()).step_by(13) {
+        for i in (0..model.field().color_mlp().weights()[l].len()).step_by(13) {
             let (mut a, mut b) = (model.clone(), model.clone());
-            a.field.color_mlp.weights[l][i] += h;
-            b.field.color_mlp.weights[l][i] -= h;
+            a.params_mut().field.color_mlp[l][i] += h;
+            b.params_mut().field.color_mlp[l][i] -= h;
             close(
                 (loss(&a) - loss(&b)) / (2.0 * h),
                 g.dense.color_mlp[l][i],
@@ -128,10 +128,10 @@ fn check_training_loss_gradient(train_supersample: usize) {
             );
         }
     }
-    for i in 0..model.field.appearance.len() {
+    for i in 0..model.field().appearance().len() {
         let (mut a, mut b) = (model.clone(), model.clone());
-        a.field.appearance[i] += h;
-        b.field.appearance[i] -= h;
+        a.params_mut().field.appearance[i] += h;
+        b.params_mut().field.appearance[i] -= h;
         close(
             (loss(&a) - loss(&b)) / (2.0 * h),
             g.dense.appearance[i],
@@ -155,9 +155,9 @@ fn pose_correction_gradient_matches_finite_differences_f64() {
     opts.early_stop_eps = 0.0;
     opts.camera_opt = CameraOptConfig::so3xr3();
     let mut model = init_model::<f64>(&vs, &opts).unwrap();
-    assert_eq!(model.camera_adjust.len(), 12);
+    assert_eq!(model.camera_adjust().len(), 12);
     // image 0 above the clamp (|w| = 0.037), image 1 below it (|w| = 0.0049)
-    model.camera_adjust.copy_from_slice(&[
+    model.params_mut().camera_adjust.copy_from_slice(&[
         0.02, -0.01, 0.015, 0.02, -0.03, 0.01, -0.01, 0.005, 0.0, 0.003, 0.002, -0.003,
     ]);
     let rays = draw_rays(&vs, opts.rays_per_batch, opts.seed, 3);
@@ -171,8 +171,8 @@ fn pose_correction_gradient_matches_finite_differences_f64() {
     let h = 1e-6;
     for i in 0..12 {
         let (mut a, mut b) = (model.clone(), model.clone());
-        a.camera_adjust[i] += h;
-        b.camera_adjust[i] -= h;
+        a.params_mut().camera_adjust[i] += h;
+        b.params_mut().camera_adjust[i] -= h;
         let fd = (batch_gradients_with_samples(&a, &samples, &opts).loss
             - batch_gradients_with_samples(&b, &samples, &opts).loss)
             / (2.0 * h);
@@ -190,12 +190,12 @@ fn run_in_pool(threads: usize, vs: &[TrainingView], opts: &TrainOptions) -> Nerf
 
 fn same_bits(a: &NerfModel<f32>, b: &NerfModel<f32>) -> bool {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    bits(&a.field.grid.table) == bits(&b.field.grid.table)
-        && a.field.density_mlp.weights == b.field.density_mlp.weights
-        && a.field.color_mlp.weights == b.field.color_mlp.weights
-        && bits(&a.field.appearance) == bits(&b.field.appearance)
-        && bits(&a.camera_adjust) == bits(&b.camera_adjust)
-        && a.occupancy == b.occupancy
+    bits(&a.field().grid().table()) == bits(&b.field().grid().table())
+        && a.field().density_mlp().weights() == b.field().density_mlp().weights()
+        && a.field().color_mlp().weights() == b.field().color_mlp().weights()
+        && bits(&a.field().appearance()) == bits(&b.field().appearance())
+        && bits(&a.camera_adjust()) == bits(&b.camera_adjust())
+        && a.occupancy() == b.occupancy()
 }
 
 /// With the real-data parts on (appearance embedding, pose refinement, depth holes opened), runs
@@ -232,16 +232,16 @@ fn real_data_parts_are_deterministic_and_resume_exactly() {
     };
     let opened = init_model::<f32>(&vs, &opts).unwrap();
     assert!(
-        opened.occupancy.allowed_fraction() > masked.occupancy.allowed_fraction(),
+        opened.occupancy().allowed_fraction() > masked.occupancy().allowed_fraction(),
         "{} vs {}",
-        opened.occupancy.allowed_fraction(),
-        masked.occupancy.allowed_fraction()
+        opened.occupancy().allowed_fraction(),
+        masked.occupancy().allowed_fraction()
     );
     let a = run_in_pool(1, &vs, &opts);
     let b = run_in_pool(2, &vs, &opts);
     assert!(same_bits(&a, &b), "1 vs 2 threads differ");
-    assert!(a.camera_adjust.iter().any(|v| *v != 0.0));
-    assert!(a.field.appearance.len() == 3 * 2);
+    assert!(a.camera_adjust().iter().any(|v| *v != 0.0));
+    assert!(a.field().appearance().len() == 3 * 2);
 
     let dir = std::env::temp_dir().join(format!("descsynth-nerf-resume-rd-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -268,7 +268,7 @@ fn real_data_parts_are_deterministic_and_resume_exactly() {
     assert!(same_bits(&resumed, &loaded));
     let refined = loaded.refined_pose(0, &vs[0].pose).unwrap();
     let shift = (refined.center() - vs[0].pose.center()).norm();
-    let t = &loaded.camera_adjust[0..3];
+    let t = &loaded.camera_adjust()[0..3];
     let tn = ((t[0] * t[0] + t[1] * t[1] + t[2] * t[2]) as f64).sqrt();
     assert!((shift - tn).abs() < 1e-6, "{shift} vs {tn}");
     assert!(loaded.refined_pose(3, &vs[0].pose).is_none());
@@ -333,12 +333,12 @@ fn training_is_bit_identical_for_one_and_two_threads_and_resumes_exactly() {
     first.checkpoint_every = 5;
     first.stop_at = Some(13);
     let partial = run_in_pool(2, &vs, &first);
-    assert_eq!(partial.meta.step, 13);
+    assert_eq!(partial.meta().step, 13);
     let mut second = first.clone();
     second.stop_at = None;
     second.resume = true;
     let resumed = run_in_pool(2, &vs, &second);
-    assert_eq!(resumed.meta.step, 24);
+    assert_eq!(resumed.meta().step, 24);
     assert!(
         same_bits(&a, &resumed),
         "resumed run differs from the uninterrupted one"

@@ -159,11 +159,11 @@ fn tune_room() {
     let t = Instant::now();
     let g = batch_gradients(&model, &tv, &rays, &opts, 1).unwrap();
     let t_fwd_bwd = t.elapsed().as_secs_f64();
-    let mut gt = vec![0.0f32; model.field.grid.table.len()];
+    let mut gt = vec![0.0f32; model.field().grid().table().len()];
     let t = Instant::now();
     model
-        .field
-        .grid
+        .field()
+        .grid()
         .backward_table(&g.positions, &g.grad_enc, &mut gt, None);
     let t_table = t.elapsed().as_secs_f64();
     eprintln!(
@@ -199,8 +199,8 @@ fn tune_room() {
     let t_fwd_bwd = t.elapsed().as_secs_f64();
     let t = Instant::now();
     model
-        .field
-        .grid
+        .field()
+        .grid()
         .backward_table(&g.positions, &g.grad_enc, &mut gt, None);
     let t_table = t.elapsed().as_secs_f64();
     eprintln!(
@@ -417,9 +417,9 @@ fn heldout_analysis() {
         })
         .collect();
     let points = PointSplatRenderer::new(&src, 1);
-    let base_steps = model.meta.sampler.march_steps;
+    let base_steps = model.meta().sampler.march_steps;
     if let Some(v) = env::<usize>("NERF_RENDER_STEPS") {
-        model.meta.sampler.render_steps = v;
+        model.sampler_mut().render_steps = v;
     }
     for (i, t) in test.iter().enumerate() {
         let seen = seen_mask(t, &train);
@@ -478,7 +478,7 @@ fn heldout_analysis() {
     }
     let every_4th: Vec<TrainingView> = train.iter().step_by(4).cloned().collect();
     for steps in [base_steps, 2 * base_steps, 4 * base_steps] {
-        model.meta.sampler.render_steps = steps;
+        model.sampler_mut().render_steps = steps;
         let t0 = Instant::now();
         let tr = heldout_psnr(&model, &every_4th).unwrap();
         let te = heldout_psnr(&model, &test).unwrap();

@@ -359,7 +359,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     ));
     let (model, report) = train_with_eval::<f32>(&views, &heldout, &opts)?;
     model.save(&a.out)?;
-    if !model.camera_adjust.is_empty() {
+    if !model.camera_adjust().is_empty() {
         let entries: Vec<descsynth::io::poselist::PoseEntry> = names
             .iter()
             .zip(&views)
@@ -417,7 +417,7 @@ pub fn psnr_plot(report: &TrainReport, path: &Path) -> anyhow::Result<()> {
 
 fn model_camera(model: &NerfModel<f32>, size: Option<(usize, usize)>) -> anyhow::Result<Camera> {
     let cam = model
-        .meta
+        .meta()
         .camera
         .context("the model stores no camera; it was not written by `nerf train`")?;
     Ok(match size {
@@ -557,7 +557,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         (Some(m), _) => {
             let mut model = NerfModel::<f32>::load(m)?;
             if let Some(na) = &a.novel_appearance {
-                model.meta.novel_appearance = na.parse()?;
+                model.set_novel_appearance(na.parse()?);
             }
             let cam = model_camera(&model, None)?;
             (Source::Nerf(Box::new(model)), cam)

@@ -55,13 +55,31 @@ impl Default for FieldConfig {
 
 /// The field's parameters.
 #[derive(Clone, Debug)]
+///
+/// The fields are private: the grid and both MLPs are shaped by the configuration and the
+/// appearance table has `num_images x appearance_dim` values, so a field is made by
+/// [`NerfField::new`] and its values change through [`NerfField::params_mut`].
 pub struct NerfField<T: Real> {
-    pub config: FieldConfig,
-    pub grid: HashGrid<T>,
-    pub density_mlp: Mlp<T>,
-    pub color_mlp: Mlp<T>,
+    pub(in crate::nerf) config: FieldConfig,
+    pub(in crate::nerf) grid: HashGrid<T>,
+    pub(in crate::nerf) density_mlp: Mlp<T>,
+    pub(in crate::nerf) color_mlp: Mlp<T>,
     /// `num_images x appearance_dim`.
-    pub appearance: Vec<T>,
+    pub(in crate::nerf) appearance: Vec<T>,
+}
+
+/// The parameter values of a [`NerfField`] for in-place changes (shapes fixed): the hash table,
+/// each layer of both MLPs and the appearance table.
+#[derive(Debug)]
+pub struct FieldParamsMut<'a, T> {
+    /// The hash table, `L * 2^T` rows of `F`.
+    pub table: &'a mut [T],
+    /// The density MLP's layers (`out x in` each).
+    pub density_mlp: Vec<&'a mut [T]>,
+    /// The colour MLP's layers (`out x in` each).
+    pub color_mlp: Vec<&'a mut [T]>,
+    /// `num_images x appearance_dim`.
+    pub appearance: &'a mut [T],
 }
 
 /// Activations kept from the forward pass of one chunk.
@@ -376,6 +394,41 @@ impl<T: Real> NerfField<T> {
             + self.density_mlp.num_params()
             + self.color_mlp.num_params()
             + self.appearance.len()
+    }
+
+    /// The field's configuration.
+    pub fn config(&self) -> &FieldConfig {
+        &self.config
+    }
+
+    /// The hash grid.
+    pub fn grid(&self) -> &HashGrid<T> {
+        &self.grid
+    }
+
+    /// The density MLP (hash encoding -> density and geometry features).
+    pub fn density_mlp(&self) -> &Mlp<T> {
+        &self.density_mlp
+    }
+
+    /// The colour MLP (SH, geometry features, appearance -> RGB).
+    pub fn color_mlp(&self) -> &Mlp<T> {
+        &self.color_mlp
+    }
+
+    /// The per-image appearance embeddings, `num_images x appearance_dim`.
+    pub fn appearance(&self) -> &[T] {
+        &self.appearance
+    }
+
+    /// Every parameter value for in-place changes; no shape can change through it.
+    pub fn params_mut(&mut self) -> FieldParamsMut<'_, T> {
+        FieldParamsMut {
+            table: self.grid.table_mut(),
+            density_mlp: self.density_mlp.weights_mut(),
+            color_mlp: self.color_mlp.weights_mut(),
+            appearance: &mut self.appearance,
+        }
     }
 }
 

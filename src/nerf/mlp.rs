@@ -53,9 +53,9 @@ impl Activation {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp<T: Real> {
     /// Layer widths, input first: `[in, hidden.., out]`.
-    pub dims: Vec<usize>,
+    pub(in crate::nerf) dims: Vec<usize>,
     /// Per layer `out x in` row-major.
-    pub weights: Vec<Vec<T>>,
+    pub(in crate::nerf) weights: Vec<Vec<T>>,
     pub hidden: Activation,
     pub output: Activation,
 }
@@ -79,6 +79,21 @@ impl<T: Real> Mlp<T> {
             hidden,
             output,
         }
+    }
+
+    /// Layer widths, input first: `[in, hidden.., out]`.
+    pub fn dims(&self) -> &[usize] {
+        &self.dims
+    }
+
+    /// Per layer the `out x in` weights, row-major.
+    pub fn weights(&self) -> &[Vec<T>] {
+        &self.weights
+    }
+
+    /// The weights of each layer for in-place changes (their shapes are fixed).
+    pub fn weights_mut(&mut self) -> Vec<&mut [T]> {
+        self.weights.iter_mut().map(|w| w.as_mut_slice()).collect()
     }
 
     /// Input width.

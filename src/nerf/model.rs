@@ -10,7 +10,7 @@ use crate::geometry::camera::Camera;
 use crate::geometry::pose::CamFromWorld;
 use crate::io::npz::{NdArray, Npz};
 use crate::nerf::camera_opt::CameraOptConfig;
-use crate::nerf::field::{FieldCache, FieldConfig, NerfField};
+use crate::nerf::field::{FieldCache, FieldConfig, FieldParamsMut, NerfField};
 use crate::nerf::occupancy::OccupancyGrid;
 use crate::nerf::render;
 use crate::nerf::sampler::{SamplerConfig, SceneBox};
@@ -76,13 +76,27 @@ impl std::str::FromStr for NovelAppearance {
 
 /// A trained (or training) NeRF.
 #[derive(Clone, Debug)]
+///
+/// The fields are private: `meta.field` is the field's configuration, the occupancy grid has
+/// `meta.occupancy_res` cells per side and the pose corrections one row per training view, so a
+/// model is made by training ([`crate::nerf::train`]) or [`NerfModel::load`]; the parameter
+/// values change through [`NerfModel::params_mut`], the free settings through their setters.
 pub struct NerfModel<T: Real = f32> {
-    pub meta: ModelMeta,
-    pub field: NerfField<T>,
-    pub occupancy: OccupancyGrid,
+    pub(in crate::nerf) meta: ModelMeta,
+    pub(in crate::nerf) field: NerfField<T>,
+    pub(in crate::nerf) occupancy: OccupancyGrid,
     /// Pose corrections of the training views, `n_images x 6` (`t`, then `w`: nerfstudio's
     /// `pose_adjustment`; empty without pose refinement).
-    pub camera_adjust: Vec<T>,
+    pub(in crate::nerf) camera_adjust: Vec<T>,
+}
+
+/// The parameter values of a [`NerfModel`] for in-place changes (shapes fixed).
+#[derive(Debug)]
+pub struct ModelParamsMut<'a, T> {
+    /// The field's parameters.
+    pub field: FieldParamsMut<'a, T>,
+    /// The pose corrections, `n_images x 6` (empty without pose refinement).
+    pub camera_adjust: &'a mut [T],
 }
 
 /// Rendered view: RGB (u8, row-major `H x W x 3`) and z-depth in metres (`H x W`, NaN where
@@ -181,6 +195,47 @@ pub fn pixel_ray(
 }
 
 impl<T: Real> NerfModel<T> {
+    /// Everything about the model except its parameters (`model.json`).
+    pub fn meta(&self) -> &ModelMeta {
+        &self.meta
+    }
+
+    /// The radiance field.
+    pub fn field(&self) -> &NerfField<T> {
+        &self.field
+    }
+
+    /// The occupancy grid.
+    pub fn occupancy(&self) -> &OccupancyGrid {
+        &self.occupancy
+    }
+
+    /// Pose corrections of the training views, `n_images x 6` (`t`, then `w`; empty without pose
+    /// refinement).
+    pub fn camera_adjust(&self) -> &[T] {
+        &self.camera_adjust
+    }
+
+    /// Every parameter value (field and pose corrections) for in-place changes; no shape can
+    /// change through it.
+    pub fn params_mut(&mut self) -> ModelParamsMut<'_, T> {
+        ModelParamsMut {
+            field: self.field.params_mut(),
+            camera_adjust: &mut self.camera_adjust,
+        }
+    }
+
+    /// The sampler's settings (marching steps of rendering and training; they hold no invariant
+    /// with the parameters).
+    pub fn sampler_mut(&mut self) -> &mut SamplerConfig {
+        &mut self.meta.sampler
+    }
+
+    /// Which appearance embedding novel views are rendered with.
+    pub fn set_novel_appearance(&mut self, a: NovelAppearance) {
+        self.meta.novel_appearance = a;
+    }
+
     /// Renders colour and depth of a batch of rays (parallel over fixed chunks of rays). Returns
     /// linear RGB (`n x 3`), ray distance of the expected depth and accumulation per ray.
     pub fn render_rays(&self, origins: &[[f64; 3]], dirs: &[[f64; 3]]) -> RenderedRays {

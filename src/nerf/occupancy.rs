@@ -15,18 +15,22 @@ use rayon::prelude::*;
 
 /// The grid (over normalised coordinates `[0,1]^3`).
 #[derive(Clone, Debug, PartialEq)]
+///
+/// The fields are private: `density`, `occupied` and `mask` each hold one value per cell of the
+/// `res^3` grid and `occupied` follows from the densities, the mask and the threshold
+/// ([`OccupancyGrid::refresh_bits`]); read them through the accessors.
 pub struct OccupancyGrid {
-    pub res: usize,
-    pub density: Vec<f32>,
-    pub occupied: Vec<bool>,
+    pub(in crate::nerf) res: usize,
+    pub(in crate::nerf) density: Vec<f32>,
+    pub(in crate::nerf) occupied: Vec<bool>,
     /// Density threshold of the last update.
-    pub threshold: f32,
+    pub(in crate::nerf) threshold: f32,
     /// Cells that may become occupied at all (`None`: every cell). Set by
     /// [`OccupancyGrid::from_points`]: with depth maps, a cell farther than the dilation from every
     /// measured surface point stays empty whatever the field says there (an untrained field has
     /// density about 1 everywhere, and the first refresh would otherwise mark the whole cube
     /// occupied). Saved with a model (`occupancy_mask`) so that a resumed run continues exactly.
-    pub mask: Option<Vec<bool>>,
+    pub(in crate::nerf) mask: Option<Vec<bool>>,
 }
 
 const CELLS_PER_CHUNK: usize = 1024;
@@ -172,6 +176,31 @@ impl OccupancyGrid {
         }
         self.mask = Some(mask);
         self.refresh_bits();
+    }
+
+    /// Cells per side.
+    pub fn res(&self) -> usize {
+        self.res
+    }
+
+    /// The moving average of the density per cell (`res^3`, x fastest).
+    pub fn density(&self) -> &[f32] {
+        &self.density
+    }
+
+    /// Whether each cell is occupied (`res^3`, x fastest).
+    pub fn occupied(&self) -> &[bool] {
+        &self.occupied
+    }
+
+    /// Density threshold of the last update.
+    pub fn threshold(&self) -> f32 {
+        self.threshold
+    }
+
+    /// Cells that may become occupied at all (`None`: every cell); see the field's documentation.
+    pub fn mask(&self) -> Option<&[bool]> {
+        self.mask.as_deref()
     }
 
     /// Fraction of cells allowed to be occupied (1 without a mask).

@@ -54,7 +54,7 @@ fn run_t<T: Real>(config: HashGridConfig, input: &Npz) -> Result<Npz, OracleErro
         (table, false)
     } else if config.variant == HashVariant::Tcnn && rows == packed_rows {
         let mut t = vec![0.0; padded_rows * f];
-        for (l, lv) in probe.levels.iter().enumerate() {
+        for (l, lv) in probe.levels().iter().enumerate() {
             let src = &table[packed[l] * f..(packed[l] + lv.size) * f];
             t[lv.offset * f..(lv.offset + lv.size) * f].copy_from_slice(src);
         }
@@ -77,11 +77,11 @@ fn run_t<T: Real>(config: HashGridConfig, input: &Npz) -> Result<Npz, OracleErro
     grid.forward(&pos_t, &mut enc);
     let mut gpos = vec![T::zero(); n * 3];
     grid.backward_positions(&pos_t, &up_t, &mut gpos);
-    let mut gt = vec![T::zero(); grid.table.len()];
+    let mut gt = vec![T::zero(); grid.table().len()];
     grid.backward_table(&pos_t, &up_t, &mut gt, None);
     let gt_out = if packed_layout {
         let mut o = vec![T::zero(); packed_rows * f];
-        for (l, lv) in grid.levels.iter().enumerate() {
+        for (l, lv) in grid.levels().iter().enumerate() {
             o[packed[l] * f..(packed[l] + lv.size) * f]
                 .copy_from_slice(&gt[lv.offset * f..(lv.offset + lv.size) * f]);
         }

@@ -85,7 +85,7 @@ impl HashGridWorkload {
         let grid = HashGrid::<f32>::new(cfg, 1e-4, &mut rng)?;
         let positions = (0..3 * n).map(|_| rng.uniform() as f32).collect();
         let upstream = (0..n * width).map(|_| rng.normal() as f32).collect();
-        let grad_table = vec![0.0; grid.table.len()];
+        let grad_table = vec![0.0; grid.table().len()];
         Ok(HashGridWorkload {
             grid,
             positions,

@@ -53,13 +53,37 @@ use rayon::prelude::*;
 
 /// A hash grid: its configuration, level geometry and the table (`rows x F`, row-major).
 #[derive(Clone, Debug)]
+///
+/// The fields are private: the level geometry is derived from the configuration and the table
+/// has exactly `L * 2^T * F` finite values, so a grid is only made by [`HashGrid::new`] or
+/// [`HashGrid::from_table`]; [`HashGrid::table_mut`] changes values, never the length.
 pub struct HashGrid<T: Real> {
-    pub config: HashGridConfig,
-    pub levels: Vec<Level>,
-    pub table: Vec<T>,
+    pub(in crate::nerf) config: HashGridConfig,
+    pub(in crate::nerf) levels: Vec<Level>,
+    pub(in crate::nerf) table: Vec<T>,
 }
 
 impl<T: Real> HashGrid<T> {
+    /// The grid's configuration.
+    pub fn config(&self) -> &HashGridConfig {
+        &self.config
+    }
+
+    /// The level geometry (derived from the configuration).
+    pub fn levels(&self) -> &[Level] {
+        &self.levels
+    }
+
+    /// The table, `L * 2^T` rows of `F` features, row-major.
+    pub fn table(&self) -> &[T] {
+        &self.table
+    }
+
+    /// The table's values for in-place changes (its length is fixed).
+    pub fn table_mut(&mut self) -> &mut [T] {
+        &mut self.table
+    }
+
     /// A grid with the table drawn uniformly from `[-init_scale, init_scale)` (nerfstudio's
     /// `hash_init_scale`; tcnn initialises from `[-1e-4, 1e-4]`).
     pub fn new(
