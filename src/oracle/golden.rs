@@ -71,6 +71,19 @@ impl Component {
         }
     }
 
+    /// The components a `--component` value names: one by its [`Component::name`], or `all`
+    /// for [`Component::ALL`].
+    pub fn select(name: &str) -> Result<Vec<Component>, OracleError> {
+        if name == "all" {
+            return Ok(Component::ALL.to_vec());
+        }
+        Component::ALL
+            .into_iter()
+            .find(|c| c.name() == name)
+            .map(|c| vec![c])
+            .ok_or_else(|| OracleError::Invalid(format!("unknown component '{name}'")))
+    }
+
     /// Whether the golden set has a `weights.npz`.
     pub fn has_weights(self) -> bool {
         matches!(

@@ -35,11 +35,12 @@ impl GlyphFont {
 }
 
 /// An RGB texture (albedo in [0, 1], stored as u8), `width x height` texels of [`TEXEL`] metres.
+/// The fields are private: `texels` holds exactly `width x height` values.
 #[derive(Clone, Debug)]
 pub struct Texture {
-    pub width: usize,
-    pub height: usize,
-    pub texels: Vec<[u8; 3]>,
+    width: usize,
+    height: usize,
+    texels: Vec<[u8; 3]>,
 }
 
 fn hash2(seed: u64, x: i64, y: i64) -> f64 {
@@ -223,6 +224,16 @@ impl Texture {
             height,
             texels: vec![[128; 3]; width * height],
         }
+    }
+
+    /// Width in texels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height in texels.
+    pub fn height(&self) -> usize {
+        self.height
     }
 
     /// Bilinear albedo at (s, t) metres from the face's corner, clamped at the border.

@@ -12,45 +12,18 @@ use anyhow::Context;
 use descsynth::oracle::golden::{self, export_component, GoldenSettings};
 use std::path::PathBuf;
 
-/// A component of `--component`.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Component {
-    Superpoint,
-    Xfeat,
-    Lightglue,
-    D2s,
-    Hashgrid,
-    Render,
-    Pnp,
-    Poses,
-    /// Every component above.
-    All,
-}
-
-impl Component {
-    /// The library's components this flag stands for.
-    fn components(self) -> Vec<golden::Component> {
-        use golden::Component as C;
-        match self {
-            Component::Superpoint => vec![C::Superpoint],
-            Component::Xfeat => vec![C::Xfeat],
-            Component::Lightglue => vec![C::Lightglue],
-            Component::D2s => vec![C::D2s],
-            Component::Hashgrid => vec![C::Hashgrid],
-            Component::Render => vec![C::Render],
-            Component::Pnp => vec![C::Pnp],
-            Component::Poses => vec![C::Poses],
-            Component::All => C::ALL.to_vec(),
-        }
-    }
+/// The values `--component` accepts: every component's name and `all`.
+fn component_values() -> clap::builder::PossibleValuesParser {
+    let names = golden::Component::ALL.iter().map(|c| c.name());
+    clap::builder::PossibleValuesParser::new(names.chain(["all"]))
 }
 
 /// Arguments of `descsynth oracle export`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
     /// Which component's golden files to write (`all`: every component).
-    #[arg(long, value_enum)]
-    pub component: Component,
+    #[arg(long, value_parser = component_values())]
+    pub component: String,
     /// Seed of the random weights and inputs.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -246,7 +219,7 @@ impl Args {
 /// Runs `descsynth oracle export`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let settings = args.settings();
-    for c in args.component.components() {
+    for c in golden::Component::select(&args.component)? {
         let dir = args.out.join(c.name());
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let files = export_component(c, &settings)

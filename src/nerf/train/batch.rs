@@ -212,15 +212,34 @@ pub fn draw_batch_samples<T: Real>(
     opts: &TrainOptions,
     step: usize,
 ) -> Result<BatchSamples, NerfError> {
+    let chunks = map_chunk_samples(model, views, rays, opts, step, |_, cs| cs)?;
+    Ok(BatchSamples {
+        chunks,
+        pixels: rays.len(),
+        depth_valid: count_depth_valid(views, rays, opts),
+    })
+}
+
+/// Draws the samples of each chunk of `rays` in parallel (chunk `ch` from its own seeds, so the
+/// samples do not depend on the thread count) and applies `f` to them, with the model's pose
+/// corrections, in the chunk's own task; the results in chunk order. The one chunk loop of
+/// [`draw_batch_samples`] and [`batch_gradients`](super::gradients::batch_gradients).
+pub(super) fn map_chunk_samples<T: Real, R: Send>(
+    model: &NerfModel<T>,
+    views: &[TrainingView],
+    rays: &[RaySpec],
+    opts: &TrainOptions,
+    step: usize,
+    f: impl Fn(&[PoseCorrection<f64>], ChunkSamples) -> R + Sync + Send,
+) -> Result<Vec<R>, NerfError> {
     crate::nerf::model::check_supersample(opts.train_supersample)?;
     let jitter_root = jitter_root(opts, step);
     let corrections = pose_corrections(model);
     let chunk_px = chunk_pixels(opts);
-    let chunks = rays
-        .par_chunks(chunk_px)
+    rays.par_chunks(chunk_px)
         .enumerate()
         .map(|(ch, chunk)| {
-            draw_chunk_samples(
+            let cs = draw_chunk_samples(
                 model,
                 views,
                 &corrections,
@@ -229,12 +248,8 @@ pub fn draw_batch_samples<T: Real>(
                 chunk_px,
                 opts,
                 &jitter_root,
-            )
+            )?;
+            Ok(f(&corrections, cs))
         })
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(BatchSamples {
-        chunks,
-        pixels: rays.len(),
-        depth_valid: count_depth_valid(views, rays, opts),
-    })
+        .collect()
 }

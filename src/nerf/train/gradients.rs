@@ -5,10 +5,8 @@
 // index loops state that correspondence more plainly than zipped iterators.
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
-use super::batch::chunk_pixels;
 use super::batch::count_depth_valid;
-use super::batch::draw_chunk_samples;
-use super::batch::jitter_root;
+use super::batch::map_chunk_samples;
 use super::batch::pose_corrections;
 use super::batch::BatchSamples;
 use super::batch::ChunkSamples;
@@ -66,32 +64,13 @@ pub fn batch_gradients<T: Real>(
     opts: &TrainOptions,
     step: usize,
 ) -> Result<BatchGrad<T>, NerfError> {
-    crate::nerf::model::check_supersample(opts.train_supersample)?;
-    let jitter_root = jitter_root(opts, step);
-    let corrections = pose_corrections(model);
-    let chunk_px = chunk_pixels(opts);
     let norm = LossNorm {
         pixels: rays.len().max(1) as f64,
         depth_valid: count_depth_valid(views, rays, opts),
     };
-    let outs: Vec<Result<ChunkOut<T>, NerfError>> = rays
-        .par_chunks(chunk_px)
-        .enumerate()
-        .map(|(ch, chunk)| {
-            let cs = draw_chunk_samples(
-                model,
-                views,
-                &corrections,
-                chunk,
-                ch,
-                chunk_px,
-                opts,
-                &jitter_root,
-            )?;
-            Ok(evaluate_chunk(model, &corrections, &cs, opts, &norm))
-        })
-        .collect();
-    let outs = outs.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let outs = map_chunk_samples(model, views, rays, opts, step, |corrections, cs| {
+        evaluate_chunk(model, corrections, &cs, opts, &norm)
+    })?;
     Ok(sum_chunks(model, outs, opts, &norm))
 }
 
