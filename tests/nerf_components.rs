@@ -68,8 +68,9 @@ fn hashgrid_matches_nerfstudio_f64() {
         assert!(e < 1e-10 && p < 1e-10 && t < 1e-10, "{src}");
 
         // f32 path within 1e-4 relative
-        let g32 = HashGrid::<f32>::from_table(cfg, grid.table().iter().map(|v| *v as f32).collect())
-            .unwrap();
+        let g32 =
+            HashGrid::<f32>::from_table(cfg, grid.table().iter().map(|v| *v as f32).collect())
+                .unwrap();
         let p32: Vec<f32> = pos.iter().map(|v| *v as f32).collect();
         let mut e32 = vec![0.0f32; n * width];
         g32.forward(&p32, &mut e32);

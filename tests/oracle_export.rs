@@ -2,22 +2,15 @@
 //! within the manifest's f32 tolerance), are byte-identical for a seed and any thread count, differ
 //! between seeds, are non-trivial, and bad flags are clear errors with exit codes 2 (usage) or 1.
 
+mod common;
+
+use common::COMPONENTS;
 use descsynth::io::npz::Npz;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 const BIN: &str = env!("CARGO_BIN_EXE_descsynth");
-const COMPONENTS: [&str; 8] = [
-    "superpoint",
-    "xfeat",
-    "lightglue",
-    "d2s",
-    "hashgrid",
-    "render",
-    "pnp",
-    "poses",
-];
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("descsynth-export-{name}-{}", std::process::id()));

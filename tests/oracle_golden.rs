@@ -30,6 +30,9 @@
 //! check_an_export_from_another_host` checks an export made elsewhere (another machine, or this
 //! binary under an emulated CPU) with the rules of that host's class.
 
+mod common;
+
+use common::COMPONENTS;
 use descsynth::io::npz::{Data, NdArray, Npz};
 use descsynth::oracle::compare::{compare_npz, Tolerance};
 use serde_json::{json, Map, Value};
@@ -38,16 +41,6 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const BIN: &str = env!("CARGO_BIN_EXE_descsynth");
-const COMPONENTS: [&str; 8] = [
-    "superpoint",
-    "xfeat",
-    "lightglue",
-    "d2s",
-    "hashgrid",
-    "render",
-    "pnp",
-    "poses",
-];
 const FILES: [&str; 3] = ["weights", "input", "output"];
 
 /// Bound on weights and inputs across host classes: glibc's FMA and SSE2 builds of `ln`, `exp`,

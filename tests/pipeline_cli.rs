@@ -3,6 +3,7 @@
 //! folder whose training fraction the paper does not give).
 
 use descsynth::scene::{generate, GenerateOptions};
+use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -53,6 +54,13 @@ fn dry_run(root: &Path, extra: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("options JSON")
 }
 
+/// Asserts each `(JSON pointer, value)` of `want` in the options `o`.
+fn expect(o: &Value, want: &[(&str, Value)]) {
+    for (path, value) in want {
+        assert_eq!(o.pointer(path), Some(value), "{path}");
+    }
+}
+
 fn stderr_of_failed(args: &[&str]) -> String {
     let o = descsynth(args);
     assert!(!o.status.success(), "expected a failure of {args:?}");
@@ -73,19 +81,24 @@ fn paper_preset_flags_and_protocol() {
             "lg.pth",
         ],
     );
-    assert_eq!(o["eta"], 500);
-    assert_eq!(o["k"], 3);
-    assert_eq!(o["n"], 40);
-    assert_eq!(o["max_keypoints"], 2048);
-    assert_eq!(o["width"], 640);
-    assert_eq!(o["height"], 480);
-    assert_eq!(o["d2s_layers"], 5);
-    assert_eq!(o["d2s_preset"], "Paper");
-    assert_eq!(o["d2s_iterations"], 1_000_000);
-    assert_eq!(o["features"]["SuperPoint"]["superpoint_weights"], "sp.pth");
-    assert_eq!(o["train"]["Fraction"]["percent"], 1.0);
-    assert_eq!(o["test"]["TestSplit"]["every"], 1);
-    assert_eq!(o["reliability_fallback"], false);
+    expect(
+        &o,
+        &[
+            ("/eta", json!(500)),
+            ("/k", json!(3)),
+            ("/n", json!(40)),
+            ("/max_keypoints", json!(2048)),
+            ("/width", json!(640)),
+            ("/height", json!(480)),
+            ("/d2s_layers", json!(5)),
+            ("/d2s_preset", json!("Paper")),
+            ("/d2s_iterations", json!(1_000_000)),
+            ("/features/SuperPoint/superpoint_weights", json!("sp.pth")),
+            ("/train/Fraction/percent", json!(1.0)),
+            ("/test/TestSplit/every", json!(1)),
+            ("/reliability_fallback", json!(false)),
+        ],
+    );
     // every parameter has its flag
     let o = dry_run(
         &chess,
@@ -124,24 +137,29 @@ fn paper_preset_flags_and_protocol() {
             "false",
         ],
     );
-    assert_eq!(o["train"]["Fraction"]["percent"], 25.0);
-    assert_eq!(o["test"]["TestSplit"]["every"], 3);
-    assert_eq!(o["eta"], 7);
-    assert_eq!(o["k"], 2);
-    assert_eq!(o["n"], 5);
-    assert_eq!(o["max_keypoints"], 100);
-    assert_eq!(o["width"], 64);
-    assert_eq!(o["height"], 48);
-    assert_eq!(o["nerf_preset"], "laptop");
-    assert_eq!(o["nerf_width"], 32);
-    assert_eq!(o["nerf_iterations"], 9);
-    assert_eq!(o["d2s_preset"], "Laptop");
-    assert_eq!(o["d2s_iterations"], 20_000);
-    assert_eq!(o["d2s_layers"], 3);
-    assert_eq!(o["pnp_threshold"], 8.0);
-    assert_eq!(o["min_reliability"], 0.4);
-    assert_eq!(o["reliability_fallback"], false);
-    assert_eq!(o["features"], "XFeat");
+    expect(
+        &o,
+        &[
+            ("/train/Fraction/percent", json!(25.0)),
+            ("/test/TestSplit/every", json!(3)),
+            ("/eta", json!(7)),
+            ("/k", json!(2)),
+            ("/n", json!(5)),
+            ("/max_keypoints", json!(100)),
+            ("/width", json!(64)),
+            ("/height", json!(48)),
+            ("/nerf_preset", json!("laptop")),
+            ("/nerf_width", json!(32)),
+            ("/nerf_iterations", json!(9)),
+            ("/d2s_preset", json!("Laptop")),
+            ("/d2s_iterations", json!(20_000)),
+            ("/d2s_layers", json!(3)),
+            ("/pnp_threshold", json!(8.0)),
+            ("/min_reliability", json!(0.4)),
+            ("/reliability_fallback", json!(false)),
+            ("/features", json!("XFeat")),
+        ],
+    );
     // the within-sequence split is named explicitly
     let o = dry_run(&chess, &["--split", "within-sequence", "--test-every", "2"]);
     assert_eq!(o["train"]["RangeFraction"]["end"], 400);

@@ -9,13 +9,6 @@ use descsynth::pnp::metrics::write_reports;
 use descsynth::pnp::RansacOptions;
 use std::path::PathBuf;
 
-/// Arguments of `descsynth d2s`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub cmd: Cmd,
-}
-
 /// Subcommands of `descsynth d2s`.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
@@ -95,8 +88,8 @@ pub struct LocalizeArgs {
 }
 
 /// Runs `descsynth d2s`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.cmd {
+pub fn run(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
         Cmd::Train(a) => run_train(a),
         Cmd::Localize(a) => run_localize(a),
     }

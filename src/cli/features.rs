@@ -17,13 +17,7 @@ use descsynth::Real;
 use ndarray::{Array1, Array2};
 use std::path::{Path, PathBuf};
 
-/// Arguments of `descsynth features`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub cmd: Cmd,
-}
-
+/// Subcommands of `descsynth features`.
 #[derive(clap::Subcommand, Debug)]
 pub enum Cmd {
     /// Detect and describe keypoints in an image.
@@ -82,8 +76,8 @@ pub struct MatchArgs {
 }
 
 /// Runs `descsynth features`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.cmd {
+pub fn run(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
         Cmd::Extract(a) => {
             if a.precision == "f64" {
                 extract::<f64>(&a)

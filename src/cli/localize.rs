@@ -12,13 +12,6 @@ use clap::Subcommand;
 use descsynth::io::poselist::{read_pose_list, PoseListError};
 use descsynth::pnp::metrics::{evaluate_pose_lists, write_reports};
 
-/// Arguments of `descsynth localize`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub cmd: Cmd,
-}
-
 /// Subcommands of `descsynth localize`.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
@@ -41,8 +34,8 @@ pub struct EvaluateArgs {
 }
 
 /// Runs `descsynth localize`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.cmd {
+pub fn run(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
         Cmd::Evaluate(a) => evaluate(a),
     }
 }

@@ -35,19 +35,26 @@ pub enum Command {
     /// Run the pipeline on a dataset (7-Scenes, 12-Scenes or a generated synthetic room).
     Run(run::Args),
     /// Generate the procedural room in the 7-Scenes layout.
-    Scene(scene::Args),
+    #[command(subcommand)]
+    Scene(scene::SceneCommand),
     /// Pose lists: synthesis between neighbouring training poses, conversion from 7-Scenes.
-    Poses(poses::Args),
+    #[command(subcommand)]
+    Poses(poses::PosesCommand),
     /// Train, render and evaluate the hash-grid NeRF.
-    Nerf(nerf::Args),
+    #[command(subcommand)]
+    Nerf(nerf::Cmd),
     /// Extract keypoints and match views (SuperPoint, XFeat, LightGlue).
-    Features(features::Args),
+    #[command(subcommand)]
+    Features(features::Cmd),
     /// Train D2S and localise with it.
-    D2s(d2s::Args),
+    #[command(subcommand)]
+    D2s(d2s::Cmd),
     /// Score pose estimates against ground truth.
-    Localize(localize::Args),
+    #[command(subcommand)]
+    Localize(localize::Cmd),
     /// Per-component entry points for checking other implementations, golden files.
-    Oracle(oracle::Args),
+    #[command(subcommand)]
+    Oracle(oracle::Cmd),
     /// Time components on this machine.
     Bench(bench::Args),
 }

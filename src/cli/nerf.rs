@@ -15,13 +15,7 @@ use descsynth::report::{LegendPos, LinePlot, Marker};
 use descsynth::util::progress;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `descsynth nerf`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub cmd: Cmd,
-}
-
+/// Subcommands of `descsynth nerf`.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
     /// Train on the listed frames of a scene; writes model.json, model.npz, train_report.json.
@@ -177,8 +171,8 @@ fn parse_supersample(s: &str) -> Result<usize, String> {
 }
 
 /// Runs `descsynth nerf`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.cmd {
+pub fn run(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
         Cmd::Train(a) => train(a),
         Cmd::Render(a) => render(a),
         Cmd::Eval(a) => eval(a),

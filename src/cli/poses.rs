@@ -12,13 +12,6 @@ use descsynth::io::poselist::{read_pose_list, write_pose_list, PoseEntry};
 use descsynth::report::csv::CsvWriter;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `descsynth poses`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub command: PosesCommand,
-}
-
 /// Where translations are interpolated.
 #[derive(clap::ValueEnum, Clone, Copy, Debug)]
 pub enum Space {
@@ -228,8 +221,8 @@ fn synth_upstream(poses: &Path, k: usize, n: usize, out: &Path) -> anyhow::Resul
 }
 
 /// Runs `descsynth poses`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.command {
+pub fn run(cmd: PosesCommand) -> anyhow::Result<()> {
+    match cmd {
         PosesCommand::Synth {
             poses,
             k,

@@ -4,13 +4,6 @@ use anyhow::Context;
 use descsynth::scene::{generate, GenerateOptions};
 use std::path::PathBuf;
 
-/// Arguments of `descsynth scene`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub command: SceneCommand,
-}
-
 /// Subcommands of `descsynth scene`.
 #[derive(clap::Subcommand, Debug)]
 pub enum SceneCommand {
@@ -51,8 +44,8 @@ pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
 }
 
 /// Runs `descsynth scene`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.command {
+pub fn run(cmd: SceneCommand) -> anyhow::Result<()> {
+    match cmd {
         SceneCommand::Generate {
             out,
             seed,

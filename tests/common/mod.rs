@@ -318,3 +318,16 @@ pub fn with_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R 
 pub fn bits(x: &[f64]) -> Vec<u64> {
     x.iter().map(|v| v.to_bits()).collect()
 }
+
+/// The components with a golden set, by name (folder and `descsynth oracle` subcommand), in the
+/// order of `oracle export --component all`.
+pub const COMPONENTS: [&str; 8] = [
+    "superpoint",
+    "xfeat",
+    "lightglue",
+    "d2s",
+    "hashgrid",
+    "render",
+    "pnp",
+    "poses",
+];

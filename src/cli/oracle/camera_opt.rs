@@ -2,30 +2,18 @@
 //! backward pass and regulariser, on given inputs (contract in
 //! `descsynth::oracle::camera_opt`).
 
-use descsynth::io::npz::Npz;
-use descsynth::oracle::{camera_opt::run_oracle, Precision};
-use std::path::PathBuf;
+use descsynth::oracle::camera_opt::run_oracle;
 
 /// Arguments of `descsynth oracle camera-opt`.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("input", |a| a.help("Input npz: pose_adjustment (C x 6: t, then w), camera_indices (R), origins (R x 3), directions (R x 3), upstream_grad_origins (R x 3), upstream_grad_directions (R x 3).")))]
+#[command(mut_arg("output", |a| a.help("Output npz: correction_matrices (C x 3 x 4), origins, directions (R x 3), grad_pose_adjustment (C x 6), regularizer (1), grad_regularizer (C x 6).")))]
 pub struct Args {
-    /// Input npz: pose_adjustment (C x 6: t, then w), camera_indices (R), origins (R x 3),
-    /// directions (R x 3), upstream_grad_origins (R x 3), upstream_grad_directions (R x 3).
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output npz: correction_matrices (C x 3 x 4), origins, directions (R x 3),
-    /// grad_pose_adjustment (C x 6), regularizer (1), grad_regularizer (C x 6).
-    #[arg(long)]
-    pub output: PathBuf,
-    /// f64 (ground truth) or f32.
-    #[arg(long, default_value = "f64")]
-    pub precision: String,
+    #[command(flatten)]
+    pub contract: super::NpzContract,
 }
 
 /// Runs `descsynth oracle camera-opt`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let precision: Precision = args.precision.parse()?;
-    let out = run_oracle(&Npz::read(&args.input)?, precision)?;
-    out.write(&args.output)?;
-    Ok(())
+    args.contract.run(run_oracle)
 }

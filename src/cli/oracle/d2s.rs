@@ -8,16 +8,14 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle d2s`.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("weights", |a| a.help("State dict (.npz) with upstream names (optionally under `model_state_dict.`).")))]
+#[command(mut_arg("input", |a| a.help("Input archive: descriptors 1xDxN [, gt_points3D 1x3xN, valid 1xN].")))]
+#[command(mut_arg("output", |a| a.help("Output archive: points3D, reliability [, losses and gradients].")))]
 pub struct Args {
-    /// State dict (.npz) with upstream names (optionally under `model_state_dict.`).
     #[arg(long)]
     pub weights: PathBuf,
-    /// Input archive: descriptors 1xDxN [, gt_points3D 1x3xN, valid 1xN].
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output archive: points3D, reliability [, losses and gradients].
-    #[arg(long)]
-    pub output: PathBuf,
+    #[command(flatten)]
+    pub files: super::Files,
     #[arg(long, value_enum, default_value = "f64")]
     pub precision: PrecisionArg,
     /// Attention heads (not stored in checkpoints; upstream uses 4).
@@ -28,9 +26,9 @@ pub struct Args {
 fn go<T: descsynth::Real>(args: &Args) -> anyhow::Result<()> {
     let model = D2s::<T>::load(&args.weights, args.heads)
         .with_context(|| format!("loading D2S weights {}", args.weights.display()))?;
-    let input = Npz::read(&args.input)?;
+    let input = Npz::read(&args.files.input)?;
     let out = run_oracle(&model, &input)?;
-    out.write(&args.output)?;
+    out.write(&args.files.output)?;
     Ok(())
 }
 

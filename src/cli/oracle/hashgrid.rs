@@ -1,13 +1,13 @@
 //! `descsynth oracle hashgrid`: the multiresolution hash encoding, forward and backward, on given
 //! inputs (contract in `descsynth::oracle::hashgrid`, docs/components/nerf.md and docs/ORACLE.md).
 
-use descsynth::io::npz::Npz;
 use descsynth::nerf::hashgrid::{HashGridConfig, HashVariant};
-use descsynth::oracle::{hashgrid::run_oracle, Precision};
-use std::path::PathBuf;
+use descsynth::oracle::hashgrid::run_oracle;
 
 /// Arguments of `descsynth oracle hashgrid`.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("input", |a| a.help("Input npz: hash_table (L*2^T x F, or tcnn's packed rows x F), positions (N x 3), upstream_grad (N x L*F).")))]
+#[command(mut_arg("output", |a| a.help("Output npz: encoded, grad_hash_table, grad_positions.")))]
 pub struct Args {
     /// tcnn (tiny-cuda-nn HashGrid) or nerfstudio (torch HashEncoding).
     #[arg(long, default_value = "tcnn")]
@@ -27,21 +27,12 @@ pub struct Args {
     /// Features per level F.
     #[arg(long, default_value_t = 2)]
     pub features: usize,
-    /// Input npz: hash_table (L*2^T x F, or tcnn's packed rows x F), positions (N x 3),
-    /// upstream_grad (N x L*F).
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output npz: encoded, grad_hash_table, grad_positions.
-    #[arg(long)]
-    pub output: PathBuf,
-    /// f64 (ground truth) or f32.
-    #[arg(long, default_value = "f64")]
-    pub precision: String,
+    #[command(flatten)]
+    pub contract: super::NpzContract,
 }
 
 /// Runs `descsynth oracle hashgrid`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let precision: Precision = args.precision.parse()?;
     let variant: HashVariant = args.variant.parse()?;
     let config = HashGridConfig {
         variant,
@@ -51,7 +42,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         log2_table: args.log2_table,
         features: args.features,
     };
-    let out = run_oracle(config, &Npz::read(&args.input)?, precision)?;
-    out.write(&args.output)?;
-    Ok(())
+    args.contract
+        .run(|input, precision| run_oracle(config, input, precision))
 }

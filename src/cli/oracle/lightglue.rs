@@ -16,16 +16,14 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle lightglue`.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("weights", |a| a.help("Weight file (.npz, or any format `Weights::load` reads) with upstream state-dict names.")))]
+#[command(mut_arg("input", |a| a.help("Input arrays (.npz).")))]
+#[command(mut_arg("output", |a| a.help("Output arrays (.npz), written atomically.")))]
 pub struct Args {
-    /// Weight file (.npz, or any format `Weights::load` reads) with upstream state-dict names.
     #[arg(long)]
     pub weights: PathBuf,
-    /// Input arrays (.npz).
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output arrays (.npz), written atomically.
-    #[arg(long)]
-    pub output: PathBuf,
+    #[command(flatten)]
+    pub files: super::Files,
     /// Input descriptor dimension (256 SuperPoint, 64 XFeat).
     #[arg(long)]
     pub input_dim: usize,
@@ -68,10 +66,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         filter_threshold: args.filter_threshold,
     };
     let precision: Precision = args.precision.parse()?;
-    let input = Npz::read(&args.input)?;
+    let input = Npz::read(&args.files.input)?;
     let weights = Weights::load(&args.weights)
         .with_context(|| format!("loading LightGlue weights {}", args.weights.display()))?;
     let out = run_oracle(&weights, config, &input, precision)?;
-    out.write(&args.output)?;
+    out.write(&args.files.output)?;
     Ok(())
 }

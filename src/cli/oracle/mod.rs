@@ -2,7 +2,9 @@
 //! external checks (docs/ORACLE.md). One file per component.
 
 use clap::Subcommand;
-use descsynth::oracle::Precision;
+use descsynth::io::npz::Npz;
+use descsynth::oracle::{OracleError, Precision};
+use std::path::PathBuf;
 
 pub mod camera_opt;
 pub mod compare;
@@ -15,6 +17,41 @@ pub mod poses;
 pub mod render;
 pub mod superpoint;
 pub mod xfeat;
+
+/// `--input` and `--output` of an entry point (each command names its arrays in its help).
+#[derive(clap::Args, Debug)]
+pub struct Files {
+    /// Input npz.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Output file, written atomically.
+    #[arg(long)]
+    pub output: PathBuf,
+}
+
+/// The files and the `--precision` (a name the library parses: a bad one is a runtime error)
+/// of the entry points whose contract is npz in, npz out.
+#[derive(clap::Args, Debug)]
+pub struct NpzContract {
+    #[command(flatten)]
+    pub files: Files,
+    /// f64 (ground truth) or f32.
+    #[arg(long, default_value = "f64")]
+    pub precision: String,
+}
+
+impl NpzContract {
+    /// Parses the precision, reads the input, runs `contract` and writes its output.
+    pub fn run(
+        &self,
+        contract: impl FnOnce(&Npz, Precision) -> Result<Npz, OracleError>,
+    ) -> anyhow::Result<()> {
+        let precision: Precision = self.precision.parse()?;
+        let out = contract(&Npz::read(&self.files.input)?, precision)?;
+        out.write(&self.files.output)?;
+        Ok(())
+    }
+}
 
 /// `--precision f64|f32` of the entry points that take it as a value enum.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,13 +69,8 @@ impl From<PrecisionArg> for Precision {
     }
 }
 
-/// Arguments of `descsynth oracle`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub cmd: Cmd,
-}
-
+/// Subcommands of `descsynth oracle`: one entry point per component, the golden files and the
+/// comparison.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
     /// PnP-RANSAC on problems p{i}_points2D / p{i}_points3D.
@@ -66,8 +98,8 @@ pub enum Cmd {
 }
 
 /// Dispatches `descsynth oracle`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.cmd {
+pub fn run(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
         Cmd::Pnp(a) => pnp::run(a),
         Cmd::Superpoint(a) => superpoint::run(a),
         Cmd::Xfeat(a) => xfeat::run(a),

@@ -13,8 +13,6 @@
 //! and `p{i}_inliers` (N bool); a problem without a pose has NaN `R` and `t`, zero counts and no
 //! inliers.
 
-use std::path::PathBuf;
-
 use anyhow::Context;
 
 use descsynth::io::npz::Npz;
@@ -23,13 +21,11 @@ use descsynth::pnp::RansacOptions;
 
 /// Arguments of `descsynth oracle pnp`.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("input", |a| a.help("npz with p{i}_points2D (Nx2) and p{i}_points3D (Nx3), i = 0, 1, ...")))]
+#[command(mut_arg("output", |a| a.help("Output JSON list (or npz arrays when the name ends in `.npz`).")))]
 pub struct Args {
-    /// npz with p{i}_points2D (Nx2) and p{i}_points3D (Nx3), i = 0, 1, ...
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output JSON list (or npz arrays when the name ends in `.npz`).
-    #[arg(long)]
-    pub output: PathBuf,
+    #[command(flatten)]
+    pub files: super::Files,
     /// SIMPLE_PINHOLE intrinsics "f,cx,cy" in pixels.
     #[arg(long)]
     pub camera: String,
@@ -44,25 +40,25 @@ pub struct Args {
 /// Runs `descsynth oracle pnp`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let camera = parse_camera(&args.camera)?;
-    let npz =
-        Npz::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let npz = Npz::read(&args.files.input)
+        .with_context(|| format!("reading {}", args.files.input.display()))?;
     let options = RansacOptions {
         max_reproj_error: args.threshold,
         seed: args.seed,
         ..RansacOptions::default()
     };
     let problems = solve_problems(&npz, &camera, &options)?;
-    if args.output.extension().is_some_and(|e| e == "npz") {
-        to_npz(&problems).write(&args.output)?;
+    if args.files.output.extension().is_some_and(|e| e == "npz") {
+        to_npz(&problems).write(&args.files.output)?;
     } else {
         let text = serde_json::to_string_pretty(&to_json(&problems))?;
-        descsynth::util::atomic::write_atomic(&args.output, text.as_bytes())
-            .with_context(|| format!("writing {}", args.output.display()))?;
+        descsynth::util::atomic::write_atomic(&args.files.output, text.as_bytes())
+            .with_context(|| format!("writing {}", args.files.output.display()))?;
     }
     descsynth::util::progress::status(&format!(
         "oracle pnp: {} problems -> {}",
         problems.len(),
-        args.output.display()
+        args.files.output.display()
     ));
     Ok(())
 }

@@ -12,16 +12,14 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle superpoint`.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("weights", |a| a.help("Weight file (.npz, or any format `Weights::load` reads) with superpoint_v1.pth names.")))]
+#[command(mut_arg("input", |a| a.help("Input npz with `image` (1x1xHxW, values in [0, 1]).")))]
+#[command(mut_arg("output", |a| a.help("Output npz.")))]
 pub struct Args {
-    /// Weight file (.npz, or any format `Weights::load` reads) with superpoint_v1.pth names.
     #[arg(long)]
     pub weights: PathBuf,
-    /// Input npz with `image` (1x1xHxW, values in [0, 1]).
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output npz.
-    #[arg(long)]
-    pub output: PathBuf,
+    #[command(flatten)]
+    pub files: super::Files,
     /// Arithmetic precision.
     #[arg(long, value_enum, default_value = "f64")]
     pub precision: PrecisionArg,
@@ -47,9 +45,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         detection_threshold: args.detection_threshold,
         max_num_keypoints: args.max_keypoints,
     };
-    let z = Npz::read(&args.input).with_context(|| "reading the input npz")?;
+    let z = Npz::read(&args.files.input).with_context(|| "reading the input npz")?;
     let weights = Weights::load(&args.weights)?;
     let out = run_oracle(&weights, config, &z, args.precision.into())?;
-    out.write(&args.output)?;
+    out.write(&args.files.output)?;
     Ok(())
 }

@@ -12,16 +12,14 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle xfeat`.
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("weights", |a| a.help("Weight file with the names of upstream's xfeat.pt (e.g. fixtures/weights/xfeat.npz).")))]
+#[command(mut_arg("input", |a| a.help("Input npz with `image_rgb_u8` (HxWx3 uint8).")))]
+#[command(mut_arg("output", |a| a.help("Output npz.")))]
 pub struct Args {
-    /// Weight file with the names of upstream's xfeat.pt (e.g. fixtures/weights/xfeat.npz).
     #[arg(long)]
     pub weights: PathBuf,
-    /// Input npz with `image_rgb_u8` (HxWx3 uint8).
-    #[arg(long)]
-    pub input: PathBuf,
-    /// Output npz.
-    #[arg(long)]
-    pub output: PathBuf,
+    #[command(flatten)]
+    pub files: super::Files,
     /// Maximum number of keypoints.
     #[arg(long, default_value_t = 4096)]
     pub top_k: usize,
@@ -39,9 +37,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         top_k: args.top_k,
         detection_threshold: args.detection_threshold,
     };
-    let z = Npz::read(&args.input).with_context(|| "reading the input npz")?;
+    let z = Npz::read(&args.files.input).with_context(|| "reading the input npz")?;
     let weights = Weights::load(&args.weights)?;
     let out = run_oracle(&weights, config, &z, args.precision.into())?;
-    out.write(&args.output)?;
+    out.write(&args.files.output)?;
     Ok(())
 }
