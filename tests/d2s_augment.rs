@@ -3,21 +3,20 @@
 //! moves with it, labels are carried unchanged, `Extractor::describe` gives a detected keypoint its
 //! detected descriptor back, the copies are deterministic per seed, and bad ranges are errors.
 
+mod common;
+
 use descsynth::d2s::augment::{
     augment, augment_all, warp_image, AugmentConfig, Augmentation, InPlaneWarp,
 };
 use descsynth::d2s::TrainingImage;
 use descsynth::features::superpoint::{SuperPoint, SuperPointConfig};
-use descsynth::features::xfeat::{XFeat, XFeatConfig};
-use descsynth::features::{Extractor, XFEAT_WEIGHTS};
+use descsynth::features::xfeat::XFeat;
+use descsynth::features::Extractor;
 use descsynth::geometry::pose::CamFromWorld;
 use descsynth::geometry::quaternion::Quat;
-use descsynth::io::image::DepthMap;
-use descsynth::pipeline::labels::labels_from_depth;
 use descsynth::scene::{scene_camera, Room};
 use nalgebra::Vector3;
 use proptest::prelude::*;
-use std::path::Path;
 
 const CAM: [f64; 6] = [262.5, 258.0, 161.3, 118.7, 320.0, 240.0];
 
@@ -132,34 +131,8 @@ fn room_frame(width: usize, height: usize) -> (image::RgbImage, TrainingImage, X
     let room = Room::new(3);
     let camera = scene_camera(width, height).unwrap();
     let pose = descsynth::scene::training_path(&room, 4)[1];
-    let (rgb, depth) = room.render(&camera, &pose);
-    let depth = DepthMap::new(width, height, depth).unwrap();
-    let xfeat = XFeat::<f32>::load(
-        Path::new(XFEAT_WEIGHTS),
-        XFeatConfig {
-            top_k: 256,
-            ..XFeatConfig::default()
-        },
-    )
-    .unwrap();
-    let k = xfeat.extract(&rgb).unwrap();
-    let kps: Vec<[f64; 2]> = k
-        .keypoints
-        .rows()
-        .into_iter()
-        .map(|r| [r[0] as f64, r[1] as f64])
-        .collect();
-    let labels = labels_from_depth(&kps, &depth, &camera, &pose);
-    let (fx, fy, cx, cy) = camera.linear_params();
-    let img = TrainingImage::from_labels(
-        "room",
-        kps,
-        k.descriptors.clone(),
-        labels,
-        [fx, fy, cx, cy, width as f64, height as f64],
-        pose,
-    )
-    .unwrap();
+    let xfeat = common::shipped_xfeat(256);
+    let (rgb, img) = common::room_training_image(&room, &camera, &pose, &xfeat, "room");
     (rgb, img, xfeat)
 }
 

@@ -7,18 +7,15 @@
 //! from `pipeline::labels::labels_from_depth`, as the pipeline's `labels_real` stage builds them.
 //! Test frames use the same format; their pose is the ground truth of the metrics.
 
+mod common;
+
 use descsynth::d2s::localize::{localize, MIN_RELIABILITY};
 use descsynth::d2s::{
-    median_coordinate_error, train, D2s, MappingInit, OutputInit, Preset, TrainConfig,
-    TrainingImage, TrainingSet,
+    median_coordinate_error, train, D2s, MappingInit, OutputInit, Preset, TrainConfig, TrainingSet,
 };
-use descsynth::features::xfeat::{XFeat, XFeatConfig};
-use descsynth::features::{Extractor, XFEAT_WEIGHTS};
-use descsynth::io::image::DepthMap;
-use descsynth::pipeline::labels::labels_from_depth;
 use descsynth::pnp::RansacOptions;
 use descsynth::scene::{scene_camera, test_path, training_path, Room};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// The room's training and test sets at `width x height` with at most `max_keypoints` XFeat
 /// keypoints per frame.
@@ -32,40 +29,14 @@ fn room_sets(
 ) -> (TrainingSet, TrainingSet) {
     let room = Room::new(seed);
     let camera = scene_camera(width, height).unwrap();
-    let xfeat = XFeat::<f32>::load(
-        Path::new(XFEAT_WEIGHTS),
-        XFeatConfig {
-            top_k: max_keypoints,
-            ..XFeatConfig::default()
-        },
-    )
-    .unwrap();
-    let (fx, fy, cx, cy) = camera.linear_params();
-    let cam = [fx, fy, cx, cy, width as f64, height as f64];
+    let xfeat = common::shipped_xfeat(max_keypoints);
     let build = |poses: Vec<descsynth::geometry::pose::CamFromWorld<f64>>, tag: &str| {
         let images = poses
             .iter()
             .enumerate()
             .map(|(i, pose)| {
-                let (rgb, depth) = room.render(&camera, pose);
-                let depth = DepthMap::new(width, height, depth).unwrap();
-                let k = xfeat.extract(&rgb).unwrap();
-                let kps: Vec<[f64; 2]> = k
-                    .keypoints
-                    .rows()
-                    .into_iter()
-                    .map(|r| [r[0] as f64, r[1] as f64])
-                    .collect();
-                let labels = labels_from_depth(&kps, &depth, &camera, pose);
-                TrainingImage::from_labels(
-                    &format!("{tag}-{i:03}"),
-                    kps,
-                    k.descriptors.clone(),
-                    labels,
-                    cam,
-                    *pose,
-                )
-                .unwrap()
+                let name = format!("{tag}-{i:03}");
+                common::room_training_image(&room, &camera, pose, &xfeat, &name).1
             })
             .collect();
         TrainingSet::new(images).unwrap()

@@ -58,7 +58,13 @@ pub fn psnr(rgb: &[f32], truth: &RgbImage, mask: Option<&[bool]>) -> Result<f64,
             "psnr: the render holds a non-finite value".into(),
         ));
     }
-    Ok(-10.0 * (se / n as f64).max(1e-12).log10())
+    Ok(psnr_of_mse(se / n as f64))
+}
+
+/// `PSNR = -10 log10(max(MSE, 1e-12))` in dB for colours with a peak of 1: the one conversion
+/// behind [`psnr`] and the trainer's batch PSNR (whose MSE is the colour loss of a batch).
+pub fn psnr_of_mse(mse: f64) -> f64 {
+    -10.0 * mse.max(1e-12).log10()
 }
 
 #[cfg(test)]

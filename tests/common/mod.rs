@@ -331,3 +331,51 @@ pub const COMPONENTS: [&str; 8] = [
     "pnp",
     "poses",
 ];
+
+/// XFeat with the shipped weights, keeping at most `top_k` keypoints.
+pub fn shipped_xfeat(top_k: usize) -> descsynth::features::xfeat::XFeat<f32> {
+    use descsynth::features::xfeat::{XFeat, XFeatConfig};
+    XFeat::<f32>::load(
+        Path::new(descsynth::features::XFEAT_WEIGHTS),
+        XFeatConfig {
+            top_k,
+            ..XFeatConfig::default()
+        },
+    )
+    .unwrap()
+}
+
+/// The room's view from `pose` (ray-traced, exact depth) and the D2S training image `name` of it:
+/// XFeat keypoints labelled from the exact depth, as the pipeline's `labels_real` stage labels
+/// real frames.
+pub fn room_training_image(
+    room: &descsynth::scene::Room,
+    camera: &descsynth::geometry::camera::Camera,
+    pose: &descsynth::geometry::pose::CamFromWorld<f64>,
+    xfeat: &descsynth::features::xfeat::XFeat<f32>,
+    name: &str,
+) -> (image::RgbImage, descsynth::d2s::TrainingImage) {
+    use descsynth::features::Extractor;
+    let (rgb, depth) = room.render(camera, pose);
+    let depth = descsynth::io::image::DepthMap::new(camera.width, camera.height, depth).unwrap();
+    let k = xfeat.extract(&rgb).unwrap();
+    let kps: Vec<[f64; 2]> = k
+        .keypoints
+        .rows()
+        .into_iter()
+        .map(|r| [r[0] as f64, r[1] as f64])
+        .collect();
+    let labels = descsynth::pipeline::labels::labels_from_depth(&kps, &depth, camera, pose);
+    let (fx, fy, cx, cy) = camera.linear_params();
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let img = descsynth::d2s::TrainingImage::from_labels(
+        name,
+        kps,
+        k.descriptors.clone(),
+        labels,
+        [fx, fy, cx, cy, w, h],
+        *pose,
+    )
+    .unwrap();
+    (rgb, img)
+}

@@ -8,9 +8,9 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle d2s`.
 #[derive(clap::Args, Debug)]
-#[command(mut_arg("weights", |a| a.help("State dict (.npz) with upstream names (optionally under `model_state_dict.`).")))]
-#[command(mut_arg("input", |a| a.help("Input archive: descriptors 1xDxN [, gt_points3D 1x3xN, valid 1xN].")))]
-#[command(mut_arg("output", |a| a.help("Output archive: points3D, reliability [, losses and gradients].")))]
+#[command(mut_arg("weights", |a| a.help("State dict (.npz) with upstream names (optionally under `model_state_dict.`)")))]
+#[command(mut_arg("input", |a| a.help("Input archive: descriptors 1xDxN [, gt_points3D 1x3xN, valid 1xN]")))]
+#[command(mut_arg("output", |a| a.help("Output archive: points3D, reliability [, losses and gradients]")))]
 pub struct Args {
     #[arg(long)]
     pub weights: PathBuf,

@@ -6,8 +6,8 @@ use descsynth::oracle::hashgrid::run_oracle;
 
 /// Arguments of `descsynth oracle hashgrid`.
 #[derive(clap::Args, Debug)]
-#[command(mut_arg("input", |a| a.help("Input npz: hash_table (L*2^T x F, or tcnn's packed rows x F), positions (N x 3), upstream_grad (N x L*F).")))]
-#[command(mut_arg("output", |a| a.help("Output npz: encoded, grad_hash_table, grad_positions.")))]
+#[command(mut_arg("input", |a| a.help("Input npz: hash_table (L*2^T x F, or tcnn's packed rows x F), positions (N x 3), upstream_grad (N x L*F)")))]
+#[command(mut_arg("output", |a| a.help("Output npz: encoded, grad_hash_table, grad_positions")))]
 pub struct Args {
     /// tcnn (tiny-cuda-nn HashGrid) or nerfstudio (torch HashEncoding).
     #[arg(long, default_value = "tcnn")]

@@ -16,9 +16,9 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle lightglue`.
 #[derive(clap::Args, Debug)]
-#[command(mut_arg("weights", |a| a.help("Weight file (.npz, or any format `Weights::load` reads) with upstream state-dict names.")))]
-#[command(mut_arg("input", |a| a.help("Input arrays (.npz).")))]
-#[command(mut_arg("output", |a| a.help("Output arrays (.npz), written atomically.")))]
+#[command(mut_arg("weights", |a| a.help("Weight file (.npz, or any format `Weights::load` reads) with upstream state-dict names")))]
+#[command(mut_arg("input", |a| a.help("Input arrays (.npz)")))]
+#[command(mut_arg("output", |a| a.help("Output arrays (.npz), written atomically")))]
 pub struct Args {
     #[arg(long)]
     pub weights: PathBuf,

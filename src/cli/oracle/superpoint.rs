@@ -12,9 +12,9 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle superpoint`.
 #[derive(clap::Args, Debug)]
-#[command(mut_arg("weights", |a| a.help("Weight file (.npz, or any format `Weights::load` reads) with superpoint_v1.pth names.")))]
-#[command(mut_arg("input", |a| a.help("Input npz with `image` (1x1xHxW, values in [0, 1]).")))]
-#[command(mut_arg("output", |a| a.help("Output npz.")))]
+#[command(mut_arg("weights", |a| a.help("Weight file (.npz, or any format `Weights::load` reads) with superpoint_v1.pth names")))]
+#[command(mut_arg("input", |a| a.help("Input npz with `image` (1x1xHxW, values in [0, 1])")))]
+#[command(mut_arg("output", |a| a.help("Output npz")))]
 pub struct Args {
     #[arg(long)]
     pub weights: PathBuf,

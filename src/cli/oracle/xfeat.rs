@@ -12,9 +12,9 @@ use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle xfeat`.
 #[derive(clap::Args, Debug)]
-#[command(mut_arg("weights", |a| a.help("Weight file with the names of upstream's xfeat.pt (e.g. fixtures/weights/xfeat.npz).")))]
-#[command(mut_arg("input", |a| a.help("Input npz with `image_rgb_u8` (HxWx3 uint8).")))]
-#[command(mut_arg("output", |a| a.help("Output npz.")))]
+#[command(mut_arg("weights", |a| a.help("Weight file with the names of upstream's xfeat.pt (e.g. fixtures/weights/xfeat.npz)")))]
+#[command(mut_arg("input", |a| a.help("Input npz with `image_rgb_u8` (HxWx3 uint8)")))]
+#[command(mut_arg("output", |a| a.help("Output npz")))]
 pub struct Args {
     #[arg(long)]
     pub weights: PathBuf,

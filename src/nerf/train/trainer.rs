@@ -298,7 +298,7 @@ pub fn train_with_eval<T: Real>(
         }
         model.meta.step = t;
         let secs = prior_secs + t0.elapsed().as_secs_f64() - eval_secs;
-        let psnr = -10.0 * last_mse.max(1e-12).log10();
+        let psnr = crate::nerf::eval::psnr_of_mse(last_mse);
         let eval_now = next_eval.is_some_and(|e| secs >= e);
         if t.is_multiple_of(10) || t == opts.iterations || eval_now {
             let mut heldout_psnr = None;
