@@ -21,7 +21,7 @@ use descsynth::pnp::RansacOptions;
 
 /// Arguments of `descsynth oracle pnp`.
 #[derive(clap::Args, Debug)]
-#[command(mut_arg("input", |a| a.help("npz with p{i}_points2D (Nx2) and p{i}_points3D (Nx3), i = 0, 1, ..")))]
+#[command(mut_arg("input", |a| a.help("npz with p{i}_points2D (Nx2) and p{i}_points3D (Nx3), i = 0, 1, ...")))]
 #[command(mut_arg("output", |a| a.help("Output JSON list (or npz arrays when the name ends in `.npz`)")))]
 pub struct Args {
     #[command(flatten)]
