@@ -8,7 +8,7 @@ use descsynth::geometry::pose::CamFromWorld;
 use descsynth::geometry::quaternion::Quat;
 use descsynth::geometry::synthesis::{synthesize_poses, InterpolationSpace, SynthesisOptions};
 use descsynth::geometry::upstream::{synthesize_poses_upstream, DropReason, UpstreamOptions};
-use descsynth::io::poselist::{read_pose_list, write_pose_list, PoseEntry};
+use descsynth::io::poselist::{read_pose_list, synth_entries, write_pose_list, PoseEntry};
 use descsynth::report::csv::CsvWriter;
 use std::path::{Path, PathBuf};
 
@@ -253,15 +253,7 @@ pub fn run(cmd: PosesCommand) -> anyhow::Result<()> {
             let synth = synthesize_poses(&extrinsics, &opts)
                 .with_context(|| format!("synthesising poses from {}", poses.display()))?;
             let focal = train[0].focal;
-            let entries: Vec<PoseEntry> = synth
-                .iter()
-                .enumerate()
-                .map(|(i, s)| PoseEntry {
-                    name: format!("synth_{i:06}"),
-                    pose: s.pose,
-                    focal,
-                })
-                .collect();
+            let entries = synth_entries(synth.iter().map(|s| s.pose), focal);
             write_pose_list(&out, &entries)?;
             let refs = PathBuf::from(format!("{}.refs.csv", out.display()));
             refs_csv(

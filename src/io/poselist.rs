@@ -44,6 +44,23 @@ pub struct PoseEntry {
     pub focal: Option<f64>,
 }
 
+/// The pose list of synthesised poses: `synth_000000`, `synth_000001`, ... in order, each with
+/// `focal` (how `poses synth` and the pipeline's `poses` stage name them).
+pub fn synth_entries(
+    poses: impl IntoIterator<Item = CamFromWorld<f64>>,
+    focal: Option<f64>,
+) -> Vec<PoseEntry> {
+    poses
+        .into_iter()
+        .enumerate()
+        .map(|(i, pose)| PoseEntry {
+            name: format!("synth_{i:06}"),
+            pose,
+            focal,
+        })
+        .collect()
+}
+
 /// Parses the text of a pose list; `path` only names the source in errors.
 pub fn parse_pose_list(text: &str, path: &Path) -> Result<Vec<PoseEntry>, PoseListError> {
     let mut out = Vec::new();

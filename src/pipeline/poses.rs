@@ -12,7 +12,7 @@ use crate::geometry::pose::CamFromWorld;
 use crate::geometry::synthesis::{
     synthesize_poses, InterpolationSpace, SynthPose, SynthesisOptions,
 };
-use crate::io::poselist::{write_pose_list, PoseEntry};
+use crate::io::poselist::{synth_entries, write_pose_list};
 use crate::report::csv::CsvWriter;
 use std::path::Path;
 use std::time::Instant;
@@ -46,15 +46,7 @@ pub fn run(o: &PipelineOptions, out: &Path, frames: &Frames) -> Result<Poses> {
     if stage.finished().is_none() {
         let t = Instant::now();
         stage.begin()?;
-        let entries: Vec<PoseEntry> = synth
-            .iter()
-            .enumerate()
-            .map(|(i, s)| PoseEntry {
-                name: format!("synth_{i:06}"),
-                pose: s.pose,
-                focal: None,
-            })
-            .collect();
+        let entries = synth_entries(synth.iter().map(|s| s.pose), None);
         write_pose_list(&stage.dir.join("synth.txt"), &entries)?;
         let mut csv = CsvWriter::new(&["name", "ref_i", "ref_j", "delta"]);
         for (e, s) in entries.iter().zip(&synth) {

@@ -1,8 +1,10 @@
 //! `descsynth oracle ...`: per-component entry points whose names and file contracts are used by
 //! external checks (docs/ORACLE.md). One file per component.
 
+use anyhow::Context;
 use clap::Subcommand;
 use descsynth::io::npz::Npz;
+use descsynth::io::weights::Weights;
 use descsynth::oracle::{OracleError, Precision};
 use std::path::PathBuf;
 
@@ -51,6 +53,19 @@ impl NpzContract {
         out.write(&self.files.output)?;
         Ok(())
     }
+}
+
+/// Reads the input npz and the network's `weights`, runs `contract` and writes its output (the
+/// detectors' entry points).
+pub fn run_network(
+    weights: &std::path::Path,
+    files: &Files,
+    contract: impl FnOnce(&Weights, &Npz) -> Result<Npz, OracleError>,
+) -> anyhow::Result<()> {
+    let z = Npz::read(&files.input).with_context(|| "reading the input npz")?;
+    let weights = Weights::load(weights)?;
+    contract(&weights, &z)?.write(&files.output)?;
+    Ok(())
 }
 
 /// `--precision f64|f32` of the entry points that take it as a value enum.

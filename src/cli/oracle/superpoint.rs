@@ -3,10 +3,7 @@
 //! (contract in `descsynth::oracle::superpoint`).
 
 use super::PrecisionArg;
-use anyhow::Context;
 use descsynth::features::superpoint::SuperPointConfig;
-use descsynth::io::npz::Npz;
-use descsynth::io::weights::Weights;
 use descsynth::oracle::superpoint::run_oracle;
 use std::path::PathBuf;
 
@@ -45,9 +42,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         detection_threshold: args.detection_threshold,
         max_num_keypoints: args.max_keypoints,
     };
-    let z = Npz::read(&args.files.input).with_context(|| "reading the input npz")?;
-    let weights = Weights::load(&args.weights)?;
-    let out = run_oracle(&weights, config, &z, args.precision.into())?;
-    out.write(&args.files.output)?;
-    Ok(())
+    let precision = args.precision.into();
+    super::run_network(&args.weights, &args.files, |weights, input| {
+        run_oracle(weights, config, input, precision)
+    })
 }

@@ -3,10 +3,7 @@
 //! (contract in `descsynth::oracle::xfeat`).
 
 use super::PrecisionArg;
-use anyhow::Context;
 use descsynth::features::xfeat::XFeatConfig;
-use descsynth::io::npz::Npz;
-use descsynth::io::weights::Weights;
 use descsynth::oracle::xfeat::run_oracle;
 use std::path::PathBuf;
 
@@ -37,9 +34,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         top_k: args.top_k,
         detection_threshold: args.detection_threshold,
     };
-    let z = Npz::read(&args.files.input).with_context(|| "reading the input npz")?;
-    let weights = Weights::load(&args.weights)?;
-    let out = run_oracle(&weights, config, &z, args.precision.into())?;
-    out.write(&args.files.output)?;
-    Ok(())
+    let precision = args.precision.into();
+    super::run_network(&args.weights, &args.files, |weights, input| {
+        run_oracle(weights, config, input, precision)
+    })
 }
