@@ -499,6 +499,30 @@ impl<'a> Reader<'a> {
     }
 }
 
+/// Reads a binary table: a `u64` count `what` (each record at least `min_record` bytes), then the
+/// records `record` reads, keyed by their id; the bytes must end with the last record.
+fn read_table<K: Ord, V>(
+    bytes: &[u8],
+    path: &Path,
+    what: &str,
+    min_record: usize,
+    mut record: impl FnMut(&mut Reader) -> Result<(K, V), ColmapError>,
+) -> Result<BTreeMap<K, V>, ColmapError> {
+    let mut r = Reader {
+        bytes,
+        pos: 0,
+        path,
+    };
+    let n = r.count(what, min_record)?;
+    let mut out = BTreeMap::new();
+    for _ in 0..n {
+        let (k, v) = record(&mut r)?;
+        out.insert(k, v);
+    }
+    r.done()?;
+    Ok(out)
+}
+
 fn read_bytes(path: &Path) -> Result<Vec<u8>, ColmapError> {
     std::fs::read(path).map_err(|cause| ColmapError::Io {
         path: path.to_path_buf(),
@@ -511,14 +535,7 @@ pub fn parse_cameras_bin(
     bytes: &[u8],
     path: &Path,
 ) -> Result<BTreeMap<u32, ColmapCamera>, ColmapError> {
-    let mut r = Reader {
-        bytes,
-        pos: 0,
-        path,
-    };
-    let n = r.count("num_cameras", 24)?;
-    let mut out = BTreeMap::new();
-    for _ in 0..n {
+    read_table(bytes, path, "num_cameras", 24, |r| {
         let id = r.u32("camera_id")?;
         let mid = r.i32("model_id")?;
         let (_, name, np) =
@@ -526,7 +543,7 @@ pub fn parse_cameras_bin(
         let width = r.u64("width")?;
         let height = r.u64("height")?;
         let params = (0..np).map(|_| r.f64("params")).collect::<Result<_, _>>()?;
-        out.insert(
+        Ok((
             id,
             ColmapCamera {
                 id,
@@ -535,10 +552,8 @@ pub fn parse_cameras_bin(
                 height,
                 params,
             },
-        );
-    }
-    r.done()?;
-    Ok(out)
+        ))
+    })
 }
 
 /// Parses `images.bin`.
@@ -546,14 +561,7 @@ pub fn parse_images_bin(
     bytes: &[u8],
     path: &Path,
 ) -> Result<BTreeMap<u32, ColmapImage>, ColmapError> {
-    let mut r = Reader {
-        bytes,
-        pos: 0,
-        path,
-    };
-    let n = r.count("num_reg_images", 4 + 56 + 4 + 1 + 8)?;
-    let mut out = BTreeMap::new();
-    for _ in 0..n {
+    read_table(bytes, path, "num_reg_images", 4 + 56 + 4 + 1 + 8, |r| {
         let id = r.u32("image_id")?;
         let mut v = [0.0; 7];
         for x in v.iter_mut() {
@@ -583,7 +591,7 @@ pub fn parse_images_bin(
         let qvec = [v[0], v[1], v[2], v[3]];
         let pose = pose_from(qvec, [v[4], v[5], v[6]])
             .map_err(|why| r.fail(format!("image {id}: {why}")))?;
-        out.insert(
+        Ok((
             id,
             ColmapImage {
                 id,
@@ -593,10 +601,8 @@ pub fn parse_images_bin(
                 name,
                 points2d,
             },
-        );
-    }
-    r.done()?;
-    Ok(out)
+        ))
+    })
 }
 
 /// Parses `points3D.bin`.
@@ -604,14 +610,7 @@ pub fn parse_points3d_bin(
     bytes: &[u8],
     path: &Path,
 ) -> Result<BTreeMap<u64, ColmapPoint3D>, ColmapError> {
-    let mut r = Reader {
-        bytes,
-        pos: 0,
-        path,
-    };
-    let n = r.count("num_points", 8 + 24 + 3 + 8 + 8)?;
-    let mut out = BTreeMap::new();
-    for _ in 0..n {
+    read_table(bytes, path, "num_points", 8 + 24 + 3 + 8 + 8, |r| {
         let id = r.u64("point3D_id")?;
         let xyz = Vector3::new(r.f64("x")?, r.f64("y")?, r.f64("z")?);
         let rgb = [r.u8("r")?, r.u8("g")?, r.u8("b")?];
@@ -620,7 +619,7 @@ pub fn parse_points3d_bin(
         let track = (0..nt)
             .map(|_| Ok((r.u32("image_id")?, r.u32("point2D_idx")?)))
             .collect::<Result<_, ColmapError>>()?;
-        out.insert(
+        Ok((
             id,
             ColmapPoint3D {
                 id,
@@ -629,10 +628,8 @@ pub fn parse_points3d_bin(
                 error,
                 track,
             },
-        );
-    }
-    r.done()?;
-    Ok(out)
+        ))
+    })
 }
 
 /// Reads a binary model (`cameras.bin`, `images.bin`, `points3D.bin`) from `dir`.
