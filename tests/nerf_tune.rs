@@ -94,6 +94,28 @@ fn options() -> TrainOptions {
 /// splits with 1, 2 and 3 rays per pixel side (test path: 1 and 3) and prints their mean PSNR and render time:
 /// `NERF_ITERS=1500 NERF_JITTER=1 cargo test --release --test nerf_tune footprint_compare --
 /// --ignored --nocapture`
+/// Seconds of one step's sampling + field forward / backward and of its table backward, and the
+/// samples per ray of that step.
+fn time_step(
+    model: &descsynth::nerf::NerfModel<f32>,
+    tv: &[TrainingView],
+    opts: &TrainOptions,
+    step: usize,
+) -> (f64, f64, f64) {
+    let rays = draw_rays(tv, opts.rays_per_batch, 0, step);
+    let t = Instant::now();
+    let g = batch_gradients(model, tv, &rays, opts, step).unwrap();
+    let t_fwd_bwd = t.elapsed().as_secs_f64();
+    let mut gt = vec![0.0f32; model.field().grid().table().len()];
+    let t = Instant::now();
+    model
+        .field()
+        .grid()
+        .backward_table(&g.positions, &g.grad_enc, &mut gt, None);
+    let t_table = t.elapsed().as_secs_f64();
+    (t_fwd_bwd, t_table, g.samples as f64 / rays.len() as f64)
+}
+
 #[test]
 #[ignore]
 fn footprint_compare() {
@@ -155,23 +177,10 @@ fn tune_room() {
 
     // phase times of single steps on the fresh model
     let model = init_model::<f32>(&tv, &opts).unwrap();
-    let rays = draw_rays(&tv, opts.rays_per_batch, 0, 1);
-    let t = Instant::now();
-    let g = batch_gradients(&model, &tv, &rays, &opts, 1).unwrap();
-    let t_fwd_bwd = t.elapsed().as_secs_f64();
-    let mut gt = vec![0.0f32; model.field().grid().table().len()];
-    let t = Instant::now();
-    model
-        .field()
-        .grid()
-        .backward_table(&g.positions, &g.grad_enc, &mut gt, None);
-    let t_table = t.elapsed().as_secs_f64();
+    let (t_fwd_bwd, t_table, spr) = time_step(&model, &tv, &opts, 1);
     eprintln!(
-        "fresh model, one step of {} rays: sampling + field fwd/bwd {:.3} s, table backward {:.3} s, {:.1} samples/ray",
-        rays.len(),
-        t_fwd_bwd,
-        t_table,
-        g.samples as f64 / rays.len() as f64
+        "fresh model, one step of {} rays: sampling + field fwd/bwd {t_fwd_bwd:.3} s, table backward {t_table:.3} s, {spr:.1} samples/ray",
+        opts.rays_per_batch
     );
 
     let t = Instant::now();
@@ -193,21 +202,9 @@ fn tune_room() {
         report.samples_per_ray,
         report.occupied_fraction
     );
-    let rays = draw_rays(&tv, opts.rays_per_batch, 0, 99_999);
-    let t = Instant::now();
-    let g = batch_gradients(&model, &tv, &rays, &opts, 99_999).unwrap();
-    let t_fwd_bwd = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    model
-        .field()
-        .grid()
-        .backward_table(&g.positions, &g.grad_enc, &mut gt, None);
-    let t_table = t.elapsed().as_secs_f64();
+    let (t_fwd_bwd, t_table, spr) = time_step(&model, &tv, &opts, 99_999);
     eprintln!(
-        "trained model, one step: sampling + field fwd/bwd {:.3} s, table backward {:.3} s, {:.1} samples/ray",
-        t_fwd_bwd,
-        t_table,
-        g.samples as f64 / rays.len() as f64
+        "trained model, one step: sampling + field fwd/bwd {t_fwd_bwd:.3} s, table backward {t_table:.3} s, {spr:.1} samples/ray"
     );
     for split in [RoomPath::Synthesis, RoomPath::Test] {
         eprintln!(

@@ -575,13 +575,7 @@ fn golden_set_is_reproduced_under_every_isa_of_this_host() {
             }
         }
     }
-    eprintln!("{report}");
-    assert!(
-        failures.is_empty(),
-        "{} problems:\n{}\n{report}",
-        failures.len(),
-        failures.join("\n")
-    );
+    assert_checked(&failures, &report);
     std::fs::remove_dir_all(&root).unwrap();
 }
 
@@ -596,6 +590,11 @@ fn check_an_export_from_another_host() {
     };
     let mut failures = Vec::new();
     let report = check_export(Path::new(&dir), &class, "export", &mut failures);
+    assert_checked(&failures, &report);
+}
+
+/// Prints the check's report and fails with every problem it found.
+fn assert_checked(failures: &[String], report: &str) {
     eprintln!("{report}");
     assert!(
         failures.is_empty(),

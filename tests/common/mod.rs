@@ -321,16 +321,7 @@ pub fn bits(x: &[f64]) -> Vec<u64> {
 
 /// The components with a golden set, by name (folder and `descsynth oracle` subcommand), in the
 /// order of `oracle export --component all`.
-pub const COMPONENTS: [&str; 8] = [
-    "superpoint",
-    "xfeat",
-    "lightglue",
-    "d2s",
-    "hashgrid",
-    "render",
-    "pnp",
-    "poses",
-];
+pub const COMPONENTS: [&str; 8] = descsynth::oracle::export::COMPONENTS;
 
 /// XFeat with the shipped weights, keeping at most `top_k` keypoints.
 pub fn shipped_xfeat(top_k: usize) -> descsynth::features::xfeat::XFeat<f32> {
