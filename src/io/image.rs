@@ -84,23 +84,23 @@ impl DepthMap {
     }
 }
 
+/// Opens and decodes an image file of any format the `image` crate knows (guessed from the bytes).
+fn decode(path: &Path) -> Result<image::DynamicImage, ImageError> {
+    let read = |cause| ImageError::Read {
+        path: path.to_path_buf(),
+        cause,
+    };
+    image::ImageReader::open(path)
+        .map_err(|e| read(image::ImageError::IoError(e)))?
+        .with_guessed_format()
+        .map_err(|e| read(image::ImageError::IoError(e)))?
+        .decode()
+        .map_err(read)
+}
+
 /// Reads a colour image (PNG or JPEG, any bit depth or channel count is converted to 8-bit RGB).
 pub fn read_rgb(path: &Path) -> Result<RgbImage, ImageError> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| ImageError::Read {
-            path: path.to_path_buf(),
-            cause: image::ImageError::IoError(e),
-        })?
-        .with_guessed_format()
-        .map_err(|e| ImageError::Read {
-            path: path.to_path_buf(),
-            cause: image::ImageError::IoError(e),
-        })?
-        .decode()
-        .map_err(|cause| ImageError::Read {
-            path: path.to_path_buf(),
-            cause,
-        })?;
+    let img = decode(path)?;
     Ok(img.to_rgb8())
 }
 
@@ -133,21 +133,7 @@ pub fn write_rgb(path: &Path, img: &RgbImage) -> Result<(), ImageError> {
 /// Reads a 16-bit single-channel depth PNG in millimetres into metres: d = mm / 1000, and
 /// 0 or 65535 -> NaN. Any other kind of image is a [`ImageError::Format`] error.
 pub fn read_depth_png_mm(path: &Path) -> Result<DepthMap, ImageError> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| ImageError::Read {
-            path: path.to_path_buf(),
-            cause: image::ImageError::IoError(e),
-        })?
-        .with_guessed_format()
-        .map_err(|e| ImageError::Read {
-            path: path.to_path_buf(),
-            cause: image::ImageError::IoError(e),
-        })?
-        .decode()
-        .map_err(|cause| ImageError::Read {
-            path: path.to_path_buf(),
-            cause,
-        })?;
+    let img = decode(path)?;
     let luma = match img {
         image::DynamicImage::ImageLuma16(l) => l,
         other => {

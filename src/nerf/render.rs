@@ -329,33 +329,24 @@ mod tests {
             backward(
                 &st, &en, &den, &rgb, &bg, 0.0, 100.0, &w, &o, &g, &mut gw, &mut gd, &mut gr,
             );
-            let h = 1e-6;
-            for i in 0..s {
-                let mut a = den.clone();
-                a[i] += h;
-                let mut b = den.clone();
-                b[i] -= h;
-                let fd = (loss(&st, &en, &a, &rgb, &g, &bg) - loss(&st, &en, &b, &rgb, &g, &bg))
-                    / (2.0 * h);
-                assert!(
-                    (fd - gd[i]).abs() < 1e-7 * (1.0 + fd.abs()),
-                    "den {i}: {fd} vs {}",
-                    gd[i]
-                );
-            }
-            for i in 0..3 * s {
-                let mut a = rgb.clone();
-                a[i] += h;
-                let mut b = rgb.clone();
-                b[i] -= h;
-                let fd = (loss(&st, &en, &den, &a, &g, &bg) - loss(&st, &en, &den, &b, &g, &bg))
-                    / (2.0 * h);
-                assert!(
-                    (fd - gr[i]).abs() < 1e-7 * (1.0 + fd.abs()),
-                    "rgb {i}: {fd} vs {}",
-                    gr[i]
-                );
-            }
+            // central differences of the loss in each value of `at` against `grad`
+            let check = |name: &str, at: &[f64], grad: &[f64], loss_at: &dyn Fn(&[f64]) -> f64| {
+                let h = 1e-6;
+                for i in 0..at.len() {
+                    let mut a = at.to_vec();
+                    a[i] += h;
+                    let mut b = at.to_vec();
+                    b[i] -= h;
+                    let fd = (loss_at(&a) - loss_at(&b)) / (2.0 * h);
+                    assert!(
+                        (fd - grad[i]).abs() < 1e-7 * (1.0 + fd.abs()),
+                        "{name} {i}: {fd} vs {}",
+                        grad[i]
+                    );
+                }
+            };
+            check("den", &den, &gd, &|d| loss(&st, &en, d, &rgb, &g, &bg));
+            check("rgb", &rgb, &gr, &|c| loss(&st, &en, &den, c, &g, &bg));
         }
     }
 
