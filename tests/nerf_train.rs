@@ -190,11 +190,11 @@ fn run_in_pool(threads: usize, vs: &[TrainingView], opts: &TrainOptions) -> Nerf
 
 fn same_bits(a: &NerfModel<f32>, b: &NerfModel<f32>) -> bool {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    bits(&a.field().grid().table()) == bits(&b.field().grid().table())
+    bits(a.field().grid().table()) == bits(b.field().grid().table())
         && a.field().density_mlp().weights() == b.field().density_mlp().weights()
         && a.field().color_mlp().weights() == b.field().color_mlp().weights()
-        && bits(&a.field().appearance()) == bits(&b.field().appearance())
-        && bits(&a.camera_adjust()) == bits(&b.camera_adjust())
+        && bits(a.field().appearance()) == bits(b.field().appearance())
+        && bits(a.camera_adjust()) == bits(b.camera_adjust())
         && a.occupancy() == b.occupancy()
 }
 
