@@ -15,13 +15,7 @@ use descsynth::report::{LegendPos, LinePlot, Marker};
 use descsynth::util::progress;
 use std::path::{Path, PathBuf};
 
-/// Arguments of `descsynth nerf`.
-#[derive(clap::Args, Debug)]
-pub struct Args {
-    #[command(subcommand)]
-    pub cmd: Cmd,
-}
-
+/// Subcommands of `descsynth nerf`.
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
     /// Train on the listed frames of a scene; writes model.json, model.npz, train_report.json.
@@ -177,8 +171,8 @@ fn parse_supersample(s: &str) -> Result<usize, String> {
 }
 
 /// Runs `descsynth nerf`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.cmd {
+pub fn run(cmd: Cmd) -> anyhow::Result<()> {
+    match cmd {
         Cmd::Train(a) => train(a),
         Cmd::Render(a) => render(a),
         Cmd::Eval(a) => eval(a),
@@ -359,7 +353,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     ));
     let (model, report) = train_with_eval::<f32>(&views, &heldout, &opts)?;
     model.save(&a.out)?;
-    if !model.camera_adjust.is_empty() {
+    if !model.camera_adjust().is_empty() {
         let entries: Vec<descsynth::io::poselist::PoseEntry> = names
             .iter()
             .zip(&views)
@@ -417,7 +411,7 @@ pub fn psnr_plot(report: &TrainReport, path: &Path) -> anyhow::Result<()> {
 
 fn model_camera(model: &NerfModel<f32>, size: Option<(usize, usize)>) -> anyhow::Result<Camera> {
     let cam = model
-        .meta
+        .meta()
         .camera
         .context("the model stores no camera; it was not written by `nerf train`")?;
     Ok(match size {
@@ -557,7 +551,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         (Some(m), _) => {
             let mut model = NerfModel::<f32>::load(m)?;
             if let Some(na) = &a.novel_appearance {
-                model.meta.novel_appearance = na.parse()?;
+                model.set_novel_appearance(na.parse()?);
             }
             let cam = model_camera(&model, None)?;
             (Source::Nerf(Box::new(model)), cam)
