@@ -19,6 +19,8 @@ pub mod nn;
 pub mod oracle;
 pub mod pipeline;
 pub mod pnp;
+#[cfg(feature = "python")]
+pub mod python;
 pub mod real;
 pub mod report;
 pub mod scene;
