@@ -1,0 +1,117 @@
+"""Shared helpers of the Python suite: the command-line binary, golden sets, fixtures."""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+from pathlib import Path
+from typing import Any, Dict, Iterator, List, Mapping, Tuple
+
+import numpy as np
+import pytest
+
+import descsynth
+
+ROOT = Path(__file__).resolve().parents[2]
+UPSTREAM = ROOT / "fixtures" / "upstream"
+
+
+def cli_path() -> Path:
+    """The `descsynth` binary: $DESCSYNTH_CLI, else target/release/descsynth of the cargo target
+    directory ($CARGO_TARGET_DIR or target/)."""
+    if os.environ.get("DESCSYNTH_CLI"):
+        return Path(os.environ["DESCSYNTH_CLI"])
+    target = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target"))
+    return target / "release" / "descsynth"
+
+
+@pytest.fixture(scope="session")
+def cli() -> Path:
+    p = cli_path()
+    if not p.exists():
+        pytest.fail(f"{p} is missing: build it with `cargo build --release` (or set DESCSYNTH_CLI)")
+    return p
+
+
+def run_cli(cli: Path, args: List[str], cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([str(cli), *args], cwd=cwd, capture_output=True, text=True)
+
+
+def write_npz(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    np.savez(path, **{k: np.asarray(v) for k, v in arrays.items()})
+
+
+def load_npz(path: Path) -> Dict[str, np.ndarray]:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def assert_bits_equal(actual: Mapping[str, np.ndarray], expected: Mapping[str, np.ndarray]) -> None:
+    """Same names, dtypes, shapes and bytes (NaN payloads included)."""
+    assert sorted(actual) == sorted(expected)
+    for k in expected:
+        a, e = np.asarray(actual[k]), np.asarray(expected[k])
+        assert a.dtype == e.dtype, f"{k}: dtype {a.dtype} vs {e.dtype}"
+        assert a.shape == e.shape, f"{k}: shape {a.shape} vs {e.shape}"
+        assert np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(e).tobytes(), f"{k}: values differ"
+
+
+def flags(command: str) -> Tuple[List[str], Dict[str, Any]]:
+    """A manifest's command line as (its arguments after `descsynth`, the keyword arguments of
+    the Python function: flags without the file ones, numbers parsed)."""
+    words = shlex.split(command)
+    assert words[0] == "descsynth"
+    args = words[1:]
+    kwargs: Dict[str, Any] = {}
+    i = 2  # after `oracle <component>`
+    while i < len(args):
+        key = args[i][2:].replace("-", "_")
+        if i + 1 < len(args) and not (args[i + 1].startswith("--") and not _number(args[i + 1])):
+            value: Any = args[i + 1]
+            i += 2
+        else:
+            value, i = True, i + 1
+        if key in ("weights", "input", "output"):
+            continue
+        if isinstance(value, str) and _number(value) and key != "camera":
+            value = int(value) if value.lstrip("-").isdigit() else float(value)
+        kwargs[key] = value
+    return args, kwargs
+
+
+def _number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def call(component: str, weights: Any, inputs: Mapping[str, np.ndarray], kwargs: Dict[str, Any]) -> Dict[str, np.ndarray]:
+    """The binding of `component` on the arrays of its input archive."""
+    kw = dict(kwargs)
+    if component == "pnp":
+        return descsynth.pnp(dict(inputs), **kw)
+    if component == "camera-opt":
+        return descsynth.camera_opt(**inputs, **kw)
+    fn = getattr(descsynth, component)
+    if weights is None:
+        return fn(**inputs, **kw)
+    return fn(weights, **inputs, **kw)
+
+
+def reference_dirs(name: str) -> Iterator[Path]:
+    """fixtures/upstream/<name>, and $DESCSYNTH_REFERENCE/<name> when that variable is set."""
+    yield UPSTREAM / name
+    ref = os.environ.get("DESCSYNTH_REFERENCE")
+    if ref:
+        p = Path(ref) / name
+        if not p.is_dir():
+            pytest.fail(f"DESCSYNTH_REFERENCE is set but {p} is missing")
+        yield p
+
+
+def config(d: Path) -> Dict[str, Any]:
+    return json.loads((d / "config.json").read_text())
