@@ -102,9 +102,11 @@ fn decode(name: &str, dtype: &str, shape: Vec<usize>, b: &[u8]) -> PyResult<NdAr
         "<u4" => size(4).map(|_| Data::U32(le(b, u32::from_le_bytes)))?,
         "<u8" => size(8).map(|_| Data::U64(le(b, u64::from_le_bytes)))?,
         "|b1" => size(1).map(|_| Data::Bool(b.iter().map(|&x| x != 0).collect()))?,
-        other => return Err(PyValueError::new_err(format!(
+        other => {
+            return Err(PyValueError::new_err(format!(
             "array '{name}': unsupported dtype {other} (expected a float, integer or bool array)"
-        ))),
+        )))
+        }
     };
     Ok(NdArray { shape, data })
 }
@@ -192,6 +194,7 @@ where
 /// `descsynth oracle superpoint`: keypoints, scores and descriptors of `image` (1x1xHxW).
 #[pyfunction]
 #[pyo3(signature = (weights, arrays, precision, nms_radius, remove_borders, detection_threshold, max_keypoints))]
+#[allow(clippy::too_many_arguments)]
 fn superpoint<'py>(
     py: Python<'py>,
     weights: &Bound<'py, PyAny>,
