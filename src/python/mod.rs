@@ -452,10 +452,21 @@ fn read_npz<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDict>>
     dict_of(py, &z)
 }
 
+/// `(rtol, atol)` of a tolerance.
+type RtolAtol = (f64, f64);
+
+/// A golden set as Python objects: weights (or None), input, output, manifest as JSON.
+type GoldenTuple<'py> = (
+    Option<Bound<'py, PyDict>>,
+    Bound<'py, PyDict>,
+    Bound<'py, PyDict>,
+    String,
+);
+
 /// The float64 and float32 tolerances `((rtol, atol), (rtol, atol) or None)` of a component
 /// (docs/ORACLE.md; `oracle::export::tolerances`).
 #[pyfunction]
-fn tolerances(component: &str) -> PyResult<((f64, f64), Option<(f64, f64)>)> {
+fn tolerances(component: &str) -> PyResult<(RtolAtol, Option<RtolAtol>)> {
     if !Component::ALL.iter().any(|c| c.name() == component) {
         return Err(PyValueError::new_err(format!(
             "unknown component '{component}' (one of {})",
@@ -496,16 +507,7 @@ fn compare(
 /// `(weights or None, input, output, manifest as JSON)`.
 #[pyfunction]
 #[pyo3(signature = (component, seed=0))]
-fn export<'py>(
-    py: Python<'py>,
-    component: &str,
-    seed: u64,
-) -> PyResult<(
-    Option<Bound<'py, PyDict>>,
-    Bound<'py, PyDict>,
-    Bound<'py, PyDict>,
-    String,
-)> {
+fn export<'py>(py: Python<'py>, component: &str, seed: u64) -> PyResult<GoldenTuple<'py>> {
     let c = Component::ALL
         .into_iter()
         .find(|c| c.name() == component)
@@ -622,10 +624,10 @@ fn slerp<'py>(
         )));
     }
     let mut out = Vec::with_capacity(4 * n);
-    for i in 0..n {
-        let q =
-            crate::geometry::slerp::slerp(&unit_quat("q0", &a, i)?, &unit_quat("q1", &b, i)?, d[i]);
-        out.extend(q.to_array());
+    for (i, &delta) in d.iter().enumerate() {
+        let q0 = unit_quat("q0", &a, i)?;
+        let q1 = unit_quat("q1", &b, i)?;
+        out.extend(crate::geometry::slerp::slerp(&q0, &q1, delta).to_array());
     }
     f64_triple(py, &[n, 4], out)
 }
