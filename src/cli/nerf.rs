@@ -74,6 +74,10 @@ pub struct TrainArgs {
     /// Jitter each training ray uniformly inside its pixel (the pixel footprint; instant-ngp).
     #[arg(long)]
     pub pixel_jitter: bool,
+    /// Give each supervised training pixel a random background colour (nerfstudio's "random"
+    /// background), so that the field makes every ray it is trained on opaque.
+    #[arg(long)]
+    pub random_background: bool,
     /// Rays per pixel side (k x k, 1..=8) of the held-out renders during training.
     #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
     pub eval_supersample: usize,
@@ -294,6 +298,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     }
     opts.time_budget_s = a.time_budget;
     opts.pixel_jitter |= a.pixel_jitter;
+    opts.random_background |= a.random_background;
     opts.eval_supersample = a.eval_supersample;
     opts.train_supersample = a.train_supersample;
     let real_data = !a

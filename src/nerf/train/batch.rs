@@ -65,6 +65,9 @@ pub struct ChunkSamples {
     pub ends: Vec<f64>,
     /// Per supervised pixel: the target colour in [0, 1] (its sub-rays are consecutive).
     pub targets: Vec<[f64; 3]>,
+    /// Per supervised pixel: its random background colour
+    /// ([`TrainOptions::random_background`]); empty when that is off.
+    pub backgrounds: Vec<[f64; 3]>,
 }
 
 /// The samples of a whole batch, chunk by chunk, with what the loss normalises by.
@@ -169,9 +172,22 @@ pub(super) fn draw_chunk_samples<T: Real>(
             px[p3 + 1] as f64 / 255.0,
             px[p3 + 2] as f64 / 255.0,
         ]);
+        if opts.random_background {
+            // the pixel's own stream, apart from the sub-ray streams above (a stream index
+            // above every sub-ray's), so the draw does not depend on the thread count
+            let mut br = jitter_root
+                .fork(BACKGROUND_STREAMS)
+                .fork((ch * chunk_px + k) as u64);
+            cs.backgrounds
+                .push([br.uniform(), br.uniform(), br.uniform()]);
+        }
     }
     Ok(cs)
 }
+
+/// Stream index (under [`jitter_root`]) of the per-pixel random backgrounds, above every
+/// sub-ray stream index of a step.
+const BACKGROUND_STREAMS: u64 = 1 << 62;
 
 /// The root of the per-ray random streams of step `step` (sub-pixel offsets, sampler jitter).
 pub(super) fn jitter_root(opts: &TrainOptions, step: usize) -> Rng {

@@ -186,7 +186,7 @@ pub(super) fn evaluate_chunk<T: Real>(
             field.forward(&pos, &dirs, Some(&ids), &mut cache, &mut sigma, &mut rgb);
         }
     }
-    let bg = [
+    let fixed_bg = [
         T::of(opts.background[0]),
         T::of(opts.background[1]),
         T::of(opts.background[2]),
@@ -199,6 +199,11 @@ pub(super) fn evaluate_chunk<T: Real>(
     let inv_sub = 1.0 / nsub as f64;
     let mut sub_out: Vec<RayOutput<T>> = Vec::with_capacity(nsub);
     for (p, target) in cs.targets.iter().enumerate() {
+        // the pixel's background: its random draw, or the fixed colour
+        let bg = match cs.backgrounds.get(p) {
+            Some(b) => [T::of(b[0]), T::of(b[1]), T::of(b[2])],
+            None => fixed_bg,
+        };
         // forward of the pixel's sub-rays, then the loss on their mean colour
         sub_out.clear();
         let mut mean = [0.0f64; 3];

@@ -102,6 +102,17 @@ pub struct TrainOptions {
     /// the jittered ray ([`batch_gradients`](super::gradients::batch_gradients)).
     #[serde(default)]
     pub pixel_jitter: bool,
+    /// Random background in training (nerfstudio's `background_color="random"`,
+    /// `model_components/renderers.py` `RGBRenderer.blend_background_for_loss_computation`): each
+    /// supervised pixel's rays get their own background colour, uniform in `[0, 1)^3` and drawn
+    /// from the pixel's seeded stream, in place of [`background`](Self::background), while the
+    /// target stays the pixel's colour. The rendered colour is `C = sum_i w_i c_i + (1 - A) b`, so
+    /// any transmittance `1 - A` left on a ray adds noise that the loss penalises: the field has
+    /// to make every supervised ray opaque (real images have no background), instead of darkening
+    /// a colour with the fixed black background's leftover transmittance. Renders after training
+    /// use [`background`](Self::background).
+    #[serde(default)]
+    pub random_background: bool,
     /// Rays per pixel side of the held-out renders of [`train_with_eval`](super::trainer::train_with_eval)
     /// ([`NerfModel::render_supersampled`]; 1 = one ray through the pixel centre).
     #[serde(default = "one")]
@@ -219,6 +230,7 @@ impl TrainOptions {
             early_stop_eps: 1e-4,
             eval_every_s: None,
             pixel_jitter: false,
+            random_background: false,
             eval_supersample: 1,
             train_supersample: 1,
             camera_opt: CameraOptConfig::default(),
