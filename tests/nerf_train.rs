@@ -57,23 +57,32 @@ fn tiny_options() -> TrainOptions {
 
 #[test]
 fn full_training_loss_gradient_matches_finite_differences_f64() {
-    check_training_loss_gradient(1);
+    check_training_loss_gradient(1, false);
 }
 
 /// The same check when each supervised pixel is the mean of 2 x 2 sub-rays (the loss couples
 /// the sub-rays through their mean colour).
 #[test]
 fn supersampled_training_loss_gradient_matches_finite_differences_f64() {
-    check_training_loss_gradient(2);
+    check_training_loss_gradient(2, false);
 }
 
-fn check_training_loss_gradient(train_supersample: usize) {
+/// The same check with a random background per supervised pixel (each pixel's colour is fixed
+/// by its seeded stream, so the loss is a smooth function of the parameters for a given batch).
+#[test]
+fn random_background_training_loss_gradient_matches_finite_differences_f64() {
+    check_training_loss_gradient(1, true);
+    check_training_loss_gradient(2, true);
+}
+
+fn check_training_loss_gradient(train_supersample: usize, random_background: bool) {
     let vs = views(2, 16, 12, false);
     let mut opts = tiny_options();
     opts.rays_per_batch = 40;
     opts.distortion_weight = 0.01;
     opts.depth_weight = 0.1;
     opts.train_supersample = train_supersample;
+    opts.random_background = random_background;
     let model = init_model::<f64>(&vs, &opts).unwrap();
     let rays = draw_rays(&vs, opts.rays_per_batch, opts.seed, 3);
     let g = batch_gradients(&model, &vs, &rays, &opts, 3).unwrap();
@@ -294,6 +303,17 @@ fn training_is_bit_identical_for_one_and_two_threads_and_resumes_exactly() {
     let jb = run_in_pool(2, &vs, &jit);
     assert!(same_bits(&ja, &jb), "jittered: 1 vs 2 threads differ");
     assert!(!same_bits(&a, &ja), "pixel_jitter changed nothing");
+    // random per-pixel backgrounds: drawn from each pixel's seeded stream, so bit-identical
+    // for 1 and 2 threads, and not the fixed-background run
+    let mut rbg = opts.clone();
+    rbg.random_background = true;
+    let ra = run_in_pool(1, &vs, &rbg);
+    let rb = run_in_pool(2, &vs, &rbg);
+    assert!(
+        same_bits(&ra, &rb),
+        "random background: 1 vs 2 threads differ"
+    );
+    assert!(!same_bits(&a, &ra), "random_background changed nothing");
     // one batch: same seed and step, same bits; the jitter moves the loss, not the batch's rays
     let m = init_model::<f32>(&vs, &jit).unwrap();
     let rays = draw_rays(&vs, jit.rays_per_batch, jit.seed, 5);
