@@ -206,9 +206,8 @@ fn load_views(
 ) -> anyhow::Result<Vec<TrainingView>> {
     let mut out = Vec::with_capacity(names.len());
     for name in names {
-        let i = ds
-            .index_of(name)
-            .with_context(|| format!("frame '{name}' is not in {}", ds.root.display()))?;
+        // the names frame lists hold: exact, another colour extension, or no `.color.*` suffix
+        let i = ds.resolve(name)?;
         let f = ds.frame(i)?;
         let mut image = ds.load_colour(i)?;
         let mut depth = if with_depth && f.depth_path.is_some() {
