@@ -68,6 +68,10 @@ pub struct TrainArgs {
     /// Jitter each training ray uniformly inside its pixel (the pixel footprint; instant-ngp).
     #[arg(long)]
     pub pixel_jitter: bool,
+    /// Give each supervised training pixel a random background colour (nerfstudio's "random"
+    /// background), so that the field makes every ray it is trained on opaque.
+    #[arg(long)]
+    pub random_background: bool,
     /// Rays per pixel side (k x k, 1..=8) of the held-out renders during training.
     #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
     pub eval_supersample: usize,
@@ -202,9 +206,8 @@ fn load_views(
 ) -> anyhow::Result<Vec<TrainingView>> {
     let mut out = Vec::with_capacity(names.len());
     for name in names {
-        let i = ds
-            .index_of(name)
-            .with_context(|| format!("frame '{name}' is not in {}", ds.root.display()))?;
+        // the names frame lists hold: exact, another colour extension, or no `.color.*` suffix
+        let i = ds.resolve(name)?;
         let f = ds.frame(i)?;
         let mut image = ds.load_colour(i)?;
         let mut depth = if with_depth && f.depth_path.is_some() {
@@ -288,6 +291,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     }
     opts.time_budget_s = a.time_budget;
     opts.pixel_jitter |= a.pixel_jitter;
+    opts.random_background |= a.random_background;
     opts.eval_supersample = a.eval_supersample;
     opts.train_supersample = a.train_supersample;
     let real_data = !a
