@@ -103,14 +103,13 @@ def call(component: str, weights: Any, inputs: Mapping[str, np.ndarray], kwargs:
 
 
 def reference_dirs(name: str) -> Iterator[Path]:
-    """fixtures/upstream/<name>, and $DESCSYNTH_REFERENCE/<name> when that variable is set."""
+    """fixtures/upstream/<name>: the committed upstream outputs on the crate's own inputs.
+
+    The full folders of $DESCSYNTH_REFERENCE are checked by the Rust suite (tests/*_reference.rs,
+    tests/*_parity.rs), whose readers know their layouts (the PnP problems there include cases
+    the Rust tests treat separately); this suite does not read them.
+    """
     yield UPSTREAM / name
-    ref = os.environ.get("DESCSYNTH_REFERENCE")
-    if ref:
-        p = Path(ref) / name
-        if not p.is_dir():
-            pytest.fail(f"DESCSYNTH_REFERENCE is set but {p} is missing")
-        yield p
 
 
 def config(d: Path) -> Dict[str, Any]:

@@ -1,5 +1,5 @@
-"""The bindings against the upstream packages' own outputs (fixtures/upstream/, and the same
-folders under $DESCSYNTH_REFERENCE when set), at docs/ORACLE.md's tolerances."""
+"""The bindings against the upstream packages' own outputs on the crate's inputs
+(fixtures/upstream/), at docs/ORACLE.md's tolerances."""
 
 from __future__ import annotations
 
