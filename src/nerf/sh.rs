@@ -35,6 +35,20 @@ pub enum ShConvention {
     Tcnn,
 }
 
+impl std::str::FromStr for ShConvention {
+    type Err = crate::nerf::NerfError;
+    /// `nerfstudio` or `tcnn`.
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "nerfstudio" => Ok(ShConvention::Nerfstudio),
+            "tcnn" => Ok(ShConvention::Tcnn),
+            _ => Err(crate::nerf::NerfError::Config(format!(
+                "unknown SH convention '{s}' (expected tcnn or nerfstudio)"
+            ))),
+        }
+    }
+}
+
 #[inline]
 fn sign<T: Real>(conv: ShConvention, k: usize) -> T {
     if conv == ShConvention::Tcnn && k % 2 == 1 {

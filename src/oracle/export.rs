@@ -726,6 +726,10 @@ pub fn poses_input(seed: u64, p: usize) -> ExportResult<Npz> {
     Ok(z)
 }
 
+/// The contracts with tolerances in [`tolerances`] but without a golden set of
+/// `descsynth oracle export`.
+pub const UNEXPORTED_TOLERANCES: [&str; 2] = ["camera-opt", "field"];
+
 /// Tolerances a float64 and a float32 implementation should meet against the float64 golden
 /// outputs of `component` (`|a - e| <= atol + rtol |e|`), from the agreement measured against the
 /// upstream implementations (docs/ORACLE.md) and between this crate's own f32 and f64 paths.
@@ -738,6 +742,8 @@ pub fn tolerances(component: &str) -> (Tolerance, Option<Tolerance>) {
         "d2s" => (t(1e-8, 1e-10), Some(t(1e-3, 1e-5))),
         "hashgrid" => (t(1e-9, 1e-12), Some(t(1e-3, 1e-2))),
         "render" => (t(1e-9, 1e-12), Some(t(1e-4, 1e-5))),
+        "camera-opt" => (t(1e-9, 1e-12), Some(t(1e-6, 1e-7))),
+        "field" => (t(1e-9, 1e-12), Some(t(1e-3, 1e-2))),
         "pnp" => (t(1e-6, 1e-7), None),
         "poses" => (t(1e-12, 1e-12), Some(t(1e-5, 1e-6))),
         _ => (Tolerance::default(), None),

@@ -10,6 +10,8 @@
 //! - [`compare`]: array-by-array comparison of two npz files with a tolerance (`descsynth oracle
 //!   compare`).
 //! - [`export`]: seeded random weights and inputs for golden files.
+//! - [`field`]: the NeRF's radiance field with its appearance embedding, forward and backward
+//!   (`descsynth oracle field`).
 //! - [`golden`]: one component's golden set (weights, inputs, the contract's float64 outputs, the
 //!   manifest; `descsynth oracle export`).
 //! - [`hashgrid`]: the multiresolution hash encoding, forward and backward (`descsynth oracle
@@ -19,6 +21,7 @@
 //! - [`poses`]: pose synthesis, the paper's equations or the published script's
 //!   (`descsynth oracle poses`).
 //! - [`render`]: nerfstudio's volume rendering, forward and backward (`descsynth oracle render`).
+//! - [`seeded`]: the seeded random weights of the upstream fixtures.
 //! - [`superpoint`]: SuperPoint's forward pass (`descsynth oracle superpoint`).
 //! - [`xfeat`]: XFeat's `detectAndCompute` (`descsynth oracle xfeat`).
 //! - D2S's contract is [`crate::d2s::oracle`].
@@ -26,12 +29,14 @@
 pub mod camera_opt;
 pub mod compare;
 pub mod export;
+pub mod field;
 pub mod golden;
 pub mod hashgrid;
 pub mod lightglue;
 pub mod pnp;
 pub mod poses;
 pub mod render;
+pub mod seeded;
 pub mod superpoint;
 pub mod xfeat;
 

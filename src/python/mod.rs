@@ -28,6 +28,7 @@ use crate::geometry::upstream::UpstreamOptions;
 use crate::io::npz::{Data, NdArray, Npz};
 use crate::io::weights::{Weights, WeightsError};
 use crate::nerf::hashgrid::{HashGridConfig, HashVariant};
+use crate::nerf::sh::ShConvention;
 use crate::oracle::compare::{compare_npz, Tolerance};
 use crate::oracle::golden::{export_component, Component, GoldenSettings};
 use crate::oracle::poses::PoseConvention;
@@ -303,6 +304,26 @@ fn d2s<'py>(
     })
 }
 
+/// The hash grid of the `hashgrid` and `field` flags.
+fn grid_of(
+    variant: &str,
+    levels: usize,
+    min_res: f64,
+    max_res: f64,
+    log2_table: u32,
+    features: usize,
+) -> PyResult<HashGridConfig> {
+    let variant: HashVariant = variant.parse().map_err(|e| to_py_err(&e))?;
+    Ok(HashGridConfig {
+        variant,
+        levels,
+        min_res,
+        max_res,
+        log2_table,
+        features,
+    })
+}
+
 /// `descsynth oracle hashgrid`: the hash encoding, forward and backward.
 #[pyfunction]
 #[pyo3(signature = (arrays, precision, variant, levels, min_res, max_res, log2_table, features))]
@@ -319,19 +340,49 @@ fn hashgrid<'py>(
     features: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let precision = precision_of(precision)?;
-    let variant: HashVariant = variant.parse().map_err(|e| to_py_err(&e))?;
+    let config = grid_of(variant, levels, min_res, max_res, log2_table, features)?;
     let input = npz_of("input", arrays)?;
-    let config = HashGridConfig {
-        variant,
-        levels,
-        min_res,
-        max_res,
-        log2_table,
-        features,
-    };
     run(py, || {
         oracle::hashgrid::run_oracle(config, &input, precision)
     })
+}
+
+/// `descsynth oracle field`: the NeRF's radiance field with its appearance embedding, forward
+/// and backward.
+#[pyfunction]
+#[pyo3(signature = (arrays, precision, variant, levels, min_res, max_res, log2_table, features, sh))]
+#[allow(clippy::too_many_arguments)]
+fn field<'py>(
+    py: Python<'py>,
+    arrays: &Bound<'py, PyDict>,
+    precision: &str,
+    variant: &str,
+    levels: usize,
+    min_res: f64,
+    max_res: f64,
+    log2_table: u32,
+    features: usize,
+    sh: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    let precision = precision_of(precision)?;
+    let grid = grid_of(variant, levels, min_res, max_res, log2_table, features)?;
+    let sh: ShConvention = sh.parse().map_err(|e| to_py_err(&e))?;
+    let input = npz_of("input", arrays)?;
+    run(py, || {
+        oracle::field::run_oracle(grid, sh, &input, precision)
+    })
+}
+
+/// An npz-in, npz-out contract without settings (`render`, `camera-opt`) on `arrays`.
+fn run_contract<'py>(
+    py: Python<'py>,
+    arrays: &Bound<'py, PyDict>,
+    precision: &str,
+    contract: fn(&Npz, Precision) -> Result<Npz, OracleError>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let precision = precision_of(precision)?;
+    let input = npz_of("input", arrays)?;
+    run(py, || contract(&input, precision))
 }
 
 /// `descsynth oracle render`: volume rendering, forward and backward.
@@ -341,9 +392,7 @@ fn render<'py>(
     arrays: &Bound<'py, PyDict>,
     precision: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let precision = precision_of(precision)?;
-    let input = npz_of("input", arrays)?;
-    run(py, || oracle::render::run_oracle(&input, precision))
+    run_contract(py, arrays, precision, oracle::render::run_oracle)
 }
 
 /// `descsynth oracle camera-opt`: nerfacto's SO3xR3 camera optimizer on rays, forward and
@@ -354,9 +403,7 @@ fn camera_opt<'py>(
     arrays: &Bound<'py, PyDict>,
     precision: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let precision = precision_of(precision)?;
-    let input = npz_of("input", arrays)?;
-    run(py, || oracle::camera_opt::run_oracle(&input, precision))
+    run_contract(py, arrays, precision, oracle::camera_opt::run_oracle)
 }
 
 /// `descsynth oracle poses`: pose synthesis, the paper's or the published script's convention.
@@ -443,6 +490,21 @@ fn load_weights<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDi
     dict_of(py, &z)
 }
 
+/// The seeded weights of an upstream fixture's `seeded_weights` entry, given as JSON
+/// (`oracle::seeded::weights`).
+#[pyfunction]
+fn seeded_weights<'py>(py: Python<'py>, spec: &str) -> PyResult<Bound<'py, PyDict>> {
+    let spec: serde_json::Value = serde_json::from_str(spec)
+        .map_err(|e| PyValueError::new_err(format!("seeded_weights: not JSON: {e}")))?;
+    let z = Npz {
+        path: PathBuf::from("seeded_weights"),
+        arrays: py
+            .detach(|| oracle::seeded::weights(&spec))
+            .map_err(|e| to_py_err(&e))?,
+    };
+    dict_of(py, &z)
+}
+
 /// Every array of an `.npz` file by name, read by the crate's reader.
 #[pyfunction]
 fn read_npz<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyDict>> {
@@ -467,10 +529,15 @@ type GoldenTuple<'py> = (
 /// (docs/ORACLE.md; `oracle::export::tolerances`).
 #[pyfunction]
 fn tolerances(component: &str) -> PyResult<(RtolAtol, Option<RtolAtol>)> {
-    if !Component::ALL.iter().any(|c| c.name() == component) {
+    let known = Component::ALL
+        .map(|c| c.name())
+        .into_iter()
+        .chain(oracle::export::UNEXPORTED_TOLERANCES)
+        .collect::<Vec<_>>();
+    if !known.contains(&component) {
         return Err(PyValueError::new_err(format!(
             "unknown component '{component}' (one of {})",
-            Component::ALL.map(|c| c.name()).join(", ")
+            known.join(", ")
         )));
     }
     let (f64_tol, f32_tol) = oracle::export::tolerances(component);
@@ -644,10 +711,12 @@ fn native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(hashgrid, m)?)?;
     m.add_function(wrap_pyfunction!(render, m)?)?;
     m.add_function(wrap_pyfunction!(camera_opt, m)?)?;
+    m.add_function(wrap_pyfunction!(field, m)?)?;
     m.add_function(wrap_pyfunction!(poses, m)?)?;
     m.add_function(wrap_pyfunction!(pnp, m)?)?;
     m.add_function(wrap_pyfunction!(load_weights, m)?)?;
     m.add_function(wrap_pyfunction!(read_npz, m)?)?;
+    m.add_function(wrap_pyfunction!(seeded_weights, m)?)?;
     m.add_function(wrap_pyfunction!(tolerances, m)?)?;
     m.add_function(wrap_pyfunction!(compare, m)?)?;
     m.add_function(wrap_pyfunction!(export, m)?)?;

@@ -12,6 +12,7 @@ pub mod camera_opt;
 pub mod compare;
 pub mod d2s;
 pub mod export;
+pub mod field;
 pub mod hashgrid;
 pub mod lightglue;
 pub mod pnp;
@@ -104,6 +105,8 @@ pub enum Cmd {
     Render(render::Args),
     /// nerfacto's camera optimizer (SO3xR3) on rays, forward and backward.
     CameraOpt(camera_opt::Args),
+    /// The NeRF's radiance field (hash grid, MLPs, appearance embedding), forward and backward.
+    Field(field::Args),
     /// Pose synthesis between neighbouring training poses (slerp).
     Poses(poses::Args),
     /// Golden files for seeded random weights and inputs.
@@ -123,6 +126,7 @@ pub fn run(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Hashgrid(a) => hashgrid::run(a),
         Cmd::Render(a) => render::run(a),
         Cmd::CameraOpt(a) => camera_opt::run(a),
+        Cmd::Field(a) => field::run(a),
         Cmd::Poses(a) => poses::run(a),
         Cmd::Export(a) => export::run(*a),
         Cmd::Compare(a) => compare::run(a),

@@ -43,6 +43,7 @@ __all__ = [
     "hashgrid",
     "render",
     "camera_opt",
+    "field",
     "poses",
     "pnp",
     "quat_to_rotation",
@@ -50,6 +51,7 @@ __all__ = [
     "slerp",
     "load_weights",
     "read_npz",
+    "seeded_weights",
     "export",
     "Golden",
     "tolerances",
@@ -364,6 +366,71 @@ def camera_opt(
     return _unpack(_native.camera_opt(_pack(arrays), precision))
 
 
+def field(
+    hash_table: Any,
+    density_mlp_0: Any,
+    density_mlp_1: Any,
+    color_mlp_0: Any,
+    color_mlp_1: Any,
+    color_mlp_2: Any,
+    positions: Any,
+    directions: Any,
+    upstream_grad_density: Any,
+    upstream_grad_rgb: Any,
+    appearance_embedding: Any = None,
+    camera_indices: Any = None,
+    *,
+    variant: str = "tcnn",
+    levels: int = 16,
+    min_res: float = 16.0,
+    max_res: float = 2048.0,
+    log2_table: int = 19,
+    features: int = 2,
+    sh: str = "tcnn",
+    precision: str = "f64",
+) -> Arrays:
+    """The NeRF's radiance field (nerfacto's ``NerfactoField``: hash grid, density MLP,
+    spherical harmonics, per-image appearance embedding, colour MLP), forward and backward
+    (``descsynth oracle field``).
+
+    ``hash_table``: (L 2^T)xF of the grid given by ``variant``, ``levels``, ``min_res``,
+    ``max_res``, ``log2_table``, ``features``; layer weights ``out x in`` (torch's
+    ``Linear.weight``, bias-free): ``density_mlp_0`` Hx(L F), ``density_mlp_1`` (1+G)xH,
+    ``color_mlp_0`` Hx(16+G+A), ``color_mlp_1`` HxH, ``color_mlp_2`` 3xH;
+    ``appearance_embedding`` IxA with ``camera_indices`` (N) or neither; ``positions`` Nx3 in
+    the unit cube, unit ``directions`` Nx3, upstream gradients Nx1 and Nx3. ``sh``: ``"tcnn"`` or
+    ``"nerfstudio"`` signs. Returns ``density`` (Nx1), ``rgb`` (Nx3) and the gradients
+    ``grad_<input>`` of every parameter, the positions and the directions.
+    """
+    arrays = {
+        "hash_table": hash_table,
+        "density_mlp_0": density_mlp_0,
+        "density_mlp_1": density_mlp_1,
+        "color_mlp_0": color_mlp_0,
+        "color_mlp_1": color_mlp_1,
+        "color_mlp_2": color_mlp_2,
+        "appearance_embedding": appearance_embedding,
+        "camera_indices": camera_indices,
+        "positions": positions,
+        "directions": directions,
+        "upstream_grad_density": upstream_grad_density,
+        "upstream_grad_rgb": upstream_grad_rgb,
+    }
+    return _unpack(
+        _native.field(
+            _pack(arrays),
+            precision,
+            variant,
+            levels,
+            float(min_res),
+            float(max_res),
+            log2_table,
+            features,
+            sh,
+        )
+    )
+
+
 def poses(
     quaternions: Any,
     translations: Any,
@@ -457,6 +524,14 @@ def load_weights(path: Union[str, "os.PathLike[str]"]) -> Arrays:
     return _unpack(_native.load_weights(os.fspath(path)))
 
 
+def seeded_weights(spec: Mapping[str, Any]) -> Arrays:
+    """The seeded random weights of one ``seeded_weights`` entry of an upstream fixture's
+    ``config.json`` (``fixtures/upstream/``: ``component`` ``superpoint``, ``lightglue`` or
+    ``d2s``, its ``seed`` and shape), by state-dict name, each float tensor rounded to float32 as
+    the fixture script did: the weights the upstream outputs were computed with."""
+    return _unpack(_native.seeded_weights(json.dumps(dict(spec))))
+
+
 def read_npz(path: Union[str, "os.PathLike[str]"]) -> Arrays:
     """Every array of an ``.npz`` file, read by the crate's reader."""
     return _unpack(_native.read_npz(os.fspath(path)))
@@ -481,8 +556,8 @@ def export(component: str, seed: int = 0) -> Golden:
 
 def tolerances(component: str, precision: str = "f64") -> Tuple[float, float]:
     """``(rtol, atol)`` of docs/ORACLE.md for ``component`` (``superpoint``, ``xfeat``,
-    ``lightglue``, ``d2s``, ``hashgrid``, ``render``, ``pnp``, ``poses``) and an implementation
-    computing in ``precision``: ``|actual - expected| <= atol + rtol |expected|``."""
+    ``lightglue``, ``d2s``, ``hashgrid``, ``render``, ``camera-opt``, ``field``, ``pnp``,
+    ``poses``) and an implementation computing in ``precision``: ``|actual - expected| <= atol + rtol |expected|``."""
     f64, f32 = _native.tolerances(component)
     if precision == "f64":
         return f64
