@@ -9,7 +9,7 @@
 // Each test binary compiles its own copy of this module and uses a part of it.
 #![allow(dead_code)]
 
-use descsynth::io::npz::{Data, NdArray, Npz};
+use descsynth::io::npz::{NdArray, Npz};
 use descsynth::io::weights::Weights;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -103,55 +103,11 @@ impl fmt::Display for Source {
     }
 }
 
-/// The seeded weights described by a fixture's `seeded_weights` entry (`component` with `seed`
-/// and the component's shape parameters), every float tensor rounded to float32.
+/// The seeded weights described by a fixture's `seeded_weights` entry
+/// ([`descsynth::oracle::seeded::weights`]: `component` with `seed` and the component's shape
+/// parameters, every float tensor rounded to float32).
 fn seeded_weights(spec: &serde_json::Value) -> BTreeMap<String, NdArray> {
-    use descsynth::oracle::export as gen;
-    let seed = spec["seed"].as_u64().expect("seeded_weights: seed");
-    let num = |k: &str| {
-        spec[k]
-            .as_f64()
-            .unwrap_or_else(|| panic!("seeded_weights: {k}"))
-    };
-    let int = |k: &str| num(k) as usize;
-    let map = match spec["component"]
-        .as_str()
-        .expect("seeded_weights: component")
-    {
-        "superpoint" => gen::superpoint_weights(seed, num("logit_gain")),
-        "lightglue" => gen::lightglue_weights(
-            gen::GlueShape {
-                input_dim: int("input_dim"),
-                descriptor_dim: int("descriptor_dim"),
-                layers: int("layers"),
-                heads: int("heads"),
-            },
-            seed,
-        )
-        .unwrap(),
-        "d2s" => {
-            gen::d2s_weights(
-                descsynth::d2s::D2sConfig {
-                    descriptor_dim: int("descriptor_dim"),
-                    num_layers: int("num_layers"),
-                    num_heads: int("num_heads"),
-                },
-                seed,
-            )
-            .unwrap()
-            .arrays
-        }
-        other => panic!("seeded_weights: unknown component {other}"),
-    };
-    map.into_iter()
-        .map(|(k, v)| {
-            let v = match &v.data {
-                Data::F64(x) => NdArray::f32(&v.shape, x.iter().map(|&a| a as f32).collect()),
-                _ => v,
-            };
-            (k, v)
-        })
-        .collect()
+    descsynth::oracle::seeded::weights(spec).unwrap_or_else(|e| panic!("{e}"))
 }
 
 fn manifest_dir() -> PathBuf {

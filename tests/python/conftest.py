@@ -102,14 +102,50 @@ def call(component: str, weights: Any, inputs: Mapping[str, np.ndarray], kwargs:
     return fn(weights, **inputs, **kw)
 
 
-def reference_dirs(name: str) -> Iterator[Path]:
-    """fixtures/upstream/<name>: the committed upstream outputs on the crate's own inputs.
-
-    The full folders of $DESCSYNTH_REFERENCE are checked by the Rust suite (tests/*_reference.rs,
-    tests/*_parity.rs), whose readers know their layouts (the PnP problems there include cases
-    the Rust tests treat separately); this suite does not read them.
+def sources(name: str) -> List[Any]:
+    """The folders with upstream outputs named `name`, as pytest parameters: fixtures/upstream/<name>
+    (the committed outputs on the crate's own inputs, always there) and $DESCSYNTH_REFERENCE/<name>
+    (the shared reference folders, same layout, larger), which is skipped visibly where the variable
+    is unset or the folder is absent. The Rust suite reads the same folders (tests/common/mod.rs).
     """
-    yield UPSTREAM / name
+    params = [pytest.param(UPSTREAM / name, id="fixture")]
+    ref = os.environ.get("DESCSYNTH_REFERENCE")
+    if not ref:
+        skip = "DESCSYNTH_REFERENCE is unset"
+    elif not (Path(ref) / name).is_dir():
+        skip = f"$DESCSYNTH_REFERENCE has no {name}/"
+    else:
+        params.append(pytest.param((ROOT / ref / name).resolve(), id="reference"))
+        return params
+    params.append(pytest.param(None, id="reference", marks=pytest.mark.skip(reason=f"{name}: {skip}")))
+    return params
+
+
+def is_fixture(d: Path) -> bool:
+    return d == UPSTREAM / d.name
+
+
+def weights(d: Path, file: str) -> Any:
+    """A source's weight file `file`: the stored one, or what its config.json names under
+    `seeded_weights.<file>`: released weights of fixtures/weights/ ("component": "shipped") or the
+    crate's seeded random weights rounded to float32 (`descsynth.seeded_weights`), which the
+    fixture script ran upstream on."""
+    p = d / file
+    if p.exists():
+        return p
+    spec = config(d).get("seeded_weights", {}).get(file)
+    assert spec is not None, f"{d}: neither {file} nor seeded_weights.{file} in its config.json"
+    if spec["component"] == "shipped":
+        return ROOT / spec["path"]
+    return descsynth.seeded_weights(spec)
+
+
+def rel_to_max(actual: Any, expected: Any) -> float:
+    """max |a - e| / max |e| over the array (the Rust parity tests' measure)."""
+    a = np.asarray(actual, dtype=np.float64)
+    e = np.asarray(expected, dtype=np.float64)
+    assert a.shape == e.shape, f"shape {a.shape} vs {e.shape}"
+    return float(np.max(np.abs(a - e)) / max(np.max(np.abs(e)), 1e-300))
 
 
 def config(d: Path) -> Dict[str, Any]:
