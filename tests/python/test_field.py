@@ -130,3 +130,46 @@ def test_field_bad_inputs_raise_value_error_with_the_cli_message(cli, tmp_path):
         descsynth.field(**z, **GRID)
     with pytest.raises(ValueError, match="SH convention"):
         descsynth.field(**field_input(4), **GRID, sh="other")
+
+
+def test_torch_tensors_and_a_torch_field_check_against_descsynth():
+    """Torch tensors go in as they are; a PyTorch transcription of nerfacto's field after the hash
+    encoding (MLPs, nerfstudio's SH, the appearance embedding; its backward by autograd) matches
+    descsynth in float64 and, at docs/ORACLE.md's f32 tolerance, in float32."""
+    torch = pytest.importorskip("torch", reason="torch is not installed: the torch field check is skipped")
+    z = field_input(5)
+    grid = dict(GRID, variant="nerfstudio")
+    expected = descsynth.field(**z, **grid, sh="nerfstudio")
+    as_torch = {k: torch.from_numpy(np.asarray(v)) for k, v in z.items()}
+    assert_bits_equal(descsynth.field(**as_torch, **grid, sh="nerfstudio"), expected)
+
+    dim = grid["levels"] * grid["features"]
+    enc = descsynth.hashgrid(z["hash_table"], z["positions"], np.zeros((N, dim)), **grid)["encoded"]
+
+    def sh(d):
+        x, y, w = d[:, 0], d[:, 1], d[:, 2]
+        xx, yy, ww = x * x, y * y, w * w
+        return torch.stack([
+            torch.full_like(x, 0.28209479177387814), 0.4886025119029199 * y, 0.4886025119029199 * w,
+            0.4886025119029199 * x, 1.0925484305920792 * x * y, 1.0925484305920792 * y * w,
+            0.9461746957575601 * ww - 0.31539156525252, 1.0925484305920792 * x * w,
+            0.5462742152960396 * (xx - yy), 0.5900435899266435 * y * (3 * xx - yy),
+            2.890611442640554 * x * y * w, 0.4570457994644658 * y * (5 * ww - 1),
+            0.3731763325901154 * w * (5 * ww - 3), 0.4570457994644658 * x * (5 * ww - 1),
+            1.445305721320277 * w * (xx - yy), 0.5900435899266435 * x * (xx - 3 * yy),
+        ], dim=1)
+
+    params = ["density_mlp_0", "density_mlp_1", "color_mlp_0", "color_mlp_1", "color_mlp_2", "appearance_embedding"]
+    for dtype, precision in ((torch.float64, "f64"), (torch.float32, "f32")):
+        p = {k: torch.tensor(z[k], dtype=dtype, requires_grad=True) for k in params}
+        h = torch.relu(torch.tensor(enc, dtype=dtype) @ p["density_mlp_0"].T) @ p["density_mlp_1"].T
+        density = torch.exp(h[:, :1])
+        d = torch.tensor(z["directions"], dtype=dtype)
+        x = torch.cat([sh(d), h[:, 1:], p["appearance_embedding"][torch.from_numpy(z["camera_indices"])]], dim=1)
+        rgb = torch.sigmoid(torch.relu(torch.relu(x @ p["color_mlp_0"].T) @ p["color_mlp_1"].T) @ p["color_mlp_2"].T)
+        loss = (density * torch.tensor(z["upstream_grad_density"], dtype=dtype)).sum() + (
+            rgb * torch.tensor(z["upstream_grad_rgb"], dtype=dtype)).sum()
+        loss.backward()
+        actual = {"density": density.detach(), "rgb": rgb.detach()}
+        actual.update({f"grad_{k}": v.grad for k, v in p.items()})
+        assert_close(actual, {k: expected[k] for k in actual}, component="field", precision=precision)
