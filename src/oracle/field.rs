@@ -236,10 +236,11 @@ fn field<T: Real>(a: &Arrays) -> Result<Npz, OracleError> {
     Ok(out)
 }
 
-/// A seeded random input of the contract (the `tiny` shapes of the tests: any `grid`, hidden
-/// width `hidden`, `geo` geometry features, `images x appearance_dim` embeddings, `n` samples):
-/// tables and weights uniform in `[-scale, scale]`, positions uniform in the unit cube, unit
-/// directions, upstream gradients standard normal. For tests and examples of the contract.
+/// A seeded random input of the contract for `grid` and `shape`: the hash table and the
+/// embeddings uniform in `[-scale, scale]`, each layer Xavier-uniform
+/// `U(-sqrt(6 / (in + out)), +)` as [`crate::nerf::mlp::Mlp::new`], positions uniform in the unit
+/// cube, unit directions (normalised standard normal vectors), camera indices `n mod I`, upstream
+/// gradients standard normal. For tests and examples of the contract.
 pub fn example_input(
     grid: HashGridConfig,
     shape: ExampleShape,
