@@ -98,7 +98,6 @@ fn report(out: &Path) -> serde_json::Value {
 }
 
 #[test]
-#[ignore = "timing-dependent: when the first watched stage finishes between two polls, its run goes on through every stage uncaught and the test fails; run with --ignored until the watcher follows the same run to the next stage"]
 fn killed_in_each_stage_and_resumed_gives_the_same_report() {
     let base: PathBuf =
         std::env::temp_dir().join(format!("descsynth-resume-{}", std::process::id()));
@@ -125,41 +124,54 @@ fn killed_in_each_stage_and_resumed_gives_the_same_report() {
         .status()
         .unwrap();
     assert!(st.success());
-    // the same run, killed once in every stage it can be caught in
+    // the same run, killed once in every stage it can be caught in. One child is followed from
+    // stage to stage: a stage that finished between two polls is passed over and the same child is
+    // watched in the next one, so that no child runs the remaining stages unobserved.
     let killed = base.join("killed");
     let mut interrupted = Vec::new();
-    for (stage, marker) in STAGES {
+    let mut next = 0;
+    while next < STAGES.len() {
         let mut child = Command::new(bin)
             .args(run_args(&root, &killed))
             .spawn()
             .unwrap();
-        let dir = killed.join(stage);
-        let t = Instant::now();
-        let caught = loop {
+        let mut t = Instant::now();
+        loop {
+            if next == STAGES.len() {
+                assert!(child.wait().unwrap().success(), "run failed after report");
+                break;
+            }
+            let (stage, marker) = STAGES[next];
+            let dir = killed.join(stage);
+            if dir.join("stage.json").exists() {
+                next += 1;
+                t = Instant::now();
+                continue;
+            }
             if let Some(status) = child.try_wait().unwrap() {
-                assert!(status.success(), "run failed before {stage}");
-                break false;
+                assert!(status.success(), "run failed in {stage}");
+                // the child ended between the check above and this one: look at the folder again
+                if dir.join("stage.json").exists() {
+                    continue;
+                }
+                panic!("run ended without finishing {stage}");
             }
             let under_way = match marker {
                 Some(f) => dir.join(f).exists(),
                 None => dir.exists(),
-            };
-            if under_way && !dir.join("stage.json").exists() {
-                break true;
-            }
-            if stage == "report" && killed.join("localize/stage.json").exists() {
-                break true;
+            } || (stage == "report" && killed.join("localize/stage.json").exists());
+            if under_way {
+                child.kill().unwrap();
+                child.wait().unwrap();
+                interrupted.push(stage);
+                next += 1;
+                break;
             }
             assert!(
                 t.elapsed() < Duration::from_secs(600),
                 "{stage} never started"
             );
             std::thread::sleep(Duration::from_millis(2));
-        };
-        if caught {
-            child.kill().unwrap();
-            child.wait().unwrap();
-            interrupted.push(stage);
         }
     }
     let st = Command::new(bin)
