@@ -4,9 +4,10 @@
 //!
 //! `y[o, i, j] = act(alpha[o] sum_{c, p, q} w[o, c, p, q] x[c, s_h i - p_h + p, s_w j - p_w + q]
 //! + beta[o])` (dilation 1, zeros outside), computed without a column matrix:
-//! 1. the input is copied once into zero-padded rows split into the `s_w` column phases
-//!    (`phase_r[t] = x_pad[s_w t + r]`), so that the taps `q` of a strided row are contiguous
-//!    (`x_pad[s_w j + q] = phase_{q mod s_w}[j + q / s_w]`);
+//! 1. the output rows are cut into bands; each band copies the input rows it reads into
+//!    zero-padded rows split into the `s_w` column phases (`phase_r[t] = x_pad[s_w t + r]`), so
+//!    that the taps `q` of a strided row are contiguous (`x_pad[s_w j + q] = phase_{q mod s_w}[j
+//!    + q / s_w]`), in a per-thread buffer small enough to stay in L2 while the band is computed;
 //! 2. every output row is a sum over the taps `(c, p, q)` in this fixed order of
 //!    `w[o, c, p, q] * phase row`, accumulated in registers for a block of `OB` output channels by
 //!    `W` columns (AVX-512: 16 vectors of 16 lanes; AVX2: 12 vectors of 8 lanes), taps whose
@@ -14,8 +15,8 @@
 //!    not depend on the block, so every fused kernel gives the same bits;
 //! 3. the epilogue `act(acc alpha + beta)` writes the block.
 //!
-//! Output rows run in parallel on rayon; each output element is one sum of fixed order, so the
-//! result does not depend on the thread count. The accumulation follows [`crate::isa::current`]:
+//! Bands run in parallel on rayon; each output element is one sum of fixed order, so the result
+//! depends neither on the thread count nor on the band size. The accumulation follows [`crate::isa::current`]:
 //! `avx512` uses AVX-512 fused multiply-adds (intrinsics), `avx2` AVX2 + FMA intrinsics with
 //! their own register blocks, `scalar` a plain multiply and add: the first two give
 //! bit-identical results (tested), the third differs by float32 rounding only.
@@ -151,33 +152,6 @@ fn run<const OB: usize, const W: usize>(
     // one phase row holds every column a strip reads: j0 + l + q / s_w < wo_pad + (kw - 1) / s_w
     let plen = wo_pad + (kw - 1) / sw;
     let row_len = sw * plen;
-    // reused between calls (no fresh pages to fault in); every element is written below
-    let mut xp = XP_SCRATCH.with(|c| c.take());
-    xp.resize(ci * h * row_len, 0.0);
-    xp[..ci * h * row_len]
-        .par_chunks_mut(row_len)
-        .enumerate()
-        .for_each(|(cy, dst)| {
-            let src = &x[cy * w..(cy + 1) * w];
-            for (r, ph_row) in dst.chunks_exact_mut(plen).enumerate() {
-                // phase entries t with 0 <= s_w t + r - p_w < w
-                let lo = if pw > r { (pw - r).div_ceil(sw) } else { 0 }.min(plen);
-                let hi = (w + pw).saturating_sub(r).div_ceil(sw).clamp(lo, plen);
-                ph_row[..lo].fill(0.0);
-                ph_row[hi..].fill(0.0);
-                let first = sw * lo + r - pw;
-                if sw == 1 {
-                    ph_row[lo..hi].copy_from_slice(&src[first..first + (hi - lo)]);
-                } else {
-                    if hi > lo {
-                        let seg = &src[first..first + sw * (hi - lo - 1) + 1];
-                        for (t, d) in ph_row[lo..hi].iter_mut().enumerate() {
-                            *d = seg[sw * t];
-                        }
-                    }
-                }
-            }
-        });
     // weights packed per block: wp[b][(c kh + p) kw + q][o], zeros past co
     let nb = co.div_ceil(OB);
     let taps = ci * kh * kw;
@@ -188,85 +162,152 @@ fn run<const OB: usize, const W: usize>(
             wp[(b * taps + t) * OB + oo] = weight[o * taps + t];
         }
     }
-    let xpv = &xp[..ci * h * row_len];
     let wp = &wp[..];
-    out.axis_iter_mut(Axis(1))
+    let rows_per_band = band_rows(ci * row_len, kh, sh, ho);
+    #[cfg(test)]
+    let rows_per_band = tests::BAND_OVERRIDE
+        .with(|b| b.get())
+        .unwrap_or(rows_per_band);
+    out.axis_chunks_iter_mut(Axis(1), rows_per_band)
         .into_par_iter()
         .enumerate()
         .for_each_init(
             || (Vec::with_capacity(taps), vec![0.0f32; OB * wb]),
-            |(steps, acc), (i, mut orow)| {
-                // the taps of this output row whose input row is inside the image
-                steps.clear();
+            |(steps, acc), (band, mut oband)| {
+                let i0 = band * rows_per_band;
+                let last = i0 + oband.dim().1 - 1;
+                // the input rows this band reads, [y0, y1), phase-split into the thread's
+                // scratch (reused between bands and calls; every element is written here)
+                let y1 = (sh * last + kh).saturating_sub(ph).min(h);
+                let y0 = (sh * i0).saturating_sub(ph).min(y1);
+                let ny = y1 - y0;
+                let mut xp = XP_SCRATCH.with(|c| c.take());
+                xp.resize(ci * ny * row_len, 0.0);
+                let xpv = &mut xp[..ci * ny * row_len];
                 for c in 0..ci {
-                    for p in 0..kh {
-                        let y = (sh * i + p) as isize - ph as isize;
-                        if y < 0 || y >= h as isize {
-                            continue;
-                        }
-                        let base = (c * h + y as usize) * row_len;
-                        for q in 0..kw {
-                            steps.push((base + (q % sw) * plen + q / sw, (c * kh + p) * kw + q));
-                        }
+                    for y in y0..y1 {
+                        let dst = &mut xpv[(c * ny + y - y0) * row_len..][..row_len];
+                        phase_split(&x[(c * h + y) * w..][..w], dst, plen, sw, pw);
                     }
                 }
-                // bounds of every read below: src offset + j0 + wb <= src offset + wo_pad
-                let max_src = steps.iter().map(|s| s.0).max().unwrap_or(0);
-                assert!(max_src + wo_pad <= xpv.len(), "direct conv: input bounds");
-                for b in 0..nb {
-                    let wblk = &wp[b * taps * OB..(b + 1) * taps * OB];
-                    for j0 in (0..wo_pad).step_by(wb) {
-                        match kernel {
-                            #[cfg(target_arch = "x86_64")]
-                            Kernel::Avx512
-                                if W.is_multiple_of(16)
-                                    && std::arch::is_x86_feature_detected!("avx512f") =>
-                            {
-                                // SAFETY: avx512f was detected just above; every source read is
-                                // at offset + j0 + [0, W) <= max_src + wo_pad <= xp.len()
-                                // (asserted above; j0 + W <= wo_pad, a multiple of W), every
-                                // weight read at t OB + [0, OB) with t < taps, inside `wblk`, and
-                                // `acc` holds OB W values.
-                                unsafe { strip_avx512::<OB, W>(xpv, steps, wblk, j0, acc) }
-                            }
-                            #[cfg(target_arch = "x86_64")]
-                            Kernel::Avx2Fma | Kernel::Avx512
-                                if W.is_multiple_of(8)
-                                    && std::arch::is_x86_feature_detected!("avx2")
-                                    && std::arch::is_x86_feature_detected!("fma") =>
-                            {
-                                // SAFETY: avx2 and fma were detected just above; the reads are
-                                // in bounds as for the AVX-512 kernel (same contract).
-                                unsafe { strip_avx2::<OB, W>(xpv, steps, wblk, j0, acc) }
-                            }
-                            Kernel::Generic => {
-                                strip_generic::<OB, W, false>(xpv, steps, wblk, j0, acc)
-                            }
-                            _ => strip_generic::<OB, W, true>(xpv, steps, wblk, j0, acc),
-                        }
-                        let cols = wb.min(wo - j0.min(wo));
-                        for oo in 0..OB {
-                            let o = b * OB + oo;
-                            if o >= co || cols == 0 {
+                let xpv = &*xpv;
+                for (ii, mut orow) in oband.axis_iter_mut(Axis(1)).enumerate() {
+                    let i = i0 + ii;
+                    // the taps of this output row whose input row is inside the image
+                    steps.clear();
+                    for c in 0..ci {
+                        for p in 0..kh {
+                            let y = (sh * i + p) as isize - ph as isize;
+                            if y < 0 || y >= h as isize {
                                 continue;
                             }
-                            let (al, be) = (alpha[o], beta[o]);
-                            let mut r = orow.row_mut(o);
-                            let dst = r.as_slice_mut().expect("output rows are contiguous");
-                            let src = &acc[oo * wb..oo * wb + cols];
-                            for (d, &v) in dst[j0..j0 + cols].iter_mut().zip(src) {
-                                *d = act.apply(v * al + be);
+                            let base = (c * ny + y as usize - y0) * row_len;
+                            for q in 0..kw {
+                                steps
+                                    .push((base + (q % sw) * plen + q / sw, (c * kh + p) * kw + q));
+                            }
+                        }
+                    }
+                    // bounds of every read below: src offset + j0 + wb <= src offset + wo_pad
+                    if let Some(max_src) = steps.iter().map(|s| s.0).max() {
+                        assert!(max_src + wo_pad <= xpv.len(), "direct conv: input bounds");
+                    }
+                    // channel blocks inside the column strips: the blocks of one strip read
+                    // the same input columns, which are then in L1
+                    for j0 in (0..wo_pad).step_by(wb) {
+                        for b in 0..nb {
+                            let wblk = &wp[b * taps * OB..(b + 1) * taps * OB];
+                            match kernel {
+                                #[cfg(target_arch = "x86_64")]
+                                Kernel::Avx512
+                                    if W.is_multiple_of(16)
+                                        && std::arch::is_x86_feature_detected!("avx512f") =>
+                                {
+                                    // SAFETY: avx512f was detected just above; every source
+                                    // read is at a step's offset + j0 + [0, W) <= max_src +
+                                    // wo_pad <= xp.len() (asserted above; j0 + W <= wo_pad, a
+                                    // multiple of W), every weight read at t OB + [0, OB) with
+                                    // t < taps, inside `wblk`, and `acc` holds OB W values.
+                                    unsafe { strip_avx512::<OB, W>(xpv, steps, wblk, j0, acc) }
+                                }
+                                #[cfg(target_arch = "x86_64")]
+                                Kernel::Avx2Fma | Kernel::Avx512
+                                    if W.is_multiple_of(8)
+                                        && std::arch::is_x86_feature_detected!("avx2")
+                                        && std::arch::is_x86_feature_detected!("fma") =>
+                                {
+                                    // SAFETY: avx2 and fma were detected just above; the reads
+                                    // are in bounds as for the AVX-512 kernel (same contract).
+                                    unsafe { strip_avx2::<OB, W>(xpv, steps, wblk, j0, acc) }
+                                }
+                                Kernel::Generic => {
+                                    strip_generic::<OB, W, false>(xpv, steps, wblk, j0, acc)
+                                }
+                                _ => strip_generic::<OB, W, true>(xpv, steps, wblk, j0, acc),
+                            }
+                            let cols = wb.min(wo - j0.min(wo));
+                            for oo in 0..OB {
+                                let o = b * OB + oo;
+                                if o >= co || cols == 0 {
+                                    continue;
+                                }
+                                let (al, be) = (alpha[o], beta[o]);
+                                let mut r = orow.row_mut(o);
+                                let dst = r.as_slice_mut().expect("output rows are contiguous");
+                                let src = &acc[oo * wb..oo * wb + cols];
+                                for (d, &v) in dst[j0..j0 + cols].iter_mut().zip(src) {
+                                    *d = act.apply(v * al + be);
+                                }
                             }
                         }
                     }
                 }
+                XP_SCRATCH.with(|c| c.replace(xp));
             },
         );
-    XP_SCRATCH.with(|c| c.replace(xp));
+}
+
+/// Bytes of phase-split input one band holds (within a 512 KB L2 with room for the weights and
+/// the band's output).
+const BAND_BYTES: usize = 192 << 10;
+/// Fewest bands a layer is cut into (when it has that many output rows), so that both threads
+/// get work in balance.
+const MIN_BANDS: usize = 8;
+
+/// Output rows per band: as many as keep the band's `(rows - 1) s_h + k_h` phase-split input
+/// rows (`row_elems` floats each) within [`BAND_BYTES`], at most `ceil(ho / MIN_BANDS)`, at least
+/// one. The band size changes which rows are copied together, never a sum: results do not
+/// depend on it.
+fn band_rows(row_elems: usize, kh: usize, sh: usize, ho: usize) -> usize {
+    let in_rows = (BAND_BYTES / (4 * row_elems.max(1))).max(kh);
+    ((in_rows - kh) / sh + 1).min(ho.div_ceil(MIN_BANDS)).max(1)
+}
+
+/// One zero-padded input row `src` (`w` values) split into the `s_w` column phases of `plen`
+/// entries each: `dst[r plen + t] = x_pad[s_w t + r]`, zero where `s_w t + r - p_w` lies outside
+/// the row.
+fn phase_split(src: &[f32], dst: &mut [f32], plen: usize, sw: usize, pw: usize) {
+    let w = src.len();
+    for (r, ph_row) in dst.chunks_exact_mut(plen).enumerate() {
+        // phase entries t with 0 <= s_w t + r - p_w < w
+        let lo = if pw > r { (pw - r).div_ceil(sw) } else { 0 }.min(plen);
+        let hi = (w + pw).saturating_sub(r).div_ceil(sw).clamp(lo, plen);
+        ph_row[..lo].fill(0.0);
+        ph_row[hi..].fill(0.0);
+        let first = sw * lo + r - pw;
+        if sw == 1 {
+            ph_row[lo..hi].copy_from_slice(&src[first..first + (hi - lo)]);
+        } else if hi > lo {
+            let seg = &src[first..first + sw * (hi - lo - 1) + 1];
+            for (t, d) in ph_row[lo..hi].iter_mut().enumerate() {
+                *d = seg[sw * t];
+            }
+        }
+    }
 }
 
 thread_local! {
-    /// The padded, phase-split input of the last direct convolution run on this thread.
+    /// The phase-split input rows of the last band this thread ran.
     static XP_SCRATCH: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
 }
 
@@ -517,6 +558,53 @@ mod tests {
                 }
             }
         }
+    }
+
+    thread_local! {
+        /// Output rows per band for the calls of this test thread (none: [`band_rows`]).
+        pub(super) static BAND_OVERRIDE: std::cell::Cell<Option<usize>> =
+            const { std::cell::Cell::new(None) };
+    }
+
+    #[test]
+    fn direct_bit_identical_for_any_band_size() {
+        let mut rng = Rng::new(5);
+        for g in shapes() {
+            let x: Vec<f32> = (0..g.ci * g.h * g.w).map(|_| rng.normal() as f32).collect();
+            let wt: Vec<f32> = (0..g.co * g.ci * g.kh * g.kw)
+                .map(|_| rng.normal() as f32)
+                .collect();
+            let (a, b) = (vec![0.5f32; g.co], vec![0.125f32; g.co]);
+            let run = |band: Option<usize>| {
+                BAND_OVERRIDE.with(|o| o.set(band));
+                let mut y = Array3::<f32>::from_elem((g.co, g.ho, g.wo), f32::NAN);
+                let k = Kernel::of(Isa::best());
+                conv_direct_f32(&x, &g, &wt, y.view_mut(), &a, &b, Activation::Identity, k);
+                BAND_OVERRIDE.with(|o| o.set(None));
+                y
+            };
+            let want = run(None);
+            for band in [1, 2, 3, g.ho] {
+                let got = run(Some(band));
+                assert!(
+                    want.iter()
+                        .zip(got.iter())
+                        .all(|(u, v)| u.to_bits() == v.to_bits()),
+                    "{g:?}: {band} rows per band differ from the default"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn band_rows_fit_the_band_and_split_the_layer() {
+        // XFeat's 4 -> 8 stride-2 layer at 640 x 480: phase rows of 2 x 337 floats, 4 channels
+        let r = band_rows(4 * 674, 3, 2, 240);
+        assert!(((r - 1) * 2 + 3) * 4 * 674 * 4 <= BAND_BYTES, "{r}");
+        assert!(r <= 240usize.div_ceil(MIN_BANDS) && r >= 1);
+        // a row wider than the band still gets one output row per band
+        assert_eq!(band_rows(1 << 20, 3, 1, 100), 1);
+        assert_eq!(band_rows(10, 3, 1, 1), 1);
     }
 
     #[test]
