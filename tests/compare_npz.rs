@@ -200,10 +200,7 @@ fn float_width_passes_noted_float_against_integer_is_a_dtype_mismatch() {
     let r = compare_arrays(
         "m",
         &NdArray::i64(&[2], vec![1, 2]),
-        &NdArray {
-            shape: vec![2],
-            data: Data::I32(vec![1, 2]),
-        },
+        &NdArray::new(vec![2], Data::I32(vec![1, 2])).unwrap(),
         t,
     );
     assert_eq!(r.status, Status::Pass, "integer widths compare exactly");

@@ -91,7 +91,7 @@ fn whole_loss_with_reprojection_matches_finite_differences() {
     );
     let g = tape.backward(l.total).unwrap();
     let gd = g.of(dv).unwrap().clone();
-    let gp = g.params(model.params.len());
+    let gp = g.params(model.params().len());
 
     let h = 1e-6;
     let mut pairs: Vec<(String, f64, f64)> = Vec::new();
@@ -105,21 +105,21 @@ fn whole_loss_with_reprojection_matches_finite_differences() {
     let mut prng = Rng::new(11);
     let mut work = model.clone();
     for (id, g_id) in gp.iter().enumerate() {
-        let len = model.params.value(id).len();
+        let len = model.params().value(id).len();
         for _ in 0..3 {
             let j = prng.below(len);
-            let x0 = work.params.value(id).as_slice().unwrap()[j];
-            work.params.value_mut(id).as_slice_mut().unwrap()[j] = x0 + h;
+            let x0 = work.params().value(id).as_slice().unwrap()[j];
+            work.params_mut().value_mut(id).as_slice_mut().unwrap()[j] = x0 + h;
             let lp = loss(&work, &p, &desc);
-            work.params.value_mut(id).as_slice_mut().unwrap()[j] = x0 - h;
+            work.params_mut().value_mut(id).as_slice_mut().unwrap()[j] = x0 - h;
             let lm = loss(&work, &p, &desc);
-            work.params.value_mut(id).as_slice_mut().unwrap()[j] = x0;
+            work.params_mut().value_mut(id).as_slice_mut().unwrap()[j] = x0;
             let fd = (lp - lm) / (2.0 * h);
             let a = g_id
                 .as_ref()
                 .map(|g| g.as_slice().unwrap()[j])
                 .unwrap_or(0.0);
-            pairs.push((model.params.name(id).to_string(), a, fd));
+            pairs.push((model.params().name(id).to_string(), a, fd));
         }
     }
     let diff: f64 = pairs

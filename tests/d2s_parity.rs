@@ -20,7 +20,7 @@ fn rel_err(a: &[f64], b: &[f64]) -> f64 {
 fn check(out: &Npz, want: &Npz, name: &str, tol: f64) {
     let a = out.get(name).unwrap();
     let b = want.get(name).unwrap();
-    assert_eq!(a.shape, b.shape, "{name} shape");
+    assert_eq!(a.shape(), b.shape(), "{name} shape");
     let e = rel_err(&a.to_f64_vec(), &b.to_f64_vec());
     assert!(e <= tol, "{name}: relative error {e:e} > {tol:e}");
 }
@@ -30,8 +30,8 @@ fn f64_outputs_losses_and_gradients_match_upstream() {
     for src in common::sources("d2s") {
         let model = D2s::<f64>::from_weights(&src.weights("weights_f32.npz"), 4).unwrap();
         let dim = if src.is_fixture() { 64 } else { 256 };
-        assert_eq!(model.config.descriptor_dim, dim, "{src}");
-        assert_eq!(model.config.num_layers, 5, "{src}");
+        assert_eq!(model.config().descriptor_dim, dim, "{src}");
+        assert_eq!(model.config().num_layers, 5, "{src}");
         let io = src.npz("io_f64.npz");
         let mut input = Npz::new();
         for k in ["descriptors", "gt_points3D", "valid"] {
@@ -51,7 +51,7 @@ fn f64_outputs_losses_and_gradients_match_upstream() {
         let grads = src.npz("grads_subset_f64.npz");
         for (name, want) in &grads.arrays {
             let got = out.get(&format!("grad.{name}")).unwrap();
-            assert_eq!(got.shape, want.shape, "{name}");
+            assert_eq!(got.shape(), want.shape(), "{name}");
             let (g, w) = (got.to_f64_vec(), want.to_f64_vec());
             let wmax = w.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             if wmax < 1e-15 {
@@ -139,7 +139,7 @@ fn bad_weights_and_inputs_are_typed_errors() {
     );
     nested.insert("epoch".into(), NdArray::i64(&[1], vec![3]));
     let m2 = D2s::<f64>::from_weights(&Weights::from_map("mem", nested.clone()), 4).unwrap();
-    assert_eq!(m2.params, model.params);
+    assert_eq!(m2.params(), model.params());
     // a wrongly shaped tensor names itself
     nested.insert(
         "model_state_dict.mapping.8.bias".into(),

@@ -130,11 +130,11 @@ fn recipe_initialisation_and_schedule() {
     );
     let m = initial_model::<f64>(&cfg, mc, &set).unwrap();
     let again = initial_model::<f64>(&cfg, mc, &set).unwrap();
-    assert_eq!(m.params, again.params, "deterministic for a seed");
+    assert_eq!(m.params(), again.params(), "deterministic for a seed");
     let torch = D2s::<f64>::new_random(mc, cfg.seed).unwrap();
     let mean = label_mean(&set).unwrap();
-    for (id, name) in m.params.names().iter().enumerate() {
-        let (v, t) = (m.params.value(id), torch.params.value(id));
+    for (id, name) in m.params().names().iter().enumerate() {
+        let (v, t) = (m.params().value(id), torch.params().value(id));
         if !name.starts_with("mapping.") {
             assert_eq!(v, t, "{name}: the GNN keeps torch's initialisation");
         } else if name.ends_with(".weight") {
@@ -274,7 +274,7 @@ fn training_lowers_the_coordinate_error() {
     assert!(report.loss_curve.last().unwrap().reprojection > 0.0);
     assert!(dir.join("model.npz").exists() && dir.join("report.json").exists());
     let loaded = D2s::<f32>::load(&dir.join("model.npz"), 4).unwrap();
-    assert_eq!(loaded.params, model.params);
+    assert_eq!(loaded.params(), model.params());
 
     // the CLI: localise the training images with the trained model (PnP-RANSAC, 12 px); after
     // 200 iterations the reliabilities are still low (the reliability head trains slowly), so the
@@ -345,17 +345,17 @@ fn resume_is_bit_identical() {
     let b = tmpdir("resume-b");
     let (half, rep) = train_until::<f64>(&set, &b, &cfg, false, 10).unwrap();
     assert_eq!(rep.iterations, 10);
-    assert_ne!(half.params, full.params);
+    assert_ne!(half.params(), full.params());
     let (resumed, rep2) = train::<f64>(&set, &b, &cfg, true).unwrap();
     assert_eq!(rep2.start_iteration, 10);
-    for id in 0..full.params.len() {
-        let (x, y) = (full.params.value(id), resumed.params.value(id));
+    for id in 0..full.params().len() {
+        let (x, y) = (full.params().value(id), resumed.params().value(id));
         assert!(
             x.iter()
                 .zip(y.iter())
                 .all(|(p, q)| p.to_bits() == q.to_bits()),
             "{}",
-            full.params.name(id)
+            full.params().name(id)
         );
     }
     // a checkpoint from another configuration is refused
@@ -383,7 +383,7 @@ fn steps_are_bit_identical_for_one_and_two_threads() {
                 cfg.seed,
             )
             .unwrap();
-            let adam = Adam::new(&model.params, cfg.adam);
+            let adam = Adam::new(&model.params(), cfg.adam);
             let mut st = TrainState {
                 model,
                 adam,
@@ -399,7 +399,7 @@ fn steps_are_bit_identical_for_one_and_two_threads() {
                         .to_bits(),
                 );
             }
-            (losses, st.model.params)
+            (losses, st.model.params().clone())
         })
     };
     let (l1, p1) = run(1);
@@ -486,7 +486,7 @@ fn fresh_state(cfg: &TrainConfig, set: &TrainingSet) -> TrainState<f64> {
         set,
     )
     .unwrap();
-    let adam = Adam::new(&model.params, cfg.adam);
+    let adam = Adam::new(&model.params(), cfg.adam);
     TrainState {
         model,
         adam,
@@ -532,7 +532,7 @@ fn batch_gradient_is_the_mean_of_the_images_gradients() {
                 .zip(want.iter())
                 .all(|(a, b)| a.to_bits() == b.to_bits()),
             "{}",
-            st.model.params.name(id)
+            st.model.params().name(id)
         );
     }
     // finite differences of the mean loss on a few entries of the last layer and the first
@@ -543,19 +543,13 @@ fn batch_gradient_is_the_mean_of_the_images_gradients() {
             / 3.0
     };
     for name in ["mapping.8.weight", "gnn.layers.0.mlp.0.weight"] {
-        let id = st.model.params.id(name).unwrap();
+        let id = st.model.params().id(name).unwrap();
         for flat in [0usize, 7, 21] {
-            let mut plus = D2s {
-                config: st.model.config,
-                params: st.model.params.clone(),
-            };
-            let mut minus = D2s {
-                config: st.model.config,
-                params: st.model.params.clone(),
-            };
+            let mut plus = st.model.clone();
+            let mut minus = st.model.clone();
             let h = 1e-6;
-            plus.params.value_mut(id).as_slice_mut().unwrap()[flat] += h;
-            minus.params.value_mut(id).as_slice_mut().unwrap()[flat] -= h;
+            plus.params_mut().value_mut(id).as_slice_mut().unwrap()[flat] += h;
+            minus.params_mut().value_mut(id).as_slice_mut().unwrap()[flat] -= h;
             let fd = (loss_at(&plus) - loss_at(&minus)) / (2.0 * h);
             let g = mean_grad[id].as_ref().unwrap().as_slice().unwrap()[flat];
             assert!(
@@ -573,7 +567,7 @@ fn batch_gradient_is_the_mean_of_the_images_gradients() {
         let lb = train_step_batch(&mut b, &[img], &cfg, 1e-3).unwrap();
         assert_eq!(la.total.to_bits(), lb.total.to_bits());
     }
-    assert!(bits_equal(&a.model.params, &b.model.params));
+    assert!(bits_equal(&a.model.params(), &b.model.params()));
     // an empty batch is a typed error
     assert!(batch_gradients::<f64>(&st.model, &[], &cfg, 0).is_err());
 }
@@ -602,7 +596,7 @@ fn batched_training_is_deterministic_and_resumable() {
                     .collect();
                 train_step_batch(&mut st, &batch, &cfg, 1e-3).unwrap();
             }
-            st.model.params
+            st.model.params().clone()
         })
     };
     assert!(bits_equal(&run(1), &run(2)));
@@ -612,7 +606,7 @@ fn batched_training_is_deterministic_and_resumable() {
     train_until::<f64>(&set, &b, &cfg, false, 4).unwrap();
     let (resumed, rep) = train::<f64>(&set, &b, &cfg, true).unwrap();
     assert_eq!(rep.start_iteration, 4);
-    assert!(bits_equal(&full.params, &resumed.params));
+    assert!(bits_equal(&full.params(), &resumed.params()));
     // a different batch is a different configuration: its checkpoint is refused
     let one = TrainConfig {
         batch_images: 1,

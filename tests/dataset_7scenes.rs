@@ -64,7 +64,7 @@ fn registered_depth_of_two_frames_agrees_after_reprojection() {
         if u < 0.0 || v < 0.0 || u >= 640.0 || v >= 480.0 {
             continue;
         }
-        let d = depth_b.metres[v as usize * 640 + u as usize] as f64;
+        let d = depth_b.metres()[v as usize * 640 + u as usize] as f64;
         if d.is_finite() {
             diffs.push((d - xb.z).abs());
         }

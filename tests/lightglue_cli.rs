@@ -38,13 +38,13 @@ fn oracle_lightglue_reproduces_reference_files() {
         let want = src.npz("lightglue_io_f64.npz");
         for name in ["log_assignment", "matching_scores0", "matching_scores1"] {
             let (g, w) = (got.get(name).unwrap(), want.get(name).unwrap());
-            assert_eq!(g.shape, w.shape, "{src}: {name}");
+            assert_eq!(g.shape(), w.shape(), "{src}: {name}");
             let e = max_rel(&g.to_f64_vec(), &w.to_f64_vec());
             assert!(e < 1e-7, "{src}: {name}: {e}");
         }
         for name in ["matches0", "matches1"] {
             let (g, w) = (got.get(name).unwrap(), want.get(name).unwrap());
-            assert_eq!(g.shape, w.shape, "{src}: {name}");
+            assert_eq!(g.shape(), w.shape(), "{src}: {name}");
             assert_eq!(g.to_i64_vec(), w.to_i64_vec(), "{src}: {name}");
         }
         // a wrong layer count names the missing tensor, one line, exit code 1

@@ -11,9 +11,12 @@ use std::path::Path;
 fn keypoint_file(z: &Npz, side: usize, path: &Path) {
     let mut w = Npz::new();
     let k = z.get(&format!("keypoints{side}")).unwrap();
-    w.insert("keypoints", NdArray::f64(&[k.shape[0], 2], k.to_f64_vec()));
+    w.insert(
+        "keypoints",
+        NdArray::f64(&[k.shape()[0], 2], k.to_f64_vec()),
+    );
     let d = z.get(&format!("descriptors{side}")).unwrap();
-    w.insert("descriptors", NdArray::f64(&d.shape, d.to_f64_vec()));
+    w.insert("descriptors", NdArray::f64(&d.shape(), d.to_f64_vec()));
     let size = z.get("image_size").unwrap().to_f64_vec();
     w.insert("image_size", NdArray::f64(&[2], size));
     w.write(path).unwrap();
@@ -46,12 +49,12 @@ fn match_and_extract_reproduce_upstream() {
             want,
             "{src}"
         );
-        assert_eq!(m.get("matches").unwrap().shape, vec![count, 2], "{src}");
+        assert_eq!(m.get("matches").unwrap().shape(), vec![count, 2], "{src}");
 
         // extract: XFeat top k on image 0 as upstream
         let x = src.npz("xfeat_io0_f64.npz");
         let rgb = x.get("image_rgb_u8").unwrap();
-        let (h, w) = (rgb.shape[0] as u32, rgb.shape[1] as u32);
+        let (h, w) = (rgb.shape()[0] as u32, rgb.shape()[1] as u32);
         let bytes: Vec<u8> = rgb.to_f64_vec().into_iter().map(|v| v as u8).collect();
         let img = image::RgbImage::from_raw(w, h, bytes).unwrap();
         let png = tmp.join("frame.png");
@@ -79,7 +82,7 @@ fn match_and_extract_reproduce_upstream() {
             .fold(0.0, f64::max);
         assert!(worst < 1e-3, "{src}: keypoints differ by {worst}");
         assert_eq!(
-            got.get("descriptors").unwrap().shape,
+            got.get("descriptors").unwrap().shape(),
             vec![wk.len() / 2, 64],
             "{src}"
         );

@@ -72,7 +72,7 @@ fn run<T: Real>(c: &Case) -> (f64, f64, usize) {
     let d0 = mat::<T>(&c.io, "descriptors0", d);
     let d1 = mat::<T>(&c.io, "descriptors1", d);
     // XFeat's keypoints are stored (and were fed upstream) as float32
-    let f32_keypoints = c.io.get("keypoints0").unwrap().data.dtype_name() == "float32";
+    let f32_keypoints = c.io.get("keypoints0").unwrap().data().dtype_name() == "float32";
     let size = c.io.get("image_size").unwrap().to_f64_vec();
     let size = [T::of(size[0]), T::of(size[1])];
     let in0 = GlueInput {

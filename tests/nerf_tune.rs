@@ -531,7 +531,7 @@ fn redkitchen_points() {
         let f = ds.frame(i).unwrap();
         SourceView {
             color: ds.load_colour(i).unwrap(),
-            depth: ds.load_depth(i).unwrap().metres,
+            depth: ds.load_depth(i).unwrap().into_metres(),
             camera: f.camera,
             pose: f.pose.inverse(),
         }

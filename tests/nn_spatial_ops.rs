@@ -128,13 +128,14 @@ fn instance_norm_as_torch() {
 
 #[test]
 fn batch_norm_eval_hand_computed() {
-    let bn = BatchNorm {
-        running_mean: Array1::from(vec![1.0, -2.0]),
-        running_var: Array1::from(vec![4.0 - 1e-5, 0.25 - 1e-5]),
-        weight: Some(Array1::from(vec![2.0, 1.0])),
-        bias: Some(Array1::from(vec![0.5, 0.0])),
-        eps: 1e-5,
-    };
+    let bn = BatchNorm::new(
+        Array1::from(vec![1.0, -2.0]),
+        Array1::from(vec![4.0 - 1e-5, 0.25 - 1e-5]),
+        Some(Array1::from(vec![2.0, 1.0])),
+        Some(Array1::from(vec![0.5, 0.0])),
+        1e-5,
+    )
+    .unwrap();
     let x = Array4::from_shape_vec((1, 2, 1, 2), vec![3.0, 1.0, -2.0, -1.0]).unwrap();
     let y = batch_norm_eval(&x, &bn).unwrap();
     // (3 - 1) / 2 * 2 + 0.5 = 2.5, (1 - 1) / 2 * 2 + 0.5 = 0.5, (-2 + 2) / 0.5 = 0, (-1 + 2) / 0.5 = 2

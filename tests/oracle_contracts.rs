@@ -58,7 +58,7 @@ fn assert_identical(label: &str, want: &Npz, got: &Npz) {
             .zip(b.to_f64_vec())
             .all(|(x, y)| x.to_bits() == y.to_bits());
         assert!(
-            same && a.data.dtype_name() == b.data.dtype_name(),
+            same && a.data().dtype_name() == b.data().dtype_name(),
             "{label} {name}"
         );
     }
@@ -105,8 +105,8 @@ fn render_outputs_have_the_contract_names_shapes_and_values() {
         ("grad_rgb", vec![2, 4, 3]),
     ] {
         let a = o.get(name).unwrap();
-        assert_eq!(a.shape, shape, "{name}");
-        assert_eq!(a.data.dtype_name(), "float64", "{name}");
+        assert_eq!(a.shape(), shape, "{name}");
+        assert_eq!(a.data().dtype_name(), "float64", "{name}");
     }
     assert_eq!(o.arrays.len(), 7);
     // uniform density 2 over a length of 0.4: accumulation 1 - exp(-0.8), the rest red background
@@ -116,7 +116,7 @@ fn render_outputs_have_the_contract_names_shapes_and_values() {
     assert!((col[0] - (0.5 * acc[0] + 1.0 - acc[0])).abs() < 1e-15);
     assert!((col[1] - 0.5 * acc[0]).abs() < 1e-15);
     let o32 = render::run_oracle(&z, Precision::F32).unwrap();
-    assert_eq!(o32.get("color").unwrap().data.dtype_name(), "float32");
+    assert_eq!(o32.get("color").unwrap().data().dtype_name(), "float32");
     let c32 = o32.get("color").unwrap().to_f64_vec();
     assert!((c32[0] - col[0]).abs() < 1e-6);
 }
@@ -191,7 +191,7 @@ fn hashgrid_reproduces_the_golden_output() {
         Precision::F32,
     )
     .unwrap();
-    assert_eq!(o32.get("encoded").unwrap().data.dtype_name(), "float32");
+    assert_eq!(o32.get("encoded").unwrap().data().dtype_name(), "float32");
 }
 
 #[test]
@@ -209,9 +209,9 @@ fn hashgrid_bad_inputs_are_named() {
     z.insert("positions", NdArray::f64(&[1, 3], vec![0.5; 3]));
     z.insert("upstream_grad", NdArray::f64(&[1, 4], vec![1.0; 4]));
     let o = hashgrid::run_oracle(config, &z, Precision::F64).unwrap();
-    assert_eq!(o.get("encoded").unwrap().shape, vec![1, 4]);
-    assert_eq!(o.get("grad_hash_table").unwrap().shape, vec![32, 2]);
-    assert_eq!(o.get("grad_positions").unwrap().shape, vec![1, 3]);
+    assert_eq!(o.get("encoded").unwrap().shape(), vec![1, 4]);
+    assert_eq!(o.get("grad_hash_table").unwrap().shape(), vec![32, 2]);
+    assert_eq!(o.get("grad_positions").unwrap().shape(), vec![1, 3]);
     // every level interpolates a constant table: the encoding is that constant
     assert!(o
         .get("encoded")
@@ -303,7 +303,7 @@ fn camera_opt_is_the_library_kernel_with_the_contract_names() {
         ("grad_regularizer", vec![2, 6], &lib.grad_regularizer),
     ] {
         let a = o.get(name).unwrap();
-        assert_eq!(a.shape, shape, "{name}");
+        assert_eq!(a.shape(), shape, "{name}");
         let same = a
             .to_f64_vec()
             .iter()
@@ -323,8 +323,14 @@ fn camera_opt_is_the_library_kernel_with_the_contract_names() {
     );
     assert!((o0[0] - oz[0] - 0.01).abs() < 1e-15);
     let o32 = camera_opt::run_oracle(&z, Precision::F32).unwrap();
-    assert_eq!(o32.get("directions").unwrap().data.dtype_name(), "float32");
-    assert_eq!(o32.get("regularizer").unwrap().data.dtype_name(), "float64");
+    assert_eq!(
+        o32.get("directions").unwrap().data().dtype_name(),
+        "float32"
+    );
+    assert_eq!(
+        o32.get("regularizer").unwrap().data().dtype_name(),
+        "float64"
+    );
 }
 
 #[test]
@@ -526,9 +532,9 @@ fn superpoint_and_xfeat_outputs_have_the_contract_names_and_shapes() {
         assert!(k > 0, "{}", c.name());
         let lead: Vec<usize> = if batch { vec![1] } else { vec![] };
         let with = |s: &[usize]| [lead.clone(), s.to_vec()].concat();
-        assert_eq!(o.get("keypoints").unwrap().shape, with(&[k, 2]));
-        assert_eq!(o.get(scores).unwrap().shape, with(&[k]));
-        assert_eq!(o.get("descriptors").unwrap().shape, with(&[k, dim]));
+        assert_eq!(o.get("keypoints").unwrap().shape(), with(&[k, 2]));
+        assert_eq!(o.get(scores).unwrap().shape(), with(&[k]));
+        assert_eq!(o.get("descriptors").unwrap().shape(), with(&[k, dim]));
         // unit descriptors
         let d = o.get("descriptors").unwrap().to_f64_vec();
         for row in d.chunks(dim) {
@@ -536,7 +542,10 @@ fn superpoint_and_xfeat_outputs_have_the_contract_names_and_shapes() {
             assert!((n - 1.0).abs() < 1e-9, "{}: |d|^2 = {n}", c.name());
         }
         let o32 = library_run(c, &settings, &f, Precision::F32);
-        assert_eq!(o32.get("descriptors").unwrap().data.dtype_name(), "float32");
+        assert_eq!(
+            o32.get("descriptors").unwrap().data().dtype_name(),
+            "float32"
+        );
     }
 }
 
@@ -624,7 +633,7 @@ fn pnp_contract_solves_reports_and_names_bad_inputs() {
         .iter()
         .all(|v| v.is_nan()));
     assert_eq!(o.get("p3_num_inliers").unwrap().to_i64_vec(), Some(vec![0]));
-    assert_eq!(o.get("p3_inliers").unwrap().shape, vec![3]);
+    assert_eq!(o.get("p3_inliers").unwrap().shape(), vec![3]);
     let j = pnp::to_json(&problems);
     assert_eq!(j.as_array().unwrap().len(), 4);
     assert!(j[3]["R"].is_null());
@@ -652,7 +661,7 @@ fn pnp_contract_solves_reports_and_names_bad_inputs() {
 #[test]
 fn poses_contract_conventions_and_bad_inputs() {
     let z = golden("poses", "input.npz");
-    let p = z.get("quaternions").unwrap().shape[0];
+    let p = z.get("quaternions").unwrap().shape()[0];
     let paper = PoseConvention::Paper(SynthesisOptions {
         k: 2,
         n: 3,
@@ -661,19 +670,22 @@ fn poses_contract_conventions_and_bad_inputs() {
     let o = poses::run_oracle(&z, &paper, Precision::F64).unwrap();
     let m = o.get("delta").unwrap().len();
     assert_eq!(m, p * 2 * 3);
-    assert_eq!(o.get("neighbours").unwrap().shape, vec![p, 2]);
-    assert_eq!(o.get("rotations").unwrap().shape, vec![m, 3, 3]);
+    assert_eq!(o.get("neighbours").unwrap().shape(), vec![p, 2]);
+    assert_eq!(o.get("rotations").unwrap().shape(), vec![m, 3, 3]);
     assert_eq!(o.arrays.len(), 7);
     let d = o.get("delta").unwrap().to_f64_vec();
     assert_eq!(&d[..3], &[0.25, 0.5, 0.75]);
     let o32 = poses::run_oracle(&z, &paper, Precision::F32).unwrap();
-    assert_eq!(o32.get("quaternions").unwrap().data.dtype_name(), "float32");
+    assert_eq!(
+        o32.get("quaternions").unwrap().data().dtype_name(),
+        "float32"
+    );
     let up = PoseConvention::Upstream(UpstreamOptions {
         top_k: 3,
         num_samples: 4,
     });
     let u = poses::run_oracle(&z, &up, Precision::F64).unwrap();
-    assert_eq!(u.get("neighbours").unwrap().shape, vec![p, 3]);
+    assert_eq!(u.get("neighbours").unwrap().shape(), vec![p, 3]);
     for name in ["sample", "dropped_i", "dropped_j", "dropped_reason"] {
         assert!(u.arrays.contains_key(name), "{name}");
     }

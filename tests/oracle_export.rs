@@ -88,13 +88,13 @@ fn golden_files_round_trip_through_the_entry_points() {
             let listed: Vec<&String> = m[key].as_object().unwrap().keys().collect();
             assert_eq!(names, listed, "{c} {key}");
             for (n, a) in &z.arrays {
-                assert_eq!(m[key][n]["shape"], serde_json::json!(a.shape), "{c} {n}");
+                assert_eq!(m[key][n]["shape"], serde_json::json!(a.shape()), "{c} {n}");
                 assert!(m[key][n]["description"].is_string(), "{c} {key} {n}");
             }
             if file == "input.npz" {
                 for a in z.arrays.values() {
                     if a.is_float() {
-                        assert_eq!(a.data.dtype_name(), "float64", "{c}: inputs are float64");
+                        assert_eq!(a.data().dtype_name(), "float64", "{c}: inputs are float64");
                     }
                 }
             }
@@ -237,7 +237,7 @@ fn same_seed_same_bytes_for_any_thread_count_other_seed_other_arrays() {
             let differs = za.arrays.iter().any(|(n, x)| {
                 zc.arrays
                     .get(n)
-                    .is_none_or(|y| x.shape != y.shape || x.to_f64_vec() != y.to_f64_vec())
+                    .is_none_or(|y| x.shape() != y.shape() || x.to_f64_vec() != y.to_f64_vec())
             });
             assert!(differs, "{comp}/{f}: seeds 3 and 4 give the same arrays");
         }

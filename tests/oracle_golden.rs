@@ -151,7 +151,7 @@ fn export(isa: &str, out: &Path) {
 /// The values of an array widened to 64 bits: float bits (float32 / float16 widened exactly to
 /// float64), or integers and bools as `i64`.
 fn words(a: &NdArray) -> Vec<u64> {
-    match &a.data {
+    match &a.data() {
         Data::F64(_) | Data::F32(_) | Data::F16(_) => {
             a.to_f64_vec().iter().map(|v| v.to_bits()).collect()
         }
@@ -270,7 +270,7 @@ fn write_golden_set() {
                 } else {
                     sampled.insert(name, sample(a, s));
                 }
-                let entry = json!({"shape": a.shape, "dtype": a.data.dtype_name(), "fnv1a64": digest(a),
+                let entry = json!({"shape": a.shape(), "dtype": a.data().dtype_name(), "fnv1a64": digest(a),
                        "stored": if s == 1 { "full" } else { "sample" }, "stride": s});
                 text.push_str(&format!(
                     "{}\n        {}: {}",
@@ -361,11 +361,11 @@ fn check_file(
     for (name, meta) in want {
         let a = &z.arrays[name];
         let shape: Vec<usize> = serde_json::from_value(meta["shape"].clone()).unwrap();
-        if a.shape != shape || a.data.dtype_name() != meta["dtype"] {
+        if a.shape() != shape || a.data().dtype_name() != meta["dtype"] {
             return Err(format!(
                 "{c}/{f}.npz {name}: {:?} {} exported, golden {:?} {}",
-                a.shape,
-                a.data.dtype_name(),
+                a.shape(),
+                a.data().dtype_name(),
                 shape,
                 meta["dtype"]
             ));
@@ -659,10 +659,10 @@ fn a_changed_bit_is_caught_and_named() {
     let flip = |name: &str, i: usize| {
         let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
         let w = z.arrays.get_mut(name).unwrap();
-        match &mut w.data {
-            Data::F64(v) => v[i] = f64::from_bits(v[i].to_bits() ^ 1),
-            _ => panic!("render {name} is not float64"),
-        }
+        let v = w
+            .f64_mut()
+            .unwrap_or_else(|| panic!("render {name} is not float64"));
+        v[i] = f64::from_bits(v[i].to_bits() ^ 1);
         z
     };
     // one ulp of one value fails, on the fixture's host class and, for an exact kernel whose
@@ -689,7 +689,7 @@ fn a_changed_bit_is_caught_and_named() {
     let m = check_file("render", "output", Some(&z), want, &gold, other).unwrap();
     assert!(matches!(m["weights"], Outcome::WithinBound(r) if r > 0.0 && r < 1e-3));
     let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
-    if let Data::F64(v) = &mut z.arrays.get_mut("color").unwrap().data {
+    if let Some(v) = z.arrays.get_mut("color").unwrap().f64_mut() {
         v[7] *= 1.0 + 1e-9;
     }
     let err = check_file("render", "output", Some(&z), want, &gold, other).unwrap_err();
@@ -744,8 +744,9 @@ fn a_changed_bit_is_caught_and_named() {
     assert!(err.contains("golden set has"), "{err}");
     // a reshaped array is named
     let mut z = Npz::read(&gold.join("render/output.npz")).unwrap();
-    let a = z.arrays.get_mut("depth_median").unwrap();
-    a.shape = vec![a.len()];
+    let (shape, data) = z.arrays.remove("depth_median").unwrap().into_parts();
+    let flat = NdArray::new(vec![shape.iter().product()], data).unwrap();
+    z.insert("depth_median", flat);
     let err = check_file("render", "output", Some(&z), want, &gold, same).unwrap_err();
     assert!(
         err.contains("depth_median") && err.contains("golden"),

@@ -88,7 +88,7 @@ fn loader_reads_the_generated_layout() {
     let (img, depth) = room.render(&cam, &path[2]);
     assert_eq!(train.load_colour(2).unwrap(), img);
     let d = train.load_depth(2).unwrap();
-    for (a, b) in d.metres.iter().zip(&depth) {
+    for (a, b) in d.metres().iter().zip(&depth) {
         assert!((a - b).abs() <= 0.0005 + 1e-6, "mm rounding only: {a} {b}");
     }
     // scene coordinates are points of the room's surface: the ray to them hits them

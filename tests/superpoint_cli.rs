@@ -9,7 +9,7 @@ use descsynth::io::npz::Npz;
 fn max_abs_diff(a: &Npz, an: &str, b: &Npz, bn: &str) -> f64 {
     let x = a.get(an).unwrap();
     let y = b.get(bn).unwrap();
-    assert_eq!(x.shape, y.shape, "{an} vs {bn}");
+    assert_eq!(x.shape(), y.shape(), "{an} vs {bn}");
     x.to_f64_vec()
         .iter()
         .zip(y.to_f64_vec())

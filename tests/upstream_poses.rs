@@ -255,7 +255,7 @@ fn oracle_poses_cli_writes_the_scripts_poses() {
         }
     }
     assert_eq!(ints(&z, "dropped_i").len(), e.dropped.len());
-    assert_eq!(z.get("neighbours").unwrap().shape, vec![21, e.top_k]);
+    assert_eq!(z.get("neighbours").unwrap().shape(), vec![21, e.top_k]);
     // --dedup has no meaning for the script
     let st = Command::new(env!("CARGO_BIN_EXE_descsynth"))
         .args([

@@ -45,8 +45,8 @@ fn assert_same(
         let t = w
             .get(name)
             .unwrap_or_else(|| panic!("{label}: '{name}' missing from the .pt"));
-        assert_eq!(t.shape, a.shape, "{name}: shape");
-        match (&t.data, &a.data) {
+        assert_eq!(t.shape(), a.shape(), "{name}: shape");
+        match (&t.data(), &a.data()) {
             (Data::F32(x), Data::F32(y)) => {
                 let same = x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
                 assert!(same && x.len() == y.len(), "{name}: values differ");
@@ -115,7 +115,7 @@ fn lighterglue_checkpoint_equals_its_npz() {
     let z = Npz::read(&d.join("xfeat_weights_f32.npz")).unwrap();
     assert_eq!(x.len(), z.arrays.len());
     for (name, a) in &z.arrays {
-        assert_eq!(x.get(name).map(|t| &t.shape), Some(&a.shape), "{name}");
+        assert_eq!(x.get(name).map(|t| t.shape()), Some(a.shape()), "{name}");
     }
 }
 
@@ -126,8 +126,8 @@ fn weight_reader_takes_xfeat_tensors_from_the_checkpoint() {
     let (name, shape) = w
         .tensors
         .iter()
-        .find(|(_, a)| a.shape.len() == 4)
-        .map(|(n, a)| (n.clone(), a.shape.clone()))
+        .find(|(_, a)| a.shape().len() == 4)
+        .map(|(n, a)| (n.clone(), a.shape().to_vec()))
         .unwrap();
     let mut r = w.reader();
     let t: ndarray::ArrayD<f64> = r.take(&name, &shape).unwrap();
@@ -159,27 +159,27 @@ fn tiny_fixture_views_dtypes_and_nesting() {
         "{info:?}"
     );
     // arange(6).reshape(2,3) in float64
-    assert_eq!(t["dense.weight"].shape, vec![2, 3]);
+    assert_eq!(t["dense.weight"].shape(), vec![2, 3]);
     assert_eq!(
         t["dense.weight"].to_f64_vec(),
         vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]
     );
     // its transpose, saved as a view sharing the storage: stride (1, 3)
-    assert_eq!(t["dense.weight_t"].shape, vec![3, 2]);
+    assert_eq!(t["dense.weight_t"].shape(), vec![3, 2]);
     assert_eq!(
         t["dense.weight_t"].to_f64_vec(),
         vec![0.0, 3.0, 1.0, 4.0, 2.0, 5.0]
     );
     // a slice with a storage offset: arange(10)[3:7] as float32
     assert_eq!(t["offset_slice"].to_f64_vec(), vec![3.0, 4.0, 5.0, 6.0]);
-    assert!(matches!(t["offset_slice"].data, Data::F32(_)));
+    assert!(matches!(t["offset_slice"].data(), Data::F32(_)));
     // half, bfloat16 (widened to f32), int64 and bool
     assert_eq!(t["half"].to_f64_vec(), vec![0.5, -2.0, 65504.0]);
-    assert!(matches!(t["half"].data, Data::F16(_)));
+    assert!(matches!(t["half"].data(), Data::F16(_)));
     assert_eq!(t["bf16"].to_f64_vec(), vec![1.0, -2.5, 256.0]);
     assert_eq!(t["steps"].to_i64_vec().unwrap(), vec![7]);
-    assert_eq!(t["mask"].data, Data::Bool(vec![true, false, true]));
-    assert_eq!(t["scalar"].shape, Vec::<usize>::new());
+    assert_eq!(t["mask"].data(), &Data::Bool(vec![true, false, true]));
+    assert_eq!(t["scalar"].shape(), Vec::<usize>::new());
     assert_eq!(t["scalar"].to_f64_vec(), vec![1.25]);
     // selecting by prefix and taking everything
     let (opt, _) = read_pt(&p, &Select::Prefix("optimizer".into())).unwrap();

@@ -13,13 +13,7 @@ use std::path::Path;
 fn all_dtypes() -> BTreeMap<String, NdArray> {
     let mut m = BTreeMap::new();
     let mut put = |n: &str, shape: &[usize], data: Data| {
-        m.insert(
-            n.to_string(),
-            NdArray {
-                shape: shape.to_vec(),
-                data,
-            },
-        );
+        m.insert(n.to_string(), NdArray::new(shape.to_vec(), data).unwrap());
     };
     put("f64", &[2, 2], Data::F64(vec![1.0, -0.0, f64::MAX, 1e-300]));
     put("f32", &[3], Data::F32(vec![0.1, f32::MIN_POSITIVE, -7.5]));

@@ -211,7 +211,7 @@ fn load_views(
         let f = ds.frame(i)?;
         let mut image = ds.load_colour(i)?;
         let mut depth = if with_depth && f.depth_path.is_some() {
-            Some(ds.load_depth(i)?.metres)
+            Some(ds.load_depth(i)?.into_metres())
         } else {
             None
         };

@@ -95,8 +95,8 @@ impl D2sConfig {
 /// The D2S regressor: its configuration and parameters (by upstream state-dict names).
 #[derive(Clone, Debug, PartialEq)]
 pub struct D2s<T: Real> {
-    pub config: D2sConfig,
-    pub params: ParamStore<T>,
+    config: D2sConfig,
+    params: ParamStore<T>,
 }
 
 /// The per-keypoint prediction for one image.
@@ -125,6 +125,22 @@ pub fn reliability<T: Real>(u: T) -> T {
 }
 
 impl<T: Real> D2s<T> {
+    /// The configuration the parameters were made for.
+    pub fn config(&self) -> &D2sConfig {
+        &self.config
+    }
+
+    /// The parameters by upstream state-dict name.
+    pub fn params(&self) -> &ParamStore<T> {
+        &self.params
+    }
+
+    /// The parameters, to change in place: their number, names and shapes stay as the
+    /// configuration made them ([`ParamStore::value_mut`] is a view, [`ParamStore::set`] checks).
+    pub fn params_mut(&mut self) -> &mut ParamStore<T> {
+        &mut self.params
+    }
+
     /// Torch's default initialisation from `seed`: every `Conv1d` weight kaiming-uniform with
     /// `a = sqrt(5)` and its bias uniform, both in `[-1/sqrt(fan_in), 1/sqrt(fan_in)]`, drawn in
     /// state-dict order (weight then bias); `attn.proj.{0,1,2}` are copies of `attn.merge` (upstream

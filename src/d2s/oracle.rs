@@ -17,7 +17,7 @@ use ndarray::{Array2, ArrayD, IxDyn};
 
 /// Runs the oracle computation on an input archive.
 pub fn run_oracle<T: Real>(model: &D2s<T>, input: &Npz) -> Result<Npz, D2sError> {
-    let d = model.config.descriptor_dim;
+    let d = model.config().descriptor_dim;
     let (desc, shape) = input.get_f64("descriptors", &[Some(1), Some(d), None])?;
     let n = shape[2];
     let desc = Array2::from_shape_vec((d, n), desc.into_iter().map(T::of).collect())
@@ -80,9 +80,12 @@ pub fn run_oracle<T: Real>(model: &D2s<T>, input: &Npz) -> Result<Npz, D2sError>
             .into_shape_with_order(IxDyn(&[1, d, n]))
             .map_err(|e| D2sError::Invalid(e.to_string()))?;
         z.insert("grad_descriptors", to_ndarray(&gd));
-        for (id, gp) in g.params(model.params.len()).into_iter().enumerate() {
-            let gp = gp.unwrap_or_else(|| ArrayD::zeros(model.params.value(id).raw_dim()));
-            z.insert(&format!("grad.{}", model.params.name(id)), to_ndarray(&gp));
+        for (id, gp) in g.params(model.params().len()).into_iter().enumerate() {
+            let gp = gp.unwrap_or_else(|| ArrayD::zeros(model.params().value(id).raw_dim()));
+            z.insert(
+                &format!("grad.{}", model.params().name(id)),
+                to_ndarray(&gp),
+            );
         }
     }
     Ok(z)

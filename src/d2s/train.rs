@@ -246,10 +246,10 @@ pub fn initial_model<T: Real>(
                 (format!("mapping.{}.bias", 2 * i), false),
             ] {
                 let id = model
-                    .params
+                    .params()
                     .id(&name)
                     .ok_or_else(|| D2sError::Invalid(format!("D2s has no parameter {name}")))?;
-                let p = model.params.value_mut(id);
+                let mut p = model.params_mut().value_mut(id);
                 if weight {
                     let fan_in: usize = p.shape()[1..].iter().product();
                     let std = (2.0 / fan_in as f64).sqrt();
@@ -266,10 +266,10 @@ pub fn initial_model<T: Real>(
         })?;
         let name = format!("mapping.{}.bias", 2 * super::model::MAPPING_HIDDEN.len());
         let id = model
-            .params
+            .params()
             .id(&name)
             .ok_or_else(|| D2sError::Invalid(format!("D2s has no parameter {name}")))?;
-        let b = model.params.value_mut(id);
+        let mut b = model.params_mut().value_mut(id);
         for (k, m) in mean.iter().enumerate() {
             b[[k]] = T::of(*m);
         }
@@ -340,7 +340,7 @@ pub fn train_step<T: Real>(
     lr: f64,
 ) -> NnResult<StepLosses> {
     let (out, grads) = image_gradients(&state.model, img, cfg, state.iteration)?;
-    state.adam.step(&mut state.model.params, &grads, lr)?;
+    state.adam.step(state.model.params_mut(), &grads, lr)?;
     state.iteration += 1;
     Ok(out)
 }
@@ -361,7 +361,7 @@ pub fn train_step_batch<T: Real>(
         return train_step(state, one, cfg, lr);
     }
     let (losses, grads) = batch_gradients(&state.model, imgs, cfg, state.iteration)?;
-    state.adam.step(&mut state.model.params, &grads, lr)?;
+    state.adam.step(state.model.params_mut(), &grads, lr)?;
     state.iteration += 1;
     Ok(losses)
 }
@@ -387,7 +387,7 @@ pub fn batch_gradients<T: Real>(
         .collect();
     let b = imgs.len() as f64;
     let scale = T::of(1.0 / b);
-    let mut sum: Vec<Option<ArrayD<T>>> = vec![None; model.params.len()];
+    let mut sum: Vec<Option<ArrayD<T>>> = vec![None; model.params().len()];
     let mut losses = StepLosses::default();
     for r in per_image {
         let (l, g) = r?;
@@ -437,7 +437,7 @@ pub fn image_gradients<T: Real>(
         &labels,
         Some((&target, &cfg.reprojection, iteration, cfg.iterations)),
     )?;
-    let grads = tape.backward(loss.total)?.params(model.params.len());
+    let grads = tape.backward(loss.total)?.params(model.params().len());
     let out = StepLosses {
         coord: tape.scalar(loss.coord)?.to_f64_lossless(),
         reliability: tape.scalar(loss.reliability)?.to_f64_lossless(),
@@ -459,10 +459,10 @@ pub fn save_checkpoint<T: Real>(
     path: &Path,
 ) -> Result<(), D2sError> {
     let mut z = Npz::new();
-    for (id, name) in state.model.params.names().iter().enumerate() {
+    for (id, name) in state.model.params().names().iter().enumerate() {
         z.insert(
             &format!("model.{name}"),
-            super::model::to_ndarray(state.model.params.value(id)),
+            super::model::to_ndarray(state.model.params().value(id)),
         );
         z.insert(
             &format!("adam_m.{name}"),
@@ -516,10 +516,10 @@ pub fn load_checkpoint<T: Real>(
         .filter(|v| v.len() == 3)
         .ok_or_else(|| bad("state must hold 3 integers".into()))?;
     let mut model = D2s::<T>::new_random(model_config, cfg.seed)?;
-    let mut adam = Adam::new(&model.params, cfg.adam);
-    let names: Vec<String> = model.params.names().to_vec();
+    let mut adam = Adam::new(&model.params(), cfg.adam);
+    let names: Vec<String> = model.params().names().to_vec();
     for (id, name) in names.iter().enumerate() {
-        let shape = model.params.value(id).shape().to_vec();
+        let shape = model.params().value(id).shape().to_vec();
         let get = |key: String| -> Result<ArrayD<T>, D2sError> {
             let a = z.get(&key)?;
             if a.shape != shape {
@@ -531,7 +531,7 @@ pub fn load_checkpoint<T: Real>(
             let v: Vec<T> = a.to_f64_vec().into_iter().map(T::of).collect();
             ArrayD::from_shape_vec(IxDyn(&shape), v).map_err(|e| bad(e.to_string()))
         };
-        *model.params.value_mut(id) = get(format!("model.{name}"))?;
+        model.params_mut().set(id, get(format!("model.{name}"))?)?;
         adam.m[id] = get(format!("adam_m.{name}"))?;
         adam.v[id] = get(format!("adam_v.{name}"))?;
     }
@@ -609,7 +609,7 @@ pub fn train_until<T: Real>(
         load_checkpoint::<T>(&ckpt, cfg, model_config)?
     } else {
         let model = initial_model::<T>(cfg, model_config, set)?;
-        let adam = Adam::new(&model.params, cfg.adam);
+        let adam = Adam::new(&model.params(), cfg.adam);
         TrainState {
             model,
             adam,

@@ -168,18 +168,21 @@ impl Dataset {
             name: f.name.clone(),
         })?;
         let mut d = read_depth_png_mm(path)?;
-        if d.width != self.depth_camera.width || d.height != self.depth_camera.height {
+        if d.width() != self.depth_camera.width || d.height() != self.depth_camera.height {
             return Err(DatasetError::Format {
                 path: path.clone(),
                 why: format!(
                     "depth is {}x{}, depth camera says {}x{}",
-                    d.width, d.height, self.depth_camera.width, self.depth_camera.height
+                    d.width(),
+                    d.height(),
+                    self.depth_camera.width,
+                    self.depth_camera.height
                 ),
             });
         }
         if self.depth_scale != 1000.0 {
             let s = (1000.0 / self.depth_scale) as f32;
-            d.metres.iter_mut().for_each(|v| *v *= s);
+            d.metres_mut().iter_mut().for_each(|v| *v *= s);
         }
         Ok(d)
     }

@@ -83,10 +83,13 @@ pub fn register_depth(
     colour_camera: &Camera,
     depth_from_colour: &DepthFromColour,
 ) -> Result<DepthMap, GeometryError> {
-    if depth.width != depth_camera.width || depth.height != depth_camera.height {
+    if depth.width() != depth_camera.width || depth.height() != depth_camera.height {
         return Err(GeometryError::Invalid(format!(
             "depth map {}x{} does not match the depth camera {}x{}",
-            depth.width, depth.height, depth_camera.width, depth_camera.height
+            depth.width(),
+            depth.height(),
+            depth_camera.width,
+            depth_camera.height
         )));
     }
     let (w, h) = (colour_camera.width, colour_camera.height);
@@ -94,9 +97,9 @@ pub fn register_depth(
         return Ok(depth.clone());
     }
     let mut out = vec![f32::INFINITY; w * h];
-    for v in 0..depth.height {
-        for u in 0..depth.width {
-            let d = depth.metres[v * depth.width + u];
+    for v in 0..depth.height() {
+        for u in 0..depth.width() {
+            let d = depth.metres()[v * depth.width() + u];
             if !(d.is_finite() && d > 0.0) {
                 continue;
             }
@@ -119,11 +122,7 @@ pub fn register_depth(
             *z = f32::NAN;
         }
     }
-    Ok(DepthMap {
-        width: w,
-        height: h,
-        metres: out,
-    })
+    Ok(DepthMap::new(w, h, out).expect("w * h values"))
 }
 
 /// Scene coordinates: for each pixel (u, v) of a depth map registered to `camera`, the world point
@@ -134,17 +133,20 @@ pub fn scene_coordinates(
     camera: &Camera,
     pose: &WorldFromCam<f64>,
 ) -> Result<Vec<Vector3<f64>>, GeometryError> {
-    if depth.width != camera.width || depth.height != camera.height {
+    if depth.width() != camera.width || depth.height() != camera.height {
         return Err(GeometryError::Invalid(format!(
             "depth map {}x{} does not match the camera {}x{}",
-            depth.width, depth.height, camera.width, camera.height
+            depth.width(),
+            depth.height(),
+            camera.width,
+            camera.height
         )));
     }
     let nan = Vector3::repeat(f64::NAN);
-    let mut out = Vec::with_capacity(depth.metres.len());
-    for v in 0..depth.height {
-        for u in 0..depth.width {
-            let d = depth.metres[v * depth.width + u];
+    let mut out = Vec::with_capacity(depth.metres().len());
+    for v in 0..depth.height() {
+        for u in 0..depth.width() {
+            let d = depth.metres()[v * depth.width() + u];
             if !(d.is_finite() && d > 0.0) {
                 out.push(nan);
                 continue;
@@ -183,7 +185,7 @@ mod tests {
         assert!(valid > 64 * 48 * 8 / 10, "{valid}");
         for v in 0..48 {
             for u in 0..64 {
-                let z = reg.metres[v * 64 + u];
+                let z = reg.metres()[v * 64 + u];
                 if z.is_nan() {
                     continue;
                 }

@@ -184,7 +184,7 @@ impl<T: Real> Ffn<T> {
     fn load(r: &mut WeightReader, prefix: &str, e: usize) -> NnResult<Self> {
         let fc0 = Linear::load(r, &format!("{prefix}.ffn.0"), 2 * e, 2 * e, true)?;
         let half = |cols: std::ops::Range<usize>| -> Vec<T> {
-            fc0.weight.slice(s![.., cols]).iter().copied().collect()
+            fc0.weight().slice(s![.., cols]).iter().copied().collect()
         };
         let (w0x, w0m) = (half(0..e), half(e..2 * e));
         Ok(Ffn {
@@ -219,9 +219,9 @@ impl<T: Real> Ffn<T> {
         let mut h = scratch::take(n * e2);
         gemm_row_tasks(n, e2, e, T::one(), &xs, &self.w0x, true, false, &mut h);
         gemm_row_tasks(n, e2, e, T::one(), &ms, &self.w0m, true, true, &mut h);
-        let b0 = self.fc0.bias.as_ref().map(|b| b.to_vec());
-        let (g, beta) = (self.norm.weight.to_vec(), self.norm.bias.to_vec());
-        let eps = self.norm.eps;
+        let b0 = self.fc0.bias().as_ref().map(|b| b.to_vec());
+        let (g, beta) = (self.norm.weight().to_vec(), self.norm.bias().to_vec());
+        let eps = self.norm.eps();
         h.par_chunks_mut(ROW_CHUNK * e2).for_each(|rows| {
             for row in rows.chunks_exact_mut(e2) {
                 if let Some(b) = &b0 {
@@ -231,13 +231,13 @@ impl<T: Real> Ffn<T> {
                 gelu_slice(row);
             }
         });
-        let w3v = self.fc3.weight.view();
+        let w3v = self.fc3.weight().view();
         let w3 = contiguous(&w3v);
         // written by the product (beta = 0) before any read
         let mut y = scratch::take(n * e);
         gemm_row_tasks(n, e, e2, T::one(), &h, &w3, true, false, &mut y);
         scratch::recycle(h);
-        let b3 = self.fc3.bias.as_ref().map(|b| b.to_vec());
+        let b3 = self.fc3.bias().as_ref().map(|b| b.to_vec());
         y.par_chunks_mut(ROW_CHUNK * e)
             .zip(xs.par_chunks(ROW_CHUNK * e))
             .for_each(|(yr, xr)| {
@@ -336,15 +336,15 @@ impl<T: Real> SelfBlock<T> {
         let e = c3 / 3;
         let d = e / self.heads;
         let heads = self.heads;
-        if enc.cos.dim() != (n, d) || enc.sin.dim() != (n, d) {
+        if enc.cos().dim() != (n, d) || enc.sin().dim() != (n, d) {
             return Err(NnError::ShapeMismatch {
                 op: "apply_rotary",
                 lhs: vec![heads, n, d],
-                rhs: enc.cos.shape().to_vec(),
+                rhs: enc.cos().shape().to_vec(),
                 detail: "encoding must be N x head_dim".into(),
             });
         }
-        let (cv, sv) = (enc.cos.view(), enc.sin.view());
+        let (cv, sv) = (enc.cos().view(), enc.sin().view());
         let (cos, sin) = (contiguous(&cv), contiguous(&sv));
         let src = qkv.as_slice().expect("linear output is contiguous");
         // every element is written by the de-interleave below (d is even, checked by the config)

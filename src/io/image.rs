@@ -36,12 +36,13 @@ pub enum ImageError {
 /// Depth of a 16-bit PNG meaning "no depth" besides 0 (Kinect's saturation value).
 pub const DEPTH_PNG_INVALID: u16 = 65535;
 
-/// A depth map in metres, row-major (`metres[v * width + u]`), NaN where there is no depth.
+/// A depth map in metres, row-major (`metres[v * width + u]`), NaN where there is no depth; it
+/// always holds `width * height` values.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DepthMap {
-    pub width: usize,
-    pub height: usize,
-    pub metres: Vec<f32>,
+    width: usize,
+    height: usize,
+    metres: Vec<f32>,
 }
 
 impl DepthMap {
@@ -68,6 +69,31 @@ impl DepthMap {
             height,
             metres: vec![f32::NAN; width * height],
         }
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// The depths, row-major (`metres()[v * width + u]`).
+    pub fn metres(&self) -> &[f32] {
+        &self.metres
+    }
+
+    /// The depths, to change in place (the length stays `width * height`).
+    pub fn metres_mut(&mut self) -> &mut [f32] {
+        &mut self.metres
+    }
+
+    /// The depths, row-major, taken out of the map.
+    pub fn into_metres(self) -> Vec<f32> {
+        self.metres
     }
 
     /// Depth at column `u`, row `v` (NaN when invalid); `None` outside the image.
@@ -179,13 +205,6 @@ pub fn depth_to_mm(d: f32) -> u16 {
 
 /// Writes a depth map as a 16-bit PNG in millimetres (see [`depth_to_mm`]), atomically.
 pub fn write_depth_png_mm(path: &Path, depth: &DepthMap) -> Result<(), ImageError> {
-    if depth.metres.len() != depth.width * depth.height {
-        return Err(ImageError::Shape {
-            width: depth.width,
-            height: depth.height,
-            len: depth.metres.len(),
-        });
-    }
     let mm: Vec<u16> = depth.metres.iter().map(|&d| depth_to_mm(d)).collect();
     let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
         depth.width as u32,
@@ -204,13 +223,6 @@ pub fn write_depth_png_mm(path: &Path, depth: &DepthMap) -> Result<(), ImageErro
 
 /// Writes a depth map as a float32 `.npy` array of shape `H x W` in metres (NaN kept), atomically.
 pub fn write_depth_npy(path: &Path, depth: &DepthMap) -> Result<(), ImageError> {
-    if depth.metres.len() != depth.width * depth.height {
-        return Err(ImageError::Shape {
-            width: depth.width,
-            height: depth.height,
-            len: depth.metres.len(),
-        });
-    }
     let a = NdArray::f32(&[depth.height, depth.width], depth.metres.clone());
     write_atomic(path, &a.to_npy_bytes()).map_err(|e| encode_err(path, e))
 }

@@ -50,6 +50,12 @@ pub enum NpzError {
         got: &'static str,
         expected: &'static str,
     },
+    #[error("an array of shape {shape:?} holds {expected} values, not {got}")]
+    Length {
+        shape: Vec<usize>,
+        expected: usize,
+        got: usize,
+    },
     #[error("{path}: cannot write: {source}")]
     Write {
         path: PathBuf,
@@ -128,78 +134,78 @@ pub fn f16_to_f64(h: u16) -> f64 {
     }
 }
 
-/// A dense row-major n-dimensional array with its shape.
+/// A dense row-major n-dimensional array with its shape; the number of values always equals the
+/// product of the shape (the constructors check it, the accessors cannot change it).
 #[derive(Clone, Debug, PartialEq)]
 pub struct NdArray {
-    pub shape: Vec<usize>,
-    pub data: Data,
+    // `pub(crate)` for the Python bindings' zero-copy decode; everything else goes through the
+    // checked constructors and the accessors.
+    pub(crate) shape: Vec<usize>,
+    pub(crate) data: Data,
 }
 
 impl NdArray {
-    /// Wraps `f64` data; `data.len()` must equal the product of `shape`.
+    /// An array of `data` with `shape`; errors when `data` does not hold the product of `shape`
+    /// values.
+    pub fn new(shape: Vec<usize>, data: Data) -> Result<Self, NpzError> {
+        let expected = shape.iter().product::<usize>();
+        if expected != data.len() {
+            return Err(NpzError::Length {
+                shape,
+                expected,
+                got: data.len(),
+            });
+        }
+        Ok(NdArray { shape, data })
+    }
+
+    /// The typed constructors' shared check: a length that does not match is the caller's bug.
+    fn wrap(shape: &[usize], data: Data) -> Self {
+        NdArray::new(shape.to_vec(), data).unwrap_or_else(|e| panic!("NdArray: {e}"))
+    }
+
+    /// Wraps `f64` data; `data.len()` must equal the product of `shape` (panics otherwise).
     pub fn f64(shape: &[usize], data: Vec<f64>) -> Self {
-        assert_eq!(
-            shape.iter().product::<usize>(),
-            data.len(),
-            "NdArray::f64: shape {shape:?} vs {} values",
-            data.len()
-        );
-        NdArray {
-            shape: shape.to_vec(),
-            data: Data::F64(data),
-        }
+        NdArray::wrap(shape, Data::F64(data))
     }
-    /// Wraps `f32` data.
+    /// Wraps `f32` data (panics on a length that does not match `shape`).
     pub fn f32(shape: &[usize], data: Vec<f32>) -> Self {
-        assert_eq!(
-            shape.iter().product::<usize>(),
-            data.len(),
-            "NdArray::f32: shape {shape:?} vs {} values",
-            data.len()
-        );
-        NdArray {
-            shape: shape.to_vec(),
-            data: Data::F32(data),
-        }
+        NdArray::wrap(shape, Data::F32(data))
     }
-    /// Wraps `i64` data.
+    /// Wraps `i64` data (panics on a length that does not match `shape`).
     pub fn i64(shape: &[usize], data: Vec<i64>) -> Self {
-        assert_eq!(
-            shape.iter().product::<usize>(),
-            data.len(),
-            "NdArray::i64: shape {shape:?} vs {} values",
-            data.len()
-        );
-        NdArray {
-            shape: shape.to_vec(),
-            data: Data::I64(data),
-        }
+        NdArray::wrap(shape, Data::I64(data))
     }
-    /// Wraps `u8` data.
+    /// Wraps `u8` data (panics on a length that does not match `shape`).
     pub fn u8(shape: &[usize], data: Vec<u8>) -> Self {
-        assert_eq!(
-            shape.iter().product::<usize>(),
-            data.len(),
-            "NdArray::u8: shape {shape:?} vs {} values",
-            data.len()
-        );
-        NdArray {
-            shape: shape.to_vec(),
-            data: Data::U8(data),
+        NdArray::wrap(shape, Data::U8(data))
+    }
+    /// Wraps `bool` data (panics on a length that does not match `shape`).
+    pub fn bool(shape: &[usize], data: Vec<bool>) -> Self {
+        NdArray::wrap(shape, Data::Bool(data))
+    }
+
+    /// The shape, outermost dimension first.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    /// The values, row-major, in their stored dtype.
+    pub fn data(&self) -> &Data {
+        &self.data
+    }
+
+    /// The values of a float64 array, to change in place (`None` for another dtype).
+    pub fn f64_mut(&mut self) -> Option<&mut [f64]> {
+        match &mut self.data {
+            Data::F64(v) => Some(v),
+            _ => None,
         }
     }
-    /// Wraps `bool` data.
-    pub fn bool(shape: &[usize], data: Vec<bool>) -> Self {
-        assert_eq!(
-            shape.iter().product::<usize>(),
-            data.len(),
-            "NdArray::bool: shape {shape:?} vs {} values",
-            data.len()
-        );
-        NdArray {
-            shape: shape.to_vec(),
-            data: Data::Bool(data),
-        }
+
+    /// The shape and the values, taken apart.
+    pub fn into_parts(self) -> (Vec<usize>, Data) {
+        (self.shape, self.data)
     }
 
     /// Number of elements.

@@ -35,17 +35,13 @@ pub struct WorkFrame {
 pub(crate) fn resize_depth(d: &DepthMap, w: usize, h: usize) -> DepthMap {
     let mut out = vec![f32::NAN; w * h];
     for v in 0..h {
-        let sv = (((v as f64 + 0.5) * d.height as f64 / h as f64) as usize).min(d.height - 1);
+        let sv = (((v as f64 + 0.5) * d.height() as f64 / h as f64) as usize).min(d.height() - 1);
         for u in 0..w {
-            let su = (((u as f64 + 0.5) * d.width as f64 / w as f64) as usize).min(d.width - 1);
-            out[v * w + u] = d.metres[sv * d.width + su];
+            let su = (((u as f64 + 0.5) * d.width() as f64 / w as f64) as usize).min(d.width() - 1);
+            out[v * w + u] = d.metres()[sv * d.width() + su];
         }
     }
-    DepthMap {
-        width: w,
-        height: h,
-        metres: out,
-    }
+    DepthMap::new(w, h, out).expect("w * h values")
 }
 
 /// Resizes a colour image with the triangle filter (a copy when the size already matches).

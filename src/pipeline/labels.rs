@@ -22,10 +22,10 @@ pub fn label_from_depth(
 ) -> [f64; 3] {
     const NONE: [f64; 3] = [f64::NAN; 3];
     let (u, v) = (uv[0].round(), uv[1].round());
-    if !(u >= 0.0 && v >= 0.0 && (u as usize) < depth.width && (v as usize) < depth.height) {
+    if !(u >= 0.0 && v >= 0.0 && (u as usize) < depth.width() && (v as usize) < depth.height()) {
         return NONE;
     }
-    let d = depth.metres[v as usize * depth.width + u as usize];
+    let d = depth.metres()[v as usize * depth.width() + u as usize];
     if !(d.is_finite() && d > 0.0) {
         return NONE;
     }

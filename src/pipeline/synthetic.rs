@@ -123,11 +123,7 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
                 &stage.dir.join("views").join(format!("{name}.color.png")),
                 &color,
             )?;
-            let dmap = DepthMap {
-                width: camera.width,
-                height: camera.height,
-                metres: depth,
-            };
+            let dmap = DepthMap::new(camera.width, camera.height, depth)?;
             write_depth_png_mm(
                 &stage.dir.join("views").join(format!("{name}.depth.png")),
                 &dmap,

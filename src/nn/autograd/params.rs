@@ -2,7 +2,7 @@
 
 use crate::nn::{NnError, NnResult};
 use crate::Real;
-use ndarray::ArrayD;
+use ndarray::{ArrayD, ArrayViewMutD};
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
@@ -76,10 +76,24 @@ impl<T: Real> ParamStore<T> {
         &self.values[id]
     }
 
-    /// Mutable value of parameter `id` (optimisers update in place; copies first only if a tape
-    /// still holds the tensor).
-    pub fn value_mut(&mut self, id: usize) -> &mut ArrayD<T> {
-        Arc::make_mut(&mut self.values[id])
+    /// Mutable view of parameter `id` (optimisers update in place; copies first only if a tape
+    /// still holds the tensor). A view: the parameter's shape cannot change through it.
+    pub fn value_mut(&mut self, id: usize) -> ArrayViewMutD<'_, T> {
+        Arc::make_mut(&mut self.values[id]).view_mut()
+    }
+
+    /// Replaces the value of parameter `id` with one of the same shape (standard layout enforced).
+    pub fn set(&mut self, id: usize, value: ArrayD<T>) -> NnResult<()> {
+        if value.shape() != self.values[id].shape() {
+            return Err(NnError::ShapeMismatch {
+                op: "ParamStore::set",
+                lhs: value.shape().to_vec(),
+                rhs: self.values[id].shape().to_vec(),
+                detail: format!("new value vs parameter '{}'", self.names[id]),
+            });
+        }
+        self.values[id] = Arc::new(value.as_standard_layout().into_owned());
+        Ok(())
     }
 
     /// A shared handle to parameter `id` (what a tape leaf holds).

@@ -82,12 +82,38 @@ pub fn linear_with<T: Real>(
 #[derive(Clone, Debug, PartialEq)]
 pub struct Linear<T> {
     /// `out x in`.
-    pub weight: Array2<T>,
+    weight: Array2<T>,
     /// `out`, if the layer has a bias.
-    pub bias: Option<Array1<T>>,
+    bias: Option<Array1<T>>,
 }
 
 impl<T: Real> Linear<T> {
+    /// A layer from its `out x in` weight and optional bias of length `out`; errors when they
+    /// disagree.
+    pub fn new(weight: Array2<T>, bias: Option<Array1<T>>) -> NnResult<Self> {
+        if let Some(b) = &bias {
+            if b.len() != weight.nrows() {
+                return Err(NnError::ShapeMismatch {
+                    op: "Linear::new",
+                    lhs: weight.shape().to_vec(),
+                    rhs: vec![b.len()],
+                    detail: "bias length must equal the weight's rows (out)".into(),
+                });
+            }
+        }
+        Ok(Linear { weight, bias })
+    }
+
+    /// The weight, `out x in`.
+    pub fn weight(&self) -> &Array2<T> {
+        &self.weight
+    }
+
+    /// The bias, `out`, if the layer has one.
+    pub fn bias(&self) -> Option<&Array1<T>> {
+        self.bias.as_ref()
+    }
+
     /// Takes `{prefix}.weight` (`out x in`) and, when `bias`, `{prefix}.bias` (`out`) from `r`.
     pub fn load(
         r: &mut WeightReader,
@@ -160,10 +186,7 @@ mod tests {
         let xt = x.t().to_owned();
         let y2 = linear(xt.t(), w.view(), None).unwrap();
         assert_eq!(y, y2);
-        let layer = Linear {
-            weight: w.clone(),
-            bias: Some(b.clone()),
-        };
+        let layer = Linear::new(w.clone(), Some(b.clone())).unwrap();
         assert_eq!(
             layer.forward_seq(x.view()).unwrap(),
             layer.forward(x.view()).unwrap()

@@ -85,14 +85,29 @@ pub fn layer_norm_row<T: Real>(row: &mut [T], gamma: &[T], beta: &[T], eps: T) {
 #[derive(Clone, Debug, PartialEq)]
 pub struct LayerNorm<T> {
     /// Scale, one per channel.
-    pub weight: Array1<T>,
+    weight: Array1<T>,
     /// Shift, one per channel.
-    pub bias: Array1<T>,
+    bias: Array1<T>,
     /// Added to the variance (torch's default 1e-5).
-    pub eps: T,
+    eps: T,
 }
 
 impl<T: Real> LayerNorm<T> {
+    /// Scale, one per channel.
+    pub fn weight(&self) -> &Array1<T> {
+        &self.weight
+    }
+
+    /// Shift, one per channel (as many as [`LayerNorm::weight`]).
+    pub fn bias(&self) -> &Array1<T> {
+        &self.bias
+    }
+
+    /// Added to the variance.
+    pub fn eps(&self) -> T {
+        self.eps
+    }
+
     /// Takes `{prefix}.weight` and `{prefix}.bias` (both `C`) from `r`.
     pub fn load(r: &mut WeightReader, prefix: &str, c: usize) -> Result<Self, WeightsError> {
         let w = r.take::<T>(&format!("{prefix}.weight"), &[c])?;

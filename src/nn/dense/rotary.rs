@@ -14,12 +14,22 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut3};
 #[derive(Clone, Debug, PartialEq)]
 pub struct RotaryEncoding<T> {
     /// `cos(p)` repeated pairwise, `N x F`.
-    pub cos: Array2<T>,
+    cos: Array2<T>,
     /// `sin(p)` repeated pairwise, `N x F`.
-    pub sin: Array2<T>,
+    sin: Array2<T>,
 }
 
 impl<T: Real> RotaryEncoding<T> {
+    /// `cos(p)` repeated pairwise, `N x F`.
+    pub fn cos(&self) -> &Array2<T> {
+        &self.cos
+    }
+
+    /// `sin(p)` repeated pairwise, `N x F` (the shape of [`RotaryEncoding::cos`]).
+    pub fn sin(&self) -> &Array2<T> {
+        &self.sin
+    }
+
     /// Keeps the rows `keep` (point pruning).
     pub fn select(&self, keep: &[usize]) -> Self {
         RotaryEncoding {

@@ -71,7 +71,7 @@ pub fn run(o: &PipelineOptions, out: &Path, frames: &Frames) -> Result<Renderer>
                 .filter_map(|f| {
                     f.depth.as_ref().map(|d| SourceView {
                         color: f.image.clone(),
-                        depth: d.metres.clone(),
+                        depth: d.metres().to_vec(),
                         camera: f.camera,
                         pose: f.pose,
                     })

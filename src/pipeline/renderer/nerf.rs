@@ -47,7 +47,10 @@ pub(super) fn train_or_load(
             .iter()
             .map(|f| crate::nerf::train::TrainingView {
                 image: resize_rgb(&f.image, nw, nh),
-                depth: f.depth.as_ref().map(|d| resize_depth(d, nw, nh).metres),
+                depth: f
+                    .depth
+                    .as_ref()
+                    .map(|d| resize_depth(d, nw, nh).into_metres()),
                 camera: f.camera.scaled(nw, nh),
                 pose: f.pose,
             })
