@@ -477,13 +477,9 @@ mod tests {
         let k = rand3(&mut rng, (2, 250, 16)).mapv(|x| x as f32);
         let v = rand3(&mut rng, (2, 250, 16)).mapv(|x| x as f32);
         let run = |t: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-                .install(|| {
-                    scaled_dot_product_attention(q.view(), k.view(), v.view(), None, None).unwrap()
-                })
+            crate::util::on_threads(t, || {
+                scaled_dot_product_attention(q.view(), k.view(), v.view(), None, None).unwrap()
+            })
         };
         let a = run(1);
         let b = run(2);
@@ -522,14 +518,9 @@ mod tests {
         let f = |x: &Array3<f64>| x.mapv(|v| v as f32);
         let (a32, b32, va32, vb32) = (f(&a), f(&b), f(&va), f(&vb));
         let run = |t: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-                .install(|| {
-                    bidirectional_attention(a32.view(), b32.view(), va32.view(), vb32.view())
-                        .unwrap()
-                })
+            crate::util::on_threads(t, || {
+                bidirectional_attention(a32.view(), b32.view(), va32.view(), vb32.view()).unwrap()
+            })
         };
         let (x1, y1) = run(1);
         let (x2, y2) = run(2);

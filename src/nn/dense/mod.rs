@@ -117,22 +117,18 @@ mod tests {
             );
             for threads in [1, 2] {
                 let mut got = c0.clone();
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .unwrap()
-                    .install(|| gemm_row_tasks(m, n, k, 0.5, &a, &b, true, beta_one, &mut got));
+                crate::util::on_threads(threads, || {
+                    gemm_row_tasks(m, n, k, 0.5, &a, &b, true, beta_one, &mut got)
+                });
                 // same rows, same inner products: equal to within the kernel's own rounding
                 for (x, y) in got.iter().zip(&want) {
                     assert!((x - y).abs() <= 1e-5 * y.abs().max(1.0), "{x} vs {y}");
                 }
                 if threads == 2 {
                     let mut one = c0.clone();
-                    rayon::ThreadPoolBuilder::new()
-                        .num_threads(1)
-                        .build()
-                        .unwrap()
-                        .install(|| gemm_row_tasks(m, n, k, 0.5, &a, &b, true, beta_one, &mut one));
+                    crate::util::on_threads(1, || {
+                        gemm_row_tasks(m, n, k, 0.5, &a, &b, true, beta_one, &mut one)
+                    });
                     assert!(got
                         .iter()
                         .zip(&one)

@@ -51,15 +51,15 @@ impl Activation {
 #[derive(Clone, Debug)]
 pub struct Conv2d<T> {
     /// `C_out x C_in x k_h x k_w`.
-    pub weight: Array4<T>,
+    weight: Array4<T>,
     /// `C_out` or none.
-    pub bias: Option<Array1<T>>,
+    bias: Option<Array1<T>>,
     /// (vertical, horizontal) stride.
-    pub stride: (usize, usize),
+    stride: (usize, usize),
     /// (vertical, horizontal) zero padding.
-    pub padding: (usize, usize),
+    padding: (usize, usize),
     /// (vertical, horizontal) dilation.
-    pub dilation: (usize, usize),
+    dilation: (usize, usize),
 }
 
 /// Target number of elements of one band's column matrix (about 8 MB in f32).
@@ -110,6 +110,31 @@ impl<T: Real> Conv2d<T> {
             padding,
             dilation,
         })
+    }
+
+    /// The weight, `C_out x C_in x k_h x k_w`, standard layout.
+    pub fn weight(&self) -> &Array4<T> {
+        &self.weight
+    }
+
+    /// The bias, `C_out`, if the layer has one.
+    pub fn bias(&self) -> Option<&Array1<T>> {
+        self.bias.as_ref()
+    }
+
+    /// (vertical, horizontal) stride.
+    pub fn stride(&self) -> (usize, usize) {
+        self.stride
+    }
+
+    /// (vertical, horizontal) zero padding.
+    pub fn padding(&self) -> (usize, usize) {
+        self.padding
+    }
+
+    /// (vertical, horizontal) dilation.
+    pub fn dilation(&self) -> (usize, usize) {
+        self.dilation
     }
 
     /// Reads `prefix.weight` (`c_out x c_in x k x k`) and, when `bias`, `prefix.bias` by their
@@ -213,9 +238,7 @@ impl<T: Real> Conv2d<T> {
         }
         let (ho, wo) = self.output_size(h, w)?;
         let xs = x.as_standard_layout();
-        let xflat = xs
-            .as_slice()
-            .ok_or_else(|| NnError::Input("conv2d: layout".into()))?;
+        let xflat = xs.as_slice().expect("standard layout");
         let wflat = self
             .weight
             .as_slice()
@@ -666,9 +689,7 @@ pub fn pointwise_chain<T: Real>(
     }
     let plane = h * w;
     let xs = x.as_standard_layout();
-    let xf = xs
-        .as_slice()
-        .ok_or_else(|| NnError::Input("pointwise_chain: layout".into()))?;
+    let xf = xs.as_slice().expect("standard layout");
     let wmax = layers
         .iter()
         .map(|l| l.0.out_channels())
@@ -918,13 +939,16 @@ mod tests {
             let wt = Array4::from_shape_fn((co, ci, 1, 1), |_| rng.normal() * 0.4);
             let b = (l == 2).then(|| Array1::from_shape_fn(co, |_| rng.normal()));
             convs.push(Conv2d::new(wt, b, (1, 1), (0, 0), (1, 1)).unwrap());
-            bns.push(BatchNorm {
-                running_mean: Array1::from_shape_fn(co, |_| rng.normal()),
-                running_var: Array1::from_shape_fn(co, |_| 0.5 + rng.normal().abs()),
-                weight: None,
-                bias: None,
-                eps: 1e-5,
-            });
+            bns.push(
+                BatchNorm::new(
+                    Array1::from_shape_fn(co, |_| rng.normal()),
+                    Array1::from_shape_fn(co, |_| 0.5 + rng.normal().abs()),
+                    None,
+                    None,
+                    1e-5,
+                )
+                .unwrap(),
+            );
         }
         let x = Array4::from_shape_fn((1, dims[0], h, w), |_| rng.normal());
         fn chain<'a>(c: &'a [Conv2d<f64>], b: &'a [BatchNorm<f64>]) -> Vec<ChainLayer<'a, f64>> {
@@ -952,8 +976,8 @@ mod tests {
             .iter()
             .map(|c| {
                 Conv2d::new(
-                    c.weight.mapv(|v| v as f32),
-                    c.bias.as_ref().map(|b| b.mapv(|v| v as f32)),
+                    c.weight().mapv(|v| v as f32),
+                    c.bias().map(|b| b.mapv(|v| v as f32)),
                     (1, 1),
                     (0, 0),
                     (1, 1),
@@ -963,12 +987,15 @@ mod tests {
             .collect();
         let b32: Vec<BatchNorm<f32>> = bns
             .iter()
-            .map(|b| BatchNorm {
-                running_mean: b.running_mean.mapv(|v| v as f32),
-                running_var: b.running_var.mapv(|v| v as f32),
-                weight: None,
-                bias: None,
-                eps: 1e-5,
+            .map(|b| {
+                BatchNorm::new(
+                    b.running_mean().mapv(|v| v as f32),
+                    b.running_var().mapv(|v| v as f32),
+                    None,
+                    None,
+                    1e-5,
+                )
+                .unwrap()
             })
             .collect();
         let x32 = x.mapv(|v| v as f32);
@@ -977,13 +1004,8 @@ mod tests {
             (&c32[1], Some(&b32[1]), Activation::Relu),
             (&c32[2], None, Activation::Identity),
         ];
-        let run = |t: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-                .install(|| pointwise_chain(&x32, &layers32).unwrap())
-        };
+        let run =
+            |t: usize| crate::util::on_threads(t, || pointwise_chain(&x32, &layers32).unwrap());
         let (one, two) = (run(1), run(2));
         let scale = want.iter().fold(1.0f64, |m, v| m.max(v.abs()));
         for ((a, b), e) in one.iter().zip(two.iter()).zip(want.iter()) {
@@ -1010,13 +1032,8 @@ mod tests {
         let x = Array4::from_shape_fn((1, 32, 23, 41), |_| rng.normal() as f32);
         let wt = Array4::from_shape_fn((32, 32, 3, 3), |_| rng.normal() as f32 * 0.2);
         let c = Conv2d::new(wt, None, (1, 1), (1, 1), (1, 1)).unwrap();
-        let run = |t: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-                .install(|| winograd_forward(&c, &x, Activation::Relu))
-        };
+        let run =
+            |t: usize| crate::util::on_threads(t, || winograd_forward(&c, &x, Activation::Relu));
         let (a, b) = (run(1), run(2));
         assert!(a
             .iter()

@@ -527,24 +527,20 @@ mod tests {
         let wt: Vec<f32> = (0..g.co * g.ci * 9).map(|_| rng.normal() as f32).collect();
         let (a, b) = (vec![1.5f32; g.co], vec![-0.25f32; g.co]);
         let run = |t: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-                .install(|| {
-                    let mut y = Array3::<f32>::zeros((g.co, g.ho, g.wo));
-                    conv_direct_f32(
-                        &x,
-                        &g,
-                        &wt,
-                        y.view_mut(),
-                        &a,
-                        &b,
-                        Activation::Relu,
-                        Kernel::of(Isa::best()),
-                    );
-                    y
-                })
+            crate::util::on_threads(t, || {
+                let mut y = Array3::<f32>::zeros((g.co, g.ho, g.wo));
+                conv_direct_f32(
+                    &x,
+                    &g,
+                    &wt,
+                    y.view_mut(),
+                    &a,
+                    &b,
+                    Activation::Relu,
+                    Kernel::of(Isa::best()),
+                );
+                y
+            })
         };
         let (p, q) = (run(1), run(2));
         assert!(p

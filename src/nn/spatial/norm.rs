@@ -13,18 +13,84 @@ use rayon::prelude::*;
 #[derive(Clone, Debug)]
 pub struct BatchNorm<T> {
     /// Running mean, `C`.
-    pub running_mean: Array1<T>,
+    running_mean: Array1<T>,
     /// Running (unbiased) variance, `C`.
-    pub running_var: Array1<T>,
+    running_var: Array1<T>,
     /// Affine scale, `C` (none for `affine=False`).
-    pub weight: Option<Array1<T>>,
+    weight: Option<Array1<T>>,
     /// Affine shift, `C`.
-    pub bias: Option<Array1<T>>,
+    bias: Option<Array1<T>>,
     /// Added to the variance; torch's default 1e-5.
-    pub eps: f64,
+    eps: f64,
 }
 
 impl<T: Real> BatchNorm<T> {
+    /// A layer from its running statistics and optional affine parameters, all of length `C`;
+    /// errors when the lengths disagree or a variance is negative or not finite.
+    pub fn new(
+        running_mean: Array1<T>,
+        running_var: Array1<T>,
+        weight: Option<Array1<T>>,
+        bias: Option<Array1<T>>,
+        eps: f64,
+    ) -> NnResult<Self> {
+        let c = running_mean.len();
+        for (name, len) in [
+            ("running_var", Some(running_var.len())),
+            ("weight", weight.as_ref().map(|w| w.len())),
+            ("bias", bias.as_ref().map(|b| b.len())),
+        ] {
+            if let Some(len) = len.filter(|&l| l != c) {
+                return Err(NnError::ShapeMismatch {
+                    op: "BatchNorm::new",
+                    lhs: vec![c],
+                    rhs: vec![len],
+                    detail: format!("{name} length must equal running_mean's"),
+                });
+            }
+        }
+        if running_var
+            .iter()
+            .any(|v| !(v.is_finite() && *v >= T::zero()))
+        {
+            return Err(NnError::Input(
+                "running_var has a negative or non-finite entry".into(),
+            ));
+        }
+        Ok(BatchNorm {
+            running_mean,
+            running_var,
+            weight,
+            bias,
+            eps,
+        })
+    }
+
+    /// Running mean, `C`.
+    pub fn running_mean(&self) -> &Array1<T> {
+        &self.running_mean
+    }
+
+    /// Running (unbiased) variance, `C`.
+    pub fn running_var(&self) -> &Array1<T> {
+        &self.running_var
+    }
+
+    /// Affine scale, `C` (none for `affine=False`).
+    pub fn weight(&self) -> Option<&Array1<T>> {
+        self.weight.as_ref()
+    }
+
+    /// Affine shift, `C` (none for `affine=False`).
+    pub fn bias(&self) -> Option<&Array1<T>> {
+        self.bias.as_ref()
+    }
+
+    /// Added to the variance.
+    pub fn eps(&self) -> f64 {
+        self.eps
+    }
+
     /// Reads `prefix.running_mean`, `prefix.running_var` (and `prefix.weight`, `prefix.bias` when
     /// `affine`); `prefix.num_batches_tracked` is read and ignored when present.
     pub fn from_reader(
@@ -49,20 +115,10 @@ impl<T: Real> BatchNorm<T> {
         if r.has(&nbt) {
             r.ignore_matching(|k| k == nbt);
         }
-        if running_var
-            .iter()
-            .any(|v| !(v.is_finite() && *v >= T::zero()))
-        {
-            return Err(NnError::Input(format!(
-                "{prefix}.running_var has a negative or non-finite entry"
-            )));
-        }
-        Ok(BatchNorm {
-            running_mean,
-            running_var,
-            weight,
-            bias,
-            eps: 1e-5,
+        // the lengths are checked by `take1`; a bad variance is named with the prefix
+        BatchNorm::new(running_mean, running_var, weight, bias, 1e-5).map_err(|e| match e {
+            NnError::Input(m) => NnError::Input(format!("{prefix}.{m}")),
+            e => e,
         })
     }
 
@@ -267,13 +323,8 @@ mod tests {
         let x = Array4::from_shape_fn((1, 1, 211, 307), |_| 3.0 + 2.0 * rng.normal());
         let want = instance_norm2d(&x, 1e-5, None).unwrap();
         let x32 = x.mapv(|v| v as f32);
-        let run = |t: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(t)
-                .build()
-                .unwrap()
-                .install(|| instance_norm2d(&x32, 1e-5, None).unwrap())
-        };
+        let run =
+            |t: usize| crate::util::on_threads(t, || instance_norm2d(&x32, 1e-5, None).unwrap());
         let (one, two) = (run(1), run(2));
         for ((a, b), e) in one.iter().zip(two.iter()).zip(want.iter()) {
             assert_eq!(a.to_bits(), b.to_bits());

@@ -63,13 +63,9 @@ pub fn max_pool2d<T: Real>(x: &Array4<T>, pool: Pool2d) -> NnResult<Array4<T>> {
     let (n, c, h, w) = x.dim();
     let (ho, wo) = pool.out_size("max_pool2d", h, w)?;
     let xs = x.as_standard_layout();
-    let src = xs
-        .as_slice()
-        .ok_or_else(|| NnError::Input("max_pool2d: layout".into()))?;
+    let src = xs.as_slice().expect("standard layout");
     let mut out = Array4::<T>::zeros((n, c, ho, wo));
-    let dst = out
-        .as_slice_mut()
-        .ok_or_else(|| NnError::Input("max_pool2d: layout".into()))?;
+    let dst = out.as_slice_mut().expect("standard layout");
     let (kh, kw) = pool.kernel;
     let (sh, sw) = pool.stride;
     let (ph, pw) = (pool.padding.0 as isize, pool.padding.1 as isize);
@@ -175,16 +171,12 @@ pub fn avg_pool2d<T: Real>(x: &Array4<T>, pool: Pool2d) -> NnResult<Array4<T>> {
     let (n, c, h, w) = x.dim();
     let (ho, wo) = pool.out_size("avg_pool2d", h, w)?;
     let xs = x.as_standard_layout();
-    let src = xs
-        .as_slice()
-        .ok_or_else(|| NnError::Input("avg_pool2d: layout".into()))?;
+    let src = xs.as_slice().expect("standard layout");
     let mut out = Array4::<T>::zeros((n, c, ho, wo));
     if h * w == 0 || ho * wo == 0 {
         return Ok(out);
     }
-    let dst = out
-        .as_slice_mut()
-        .ok_or_else(|| NnError::Input("avg_pool2d: layout".into()))?;
+    let dst = out.as_slice_mut().expect("standard layout");
     let (kh, kw) = (pool.kernel.0 as isize, pool.kernel.1 as isize);
     let (sh, sw) = (pool.stride.0 as isize, pool.stride.1 as isize);
     let (ph, pw) = (pool.padding.0 as isize, pool.padding.1 as isize);

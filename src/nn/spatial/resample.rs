@@ -143,9 +143,7 @@ pub fn sample_points<T: Real>(
 ) -> NnResult<Array2<T>> {
     let (c, h, w) = x.dim();
     let xs = x.as_standard_layout();
-    let flat = xs
-        .as_slice()
-        .ok_or_else(|| NnError::Input("grid_sample: layout".into()))?;
+    let flat = xs.as_slice().expect("standard layout");
     if let Some(k) = grid
         .iter()
         .position(|g| !(g[0].is_finite() && g[1].is_finite()))
@@ -158,9 +156,7 @@ pub fn sample_points<T: Real>(
     if c == 0 {
         return Ok(out);
     }
-    let dst = out
-        .as_slice_mut()
-        .ok_or_else(|| NnError::Input("grid_sample: layout".into()))?;
+    let dst = out.as_slice_mut().expect("standard layout");
     if mode == GridMode::Bicubic && c >= 8 && grid.len() >= 64 {
         bicubic_channels_last(flat, c, h, w, grid, align_corners, dst);
         return Ok(out);
@@ -296,13 +292,9 @@ pub fn interpolate_bilinear<T: Real>(x: &Array4<T>, size: (usize, usize)) -> NnR
         });
     }
     let xs = x.as_standard_layout();
-    let src = xs
-        .as_slice()
-        .ok_or_else(|| NnError::Input("interpolate: layout".into()))?;
+    let src = xs.as_slice().expect("standard layout");
     let mut out = Array4::<T>::zeros((n, c, ho, wo));
-    let dst = out
-        .as_slice_mut()
-        .ok_or_else(|| NnError::Input("interpolate: layout".into()))?;
+    let dst = out.as_slice_mut().expect("standard layout");
     let hs: Vec<_> = (0..ho).map(|i| linear_taps::<T>(i, h, ho)).collect();
     let ws: Vec<_> = (0..wo).map(|j| linear_taps::<T>(j, w, wo)).collect();
     dst.par_chunks_mut(ho * wo)

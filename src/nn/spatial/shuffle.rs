@@ -50,12 +50,8 @@ pub fn pixel_unshuffle<T: Real>(x: &Array4<T>, r: usize) -> NnResult<Array4<T>> 
     let (ho, wo) = (h / r, w / r);
     let mut y = Array4::<T>::zeros((n, c * r * r, ho, wo));
     let xs = x.as_standard_layout();
-    let src = xs
-        .as_slice()
-        .ok_or_else(|| NnError::Input("pixel_unshuffle: layout".into()))?;
-    let dst = y
-        .as_slice_mut()
-        .ok_or_else(|| NnError::Input("pixel_unshuffle: layout".into()))?;
+    let src = xs.as_slice().expect("standard layout");
+    let dst = y.as_slice_mut().expect("standard layout");
     if ho * wo == 0 {
         return Ok(y);
     }
