@@ -12,15 +12,6 @@ use descsynth::io::poselist::{read_pose_list, synth_entries, write_pose_list, Po
 use descsynth::report::csv::CsvWriter;
 use std::path::{Path, PathBuf};
 
-/// Where translations are interpolated.
-#[derive(clap::ValueEnum, Clone, Copy, Debug)]
-pub enum Space {
-    /// The camera-from-world translation (the paper's equations).
-    Extrinsic,
-    /// The camera centre (a straight path in the world).
-    Center,
-}
-
 /// Whose equations synthesise the poses.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Convention {
@@ -56,7 +47,7 @@ pub enum PosesCommand {
         dedup: bool,
         /// Where translations are measured and interpolated (paper convention only).
         #[arg(long, value_enum, default_value = "extrinsic")]
-        space: Space,
+        space: InterpolationSpace,
         /// The paper's equations or the published script's behaviour.
         #[arg(long, value_enum, default_value = "paper")]
         convention: Convention,
@@ -234,21 +225,13 @@ pub fn run(cmd: PosesCommand) -> anyhow::Result<()> {
         } => {
             if convention == Convention::Upstream {
                 anyhow::ensure!(
-                    !dedup && matches!(space, Space::Extrinsic),
+                    !dedup && space == InterpolationSpace::Extrinsic,
                     "--dedup and --space center apply to --convention paper only (the script has neither)"
                 );
                 return synth_upstream(&poses, k, n, &out);
             }
             let train = read_pose_list(&poses)?;
-            let opts = SynthesisOptions {
-                k,
-                n,
-                dedup,
-                space: match space {
-                    Space::Extrinsic => InterpolationSpace::Extrinsic,
-                    Space::Center => InterpolationSpace::Center,
-                },
-            };
+            let opts = SynthesisOptions { k, n, dedup, space };
             let extrinsics: Vec<_> = train.iter().map(|e| e.pose).collect();
             let synth = synthesize_poses(&extrinsics, &opts)
                 .with_context(|| format!("synthesising poses from {}", poses.display()))?;

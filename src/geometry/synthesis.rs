@@ -26,7 +26,7 @@ use super::GeometryError;
 use nalgebra::{RealField, Vector3};
 
 /// Where translations are measured and interpolated.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum InterpolationSpace {
     /// The camera-from-world translation t (the paper's equations).
     #[default]

@@ -93,139 +93,159 @@ impl Component {
     }
 }
 
-/// Sizes and settings of the golden sets (the flags of `descsynth oracle export`; the defaults
-/// are those of the committed set `fixtures/golden/seed0`).
-#[derive(Clone, Debug, PartialEq)]
+/// Sizes and settings of the golden sets: the flags of `descsynth oracle export`, whose defaults
+/// ([`GoldenSettings::default`]) are those of the committed set `fixtures/golden/seed0`.
+#[derive(Clone, Debug, PartialEq, clap::Args)]
 pub struct GoldenSettings {
-    /// Seed of the random weights and inputs (and of PnP's RANSAC).
+    /// Seed of the random weights and inputs.
+    #[arg(long, default_value_t = 0)]
     pub seed: u64,
+
+    // --- SuperPoint / XFeat
     /// Image width (default: SuperPoint 160, XFeat 96).
+    #[arg(long)]
     pub width: Option<usize>,
     /// Image height (default: SuperPoint 120, XFeat 64).
+    #[arg(long)]
     pub height: Option<usize>,
-    /// Gain on the random detector-logit weights (default: SuperPoint 1, XFeat 2).
+    /// Gain on the random detector-logit weights (SuperPoint convPb, XFeat keypoint_head.3);
+    /// default: SuperPoint 1, XFeat 2.
+    #[arg(long)]
     pub logit_gain: Option<f64>,
     /// Detection threshold (default: SuperPoint 0.0005, XFeat 0.05).
+    #[arg(long)]
     pub detection_threshold: Option<f64>,
     /// SuperPoint NMS radius.
+    #[arg(long, default_value_t = 4)]
     pub nms_radius: usize,
     /// SuperPoint border pixels removed.
+    #[arg(long, default_value_t = 4)]
     pub remove_borders: usize,
-    /// SuperPoint maximum number of keypoints (`None`: all).
+    /// SuperPoint maximum number of keypoints (default: all).
+    #[arg(long)]
     pub max_keypoints: Option<usize>,
     /// XFeat maximum number of keypoints.
+    #[arg(long, default_value_t = 4096)]
     pub top_k: usize,
+
+    // --- LightGlue
     /// LightGlue keypoints in image 0.
+    #[arg(long, default_value_t = 128)]
     pub keypoints0: usize,
     /// LightGlue keypoints in image 1.
+    #[arg(long, default_value_t = 112)]
     pub keypoints1: usize,
     /// Share of min(M, N) keypoints of image 1 that are perturbed copies of image 0's.
+    #[arg(long, default_value_t = 0.75)]
     pub overlap: f64,
     /// LightGlue input descriptor dimension.
+    #[arg(long, default_value_t = 256)]
     pub input_dim: usize,
     /// LightGlue transformer width.
+    #[arg(long, default_value_t = 64)]
     pub descriptor_dim: usize,
     /// LightGlue transformer layers.
+    #[arg(long, default_value_t = 2)]
     pub layers: usize,
     /// LightGlue attention heads.
+    #[arg(long, default_value_t = 4)]
     pub heads: usize,
     /// LightGlue match threshold.
+    #[arg(long, default_value_t = 0.1)]
     pub filter_threshold: f64,
+
+    // --- D2S
     /// D2S descriptor dimension D.
+    #[arg(long, default_value_t = 32)]
     pub d2s_dim: usize,
-    /// D2S GNN layers.
+    /// D2S GNN layers L.
+    #[arg(long, default_value_t = 2)]
     pub d2s_layers: usize,
     /// D2S attention heads.
+    #[arg(long, default_value_t = 4)]
     pub d2s_heads: usize,
     /// D2S keypoints N.
+    #[arg(long, default_value_t = 100)]
     pub d2s_points: usize,
-    /// Hash-grid variant name (`tcnn` or `nerfstudio`).
+
+    // --- hash grid
+    /// Hash-grid variant: tcnn or nerfstudio.
+    #[arg(long, default_value = "tcnn", value_parser = ["tcnn", "nerfstudio"])]
     pub variant: String,
     /// Hash-grid levels L.
+    #[arg(long, default_value_t = 4)]
     pub levels: usize,
     /// Hash-grid coarsest resolution.
+    #[arg(long, default_value_t = 16.0)]
     pub min_res: f64,
     /// Hash-grid finest resolution.
+    #[arg(long, default_value_t = 128.0)]
     pub max_res: f64,
     /// log2 of the per-level table size T.
+    #[arg(long, default_value_t = 10)]
     pub log2_table: u32,
     /// Features per level F.
+    #[arg(long, default_value_t = 2)]
     pub features: usize,
     /// Hash-grid positions N.
+    #[arg(long, default_value_t = 256)]
     pub positions: usize,
-    /// Rays R of the volume rendering.
+
+    // --- volume rendering
+    /// Rays R.
+    #[arg(long, default_value_t = 16)]
     pub rays: usize,
     /// Samples per ray S.
+    #[arg(long, default_value_t = 32)]
     pub samples: usize,
+
+    // --- PnP
     /// PnP problems.
+    #[arg(long, default_value_t = 3)]
     pub problems: usize,
     /// Correspondences per PnP problem.
+    #[arg(long, default_value_t = 100)]
     pub pnp_points: usize,
     /// Share of outlier correspondences.
+    #[arg(long, default_value_t = 0.3)]
     pub outlier_ratio: f64,
     /// Pixel noise (standard deviation) of the inliers.
+    #[arg(long, default_value_t = 0.5)]
     pub noise: f64,
-    /// SIMPLE_PINHOLE camera `"f,cx,cy"` ([`super::pnp::parse_camera`]).
+    /// SIMPLE_PINHOLE camera "f,cx,cy".
+    #[arg(long, default_value = "525,320,240")]
     pub camera: String,
     /// RANSAC inlier threshold in pixels.
+    #[arg(long, default_value_t = 12.0)]
     pub threshold: f64,
+
+    // --- pose synthesis
     /// Training poses P.
+    #[arg(long, default_value_t = 6)]
     pub train_poses: usize,
     /// Neighbours per training pose.
+    #[arg(long, default_value_t = 2)]
     pub k: usize,
     /// Poses per pair.
+    #[arg(long, default_value_t = 3)]
     pub n: usize,
     /// Emit mutual-neighbour pairs once.
+    #[arg(long)]
     pub dedup: bool,
     /// Where translations are interpolated.
+    #[arg(long, value_enum, default_value = "extrinsic")]
     pub space: InterpolationSpace,
 }
 
 impl Default for GoldenSettings {
+    /// The flags' defaults (those of an `oracle export` without component flags).
     fn default() -> Self {
-        GoldenSettings {
-            seed: 0,
-            width: None,
-            height: None,
-            logit_gain: None,
-            detection_threshold: None,
-            nms_radius: 4,
-            remove_borders: 4,
-            max_keypoints: None,
-            top_k: 4096,
-            keypoints0: 128,
-            keypoints1: 112,
-            overlap: 0.75,
-            input_dim: 256,
-            descriptor_dim: 64,
-            layers: 2,
-            heads: 4,
-            filter_threshold: 0.1,
-            d2s_dim: 32,
-            d2s_layers: 2,
-            d2s_heads: 4,
-            d2s_points: 100,
-            variant: "tcnn".into(),
-            levels: 4,
-            min_res: 16.0,
-            max_res: 128.0,
-            log2_table: 10,
-            features: 2,
-            positions: 256,
-            rays: 16,
-            samples: 32,
-            problems: 3,
-            pnp_points: 100,
-            outlier_ratio: 0.3,
-            noise: 0.5,
-            camera: "525,320,240".into(),
-            threshold: 12.0,
-            train_poses: 6,
-            k: 2,
-            n: 3,
-            dedup: false,
-            space: InterpolationSpace::Extrinsic,
+        #[derive(clap::Parser)]
+        struct Defaults {
+            #[command(flatten)]
+            settings: GoldenSettings,
         }
+        <Defaults as clap::Parser>::parse_from(["export"]).settings
     }
 }
 

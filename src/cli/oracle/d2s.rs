@@ -1,9 +1,9 @@
 //! `descsynth oracle d2s`: D2S forward, losses and gradients (contract in `descsynth::d2s::oracle`).
 
-use super::PrecisionArg;
 use anyhow::Context;
 use descsynth::d2s::{oracle::run_oracle, D2s};
 use descsynth::io::npz::Npz;
+use descsynth::oracle::Precision;
 use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle d2s`.
@@ -17,7 +17,7 @@ pub struct Args {
     #[command(flatten)]
     pub files: super::Files,
     #[arg(long, value_enum, default_value = "f64")]
-    pub precision: PrecisionArg,
+    pub precision: Precision,
     /// Attention heads (not stored in checkpoints; upstream uses 4).
     #[arg(long, default_value_t = 4)]
     pub heads: usize,
@@ -35,7 +35,7 @@ fn go<T: descsynth::Real>(args: &Args) -> anyhow::Result<()> {
 /// Runs `descsynth oracle d2s`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.precision {
-        PrecisionArg::F64 => go::<f64>(&args),
-        PrecisionArg::F32 => go::<f32>(&args),
+        Precision::F64 => go::<f64>(&args),
+        Precision::F32 => go::<f32>(&args),
     }
 }

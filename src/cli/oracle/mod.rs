@@ -68,22 +68,6 @@ pub fn run_network(
     Ok(())
 }
 
-/// `--precision f64|f32` of the entry points that take it as a value enum.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PrecisionArg {
-    F64,
-    F32,
-}
-
-impl From<PrecisionArg> for Precision {
-    fn from(p: PrecisionArg) -> Precision {
-        match p {
-            PrecisionArg::F64 => Precision::F64,
-            PrecisionArg::F32 => Precision::F32,
-        }
-    }
-}
-
 /// Subcommands of `descsynth oracle`: one entry point per component, the golden files and the
 /// comparison.
 #[derive(Subcommand, Debug)]

@@ -7,6 +7,7 @@
 //! script's behaviour) adds `sample` and the pairs that give no pose, `dropped_i`, `dropped_j`,
 //! `dropped_reason`.
 
+use crate::cli::poses::Convention;
 use anyhow::{bail, Context};
 use descsynth::geometry::synthesis::{InterpolationSpace, SynthesisOptions};
 use descsynth::geometry::upstream::UpstreamOptions;
@@ -14,33 +15,6 @@ use descsynth::io::npz::Npz;
 use descsynth::oracle::poses::{run_oracle, PoseConvention};
 use descsynth::oracle::Precision;
 use std::path::PathBuf;
-
-/// Where translations are measured and interpolated (see [`InterpolationSpace`]).
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Space {
-    /// The camera-from-world translation t (the paper's equations).
-    Extrinsic,
-    /// The camera centre C = -R^T t.
-    Center,
-}
-
-impl From<Space> for InterpolationSpace {
-    fn from(s: Space) -> InterpolationSpace {
-        match s {
-            Space::Extrinsic => InterpolationSpace::Extrinsic,
-            Space::Center => InterpolationSpace::Center,
-        }
-    }
-}
-
-/// Whose equations synthesise the poses.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Convention {
-    /// The paper's equations (section III-B).
-    Paper,
-    /// DescriptorSynthesis4Feat2Map's `create_novel_pose.py` as published.
-    Upstream,
-}
 
 /// Arguments of `descsynth oracle poses`.
 #[derive(clap::Args, Debug, Clone)]
@@ -62,7 +36,7 @@ pub struct Args {
     pub dedup: bool,
     /// Where translations are measured and interpolated (paper convention only).
     #[arg(long, value_enum, default_value = "extrinsic")]
-    pub space: Space,
+    pub space: InterpolationSpace,
     /// The paper's equations or the published script's behaviour.
     #[arg(long, value_enum, default_value = "paper")]
     pub convention: Convention,
@@ -76,7 +50,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let z = Npz::read(&args.input).with_context(|| "reading the input npz")?;
     let convention = match args.convention {
         Convention::Upstream => {
-            if args.dedup || args.space != Space::Extrinsic {
+            if args.dedup || args.space != InterpolationSpace::Extrinsic {
                 bail!("--dedup and --space center apply to --convention paper only (the script has neither)");
             }
             PoseConvention::Upstream(UpstreamOptions {
@@ -87,7 +61,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Convention::Paper => PoseConvention::Paper(SynthesisOptions {
             k: args.k,
             n: args.n,
-            space: args.space.into(),
+            space: args.space,
             dedup: args.dedup,
         }),
     };

@@ -2,9 +2,9 @@
 //! writing `keypoints` (1xKx2, x then y), `keypoint_scores` (1xK), `descriptors` (1xKx256)
 //! (contract in `descsynth::oracle::superpoint`).
 
-use super::PrecisionArg;
 use descsynth::features::superpoint::SuperPointConfig;
 use descsynth::oracle::superpoint::run_oracle;
+use descsynth::oracle::Precision;
 use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle superpoint`.
@@ -19,7 +19,7 @@ pub struct Args {
     pub files: super::Files,
     /// Arithmetic precision.
     #[arg(long, value_enum, default_value = "f64")]
-    pub precision: PrecisionArg,
+    pub precision: Precision,
     /// NMS radius.
     #[arg(long, default_value_t = 4)]
     pub nms_radius: usize,
@@ -42,7 +42,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         detection_threshold: args.detection_threshold,
         max_num_keypoints: args.max_keypoints,
     };
-    let precision = args.precision.into();
+    let precision = args.precision;
     super::run_network(&args.weights, &args.files, |weights, input| {
         run_oracle(weights, config, input, precision)
     })

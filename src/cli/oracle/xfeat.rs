@@ -2,9 +2,9 @@
 //! float in [0, 255]) of an npz, writing `keypoints` (Kx2), `scores` (K), `descriptors` (Kx64)
 //! (contract in `descsynth::oracle::xfeat`).
 
-use super::PrecisionArg;
 use descsynth::features::xfeat::XFeatConfig;
 use descsynth::oracle::xfeat::run_oracle;
+use descsynth::oracle::Precision;
 use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle xfeat`.
@@ -25,7 +25,7 @@ pub struct Args {
     pub detection_threshold: f64,
     /// Arithmetic precision.
     #[arg(long, value_enum, default_value = "f64")]
-    pub precision: PrecisionArg,
+    pub precision: Precision,
 }
 
 /// Runs `descsynth oracle xfeat`.
@@ -34,7 +34,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         top_k: args.top_k,
         detection_threshold: args.detection_threshold,
     };
-    let precision = args.precision.into();
+    let precision = args.precision;
     super::run_network(&args.weights, &args.files, |weights, input| {
         run_oracle(weights, config, input, precision)
     })
