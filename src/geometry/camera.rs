@@ -35,13 +35,7 @@ impl Camera {
         cx: f64,
         cy: f64,
     ) -> Result<Self, GeometryError> {
-        let c = Camera {
-            width,
-            height,
-            model: CameraModel::Pinhole { fx, fy, cx, cy },
-        };
-        c.validate()?;
-        Ok(c)
+        Camera::new(width, height, CameraModel::Pinhole { fx, fy, cx, cy })
     }
 
     /// A SIMPLE_RADIAL camera; same checks as [`Camera::pinhole`].
@@ -53,10 +47,15 @@ impl Camera {
         cy: f64,
         k: f64,
     ) -> Result<Self, GeometryError> {
+        Camera::new(width, height, CameraModel::SimpleRadial { f, cx, cy, k })
+    }
+
+    /// A camera of any model; same checks as [`Camera::pinhole`] ([`Camera::validate`]).
+    pub fn new(width: usize, height: usize, model: CameraModel) -> Result<Self, GeometryError> {
         let c = Camera {
             width,
             height,
-            model: CameraModel::SimpleRadial { f, cx, cy, k },
+            model,
         };
         c.validate()?;
         Ok(c)

@@ -61,18 +61,9 @@ pub enum NovelAppearance {
     Nearest,
 }
 
-impl std::str::FromStr for NovelAppearance {
-    type Err = NerfError;
-    fn from_str(s: &str) -> Result<Self, NerfError> {
-        match s {
-            "mean" => Ok(NovelAppearance::Mean),
-            "nearest" => Ok(NovelAppearance::Nearest),
-            _ => Err(NerfError::Config(format!(
-                "unknown novel-view appearance '{s}' (mean, nearest)"
-            ))),
-        }
-    }
-}
+crate::util::from_str_by_name!(NovelAppearance, NerfError, |s| NerfError::Config(format!(
+    "unknown novel-view appearance '{s}' (mean, nearest)"
+)), { "mean" => Mean, "nearest" => Nearest });
 
 /// A trained (or training) NeRF.
 #[derive(Clone, Debug)]

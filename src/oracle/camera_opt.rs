@@ -56,10 +56,7 @@ pub fn run_oracle(input: &Npz, precision: Precision) -> Result<Npz, OracleError>
         grad_origins: &go,
         grad_directions: &gd,
     };
-    match precision {
-        Precision::F64 => correct::<f64>(&rays),
-        Precision::F32 => correct::<f32>(&rays),
-    }
+    super::by_precision!(precision, correct(&rays))
 }
 
 /// The checked float64 inputs.

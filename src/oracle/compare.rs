@@ -338,24 +338,34 @@ fn is_exact(d: &Data) -> bool {
     !matches!(d, Data::F64(_) | Data::F32(_) | Data::F16(_))
 }
 
+impl ArrayReport {
+    /// The report of `name` before any value is compared: shapes and dtypes of the arrays that
+    /// exist, no statistics.
+    fn unmeasured(name: &str, status: Status, e: Option<&NdArray>, a: Option<&NdArray>) -> Self {
+        ArrayReport {
+            name: name.to_string(),
+            status,
+            expected_shape: e.map(|x| x.shape.clone()),
+            actual_shape: a.map(|x| x.shape.clone()),
+            expected_dtype: e.map(|x| x.data.dtype_name().to_string()),
+            actual_dtype: a.map(|x| x.data.dtype_name().to_string()),
+            dtype_differs: false,
+            exact: false,
+            max_abs: 0.0,
+            max_rel: 0.0,
+            mismatches: 0,
+            nan_actual: 0,
+            count: 0,
+            worst: None,
+        }
+    }
+}
+
 /// Compares one expected array with one actual array of the same name.
 pub fn compare_arrays(name: &str, e: &NdArray, a: &NdArray, tol: Tolerance) -> ArrayReport {
-    let mut r = ArrayReport {
-        name: name.to_string(),
-        status: Status::Pass,
-        expected_shape: Some(e.shape.clone()),
-        actual_shape: Some(a.shape.clone()),
-        expected_dtype: Some(e.data.dtype_name().to_string()),
-        actual_dtype: Some(a.data.dtype_name().to_string()),
-        dtype_differs: e.data.dtype_name() != a.data.dtype_name(),
-        exact: is_exact(&e.data) || is_exact(&a.data),
-        max_abs: 0.0,
-        max_rel: 0.0,
-        mismatches: 0,
-        nan_actual: 0,
-        count: 0,
-        worst: None,
-    };
+    let mut r = ArrayReport::unmeasured(name, Status::Pass, Some(e), Some(a));
+    r.dtype_differs = e.data.dtype_name() != a.data.dtype_name();
+    r.exact = is_exact(&e.data) || is_exact(&a.data);
     if e.shape != a.shape {
         r.status = Status::ShapeMismatch;
         return r;
@@ -459,26 +469,14 @@ pub fn compare_npz(expected: &Npz, actual: &Npz, tol: Tolerance) -> CompareRepor
         .into_iter()
         .map(|n| match (expected.arrays.get(n), actual.arrays.get(n)) {
             (Some(e), Some(a)) => compare_arrays(n, e, a, tol),
-            (e, a) => ArrayReport {
-                name: n.clone(),
-                status: if e.is_some() {
+            (e, a) => {
+                let status = if e.is_some() {
                     Status::MissingActual
                 } else {
                     Status::MissingExpected
-                },
-                expected_shape: e.map(|x| x.shape.clone()),
-                actual_shape: a.map(|x| x.shape.clone()),
-                expected_dtype: e.map(|x| x.data.dtype_name().to_string()),
-                actual_dtype: a.map(|x| x.data.dtype_name().to_string()),
-                dtype_differs: false,
-                exact: false,
-                max_abs: 0.0,
-                max_rel: 0.0,
-                mismatches: 0,
-                nan_actual: 0,
-                count: 0,
-                worst: None,
-            },
+                };
+                ArrayReport::unmeasured(n, status, e, a)
+            }
         })
         .collect();
     CompareReport::new(

@@ -25,10 +25,7 @@ pub fn run_oracle(
     input: &Npz,
     precision: Precision,
 ) -> Result<Npz, OracleError> {
-    match precision {
-        Precision::F64 => run_t::<f64>(config, input),
-        Precision::F32 => run_t::<f32>(config, input),
-    }
+    super::by_precision!(precision, run_t(config, input))
 }
 
 fn run_t<T: Real>(config: HashGridConfig, input: &Npz) -> Result<Npz, OracleError> {

@@ -33,10 +33,7 @@ pub fn run_oracle(
     input: &Npz,
     precision: Precision,
 ) -> Result<Npz, OracleError> {
-    match precision {
-        Precision::F64 => run_t::<f64>(weights, config, input),
-        Precision::F32 => run_t::<f32>(weights, config, input),
-    }
+    super::by_precision!(precision, run_t(weights, config, input))
 }
 
 /// A `K x cols` matrix from an array of shape `1 x K x cols` or `K x cols`.

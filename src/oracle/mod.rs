@@ -40,7 +40,7 @@ use crate::Real;
 
 /// Floating-point precision an oracle contract computes in (`--precision f64|f32`); inputs are
 /// read as float64 and rounded once to the working type, outputs are written in that type.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Precision {
     /// float64: the ground truth.
     F64,
@@ -48,16 +48,21 @@ pub enum Precision {
     F32,
 }
 
-impl std::str::FromStr for Precision {
-    type Err = OracleError;
-    fn from_str(s: &str) -> Result<Self, OracleError> {
-        match s {
-            "f64" => Ok(Precision::F64),
-            "f32" => Ok(Precision::F32),
-            other => Err(OracleError::Precision(other.to_string())),
+crate::util::from_str_by_name!(Precision, OracleError, |s| OracleError::Precision(s.to_string()), {
+    "f64" => F64,
+    "f32" => F32,
+});
+
+/// Calls the generic `$f::<T>(args)` with `T` the precision's type: `by_precision!(p, f(a, b))`.
+macro_rules! by_precision {
+    ($p:expr, $f:ident($($arg:expr),* $(,)?)) => {
+        match $p {
+            $crate::oracle::Precision::F64 => $f::<f64>($($arg),*),
+            $crate::oracle::Precision::F32 => $f::<f32>($($arg),*),
         }
-    }
+    };
 }
+pub(crate) use by_precision;
 
 /// A bad input of an oracle contract.
 #[derive(Debug, thiserror::Error)]

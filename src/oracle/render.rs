@@ -66,10 +66,7 @@ pub fn run_oracle(input: &Npz, precision: Precision) -> Result<Npz, OracleError>
         grad_depth: &ud,
         grad_accumulation: &ua,
     };
-    Ok(match precision {
-        Precision::F64 => render::<f64>(&arrays),
-        Precision::F32 => render::<f32>(&arrays),
-    })
+    Ok(super::by_precision!(precision, render(&arrays)))
 }
 
 /// The checked float64 inputs.

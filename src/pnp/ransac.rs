@@ -88,6 +88,21 @@ pub fn required_iterations(
     }
 }
 
+/// Refines `model` (one local optimisation) and keeps it when it scores better than the best.
+fn local_optimisation<E: Estimator>(
+    est: &mut E,
+    mut model: E::Model,
+    out: &mut RansacOutput<E::Model>,
+) {
+    out.lo_steps += est.refine(&mut model);
+    out.lo_runs += 1;
+    let sc = est.score(&model, out.score.cost);
+    if sc.cost < out.score.cost {
+        out.score = sc;
+        out.model = Some(model);
+    }
+}
+
 /// Runs LO-RANSAC; deterministic for the state of `rng`.
 pub fn ransac<E: Estimator>(
     est: &mut E,
@@ -138,14 +153,7 @@ pub fn ransac<E: Estimator>(
             continue;
         };
         if cfg.lo {
-            let mut refined = models[bi].clone();
-            out.lo_steps += est.refine(&mut refined);
-            out.lo_runs += 1;
-            let sc = est.score(&refined, out.score.cost);
-            if sc.cost < out.score.cost {
-                out.score = sc;
-                out.model = Some(refined);
-            }
+            local_optimisation(est, models[bi].clone(), &mut out);
         }
         let w = out.score.inliers as f64 / n as f64;
         dynamic_max = required_iterations(
@@ -158,15 +166,8 @@ pub fn ransac<E: Estimator>(
     }
     out.iterations = it;
     if cfg.final_lo {
-        if let Some(m) = out.model.as_ref() {
-            let mut refined = m.clone();
-            out.lo_steps += est.refine(&mut refined);
-            out.lo_runs += 1;
-            let sc = est.score(&refined, out.score.cost);
-            if sc.cost < out.score.cost {
-                out.score = sc;
-                out.model = Some(refined);
-            }
+        if let Some(m) = out.model.clone() {
+            local_optimisation(est, m, &mut out);
         }
     }
     out

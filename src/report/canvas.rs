@@ -195,39 +195,18 @@ impl Canvas {
     /// Draws `text` with the top of its line at `y` and its pen starting at `x`, in the face of
     /// `scale` (1: 11 px, 2: 18 px; [`font`](super::font)).
     pub fn text(&mut self, x: i64, y: i64, text: &str, scale: usize, c: Color) {
-        let mut pen = x;
-        for ch in text.chars() {
-            let g = font::glyph(ch, scale);
-            for gy in 0..g.h as i64 {
-                for gx in 0..g.w as i64 {
-                    self.blend(
-                        pen + g.dx as i64 + gx,
-                        y + g.dy as i64 + gy,
-                        c,
-                        g.at(gx, gy),
-                    );
-                }
-            }
-            pen += g.advance as i64;
-        }
+        glyph_pixels(text, scale, |pen, gx, gy, a| {
+            self.blend(x + pen + gx, y + gy, c, a)
+        });
     }
 
     /// Draws `text` rotated 90 degrees counter-clockwise (reading bottom to top), the pen starting
     /// at (x, y) and the top of its line at column `x` (for y-axis labels).
     pub fn text_vertical(&mut self, x: i64, y: i64, text: &str, scale: usize, c: Color) {
-        let mut pen = y;
-        for ch in text.chars() {
-            let g = font::glyph(ch, scale);
-            for gy in 0..g.h as i64 {
-                for gx in 0..g.w as i64 {
-                    // glyph column goes up, glyph row goes right
-                    let px = x + g.dy as i64 + gy;
-                    let py = pen - (g.dx as i64 + gx);
-                    self.blend(px, py, c, g.at(gx, gy));
-                }
-            }
-            pen -= g.advance as i64;
-        }
+        // glyph column goes up, glyph row goes right
+        glyph_pixels(text, scale, |pen, gx, gy, a| {
+            self.blend(x + gy, y - (pen + gx), c, a)
+        });
     }
 
     /// Draws `text` horizontally centred on `cx` with its top at `y`.
@@ -259,6 +238,22 @@ impl Canvas {
             path: path.to_path_buf(),
             source,
         })
+    }
+}
+
+/// Calls `f(pen, gx, gy, coverage)` for every pixel of every glyph of `text` in the face of
+/// `scale`: the pen starts at 0 and advances along the line, (gx, gy) is the pixel's offset from
+/// the pen and the line's top (the glyph's placement included).
+fn glyph_pixels(text: &str, scale: usize, mut f: impl FnMut(i64, i64, i64, u8)) {
+    let mut pen = 0i64;
+    for ch in text.chars() {
+        let g = font::glyph(ch, scale);
+        for gy in 0..g.h as i64 {
+            for gx in 0..g.w as i64 {
+                f(pen, g.dx as i64 + gx, g.dy as i64 + gy, g.at(gx, gy));
+            }
+        }
+        pen += g.advance as i64;
     }
 }
 

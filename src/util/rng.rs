@@ -22,7 +22,11 @@ fn splitmix64(state: &mut u64) -> u64 {
 impl Rng {
     /// A generator whose whole stream is fixed by `seed`.
     pub fn new(seed: u64) -> Self {
-        let mut sm = seed;
+        Rng::from_splitmix(seed)
+    }
+
+    /// The state of four consecutive outputs of splitmix64 started at `sm`.
+    fn from_splitmix(mut sm: u64) -> Self {
         let s = [
             splitmix64(&mut sm),
             splitmix64(&mut sm),
@@ -36,15 +40,9 @@ impl Rng {
     /// Depends only on this generator's seed state and `stream`, not on how many numbers were drawn
     /// from the forks before it.
     pub fn fork(&self, stream: u64) -> Self {
-        let mut sm =
-            self.s[0] ^ self.s[2].rotate_left(17) ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03);
-        let s = [
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-        ];
-        Rng { s }
+        Rng::from_splitmix(
+            self.s[0] ^ self.s[2].rotate_left(17) ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03),
+        )
     }
 
     /// Next 64 random bits.

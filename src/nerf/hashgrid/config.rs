@@ -13,18 +13,9 @@ pub enum HashVariant {
     Nerfstudio,
 }
 
-impl std::str::FromStr for HashVariant {
-    type Err = NerfError;
-    fn from_str(s: &str) -> Result<Self, NerfError> {
-        match s {
-            "tcnn" => Ok(HashVariant::Tcnn),
-            "nerfstudio" => Ok(HashVariant::Nerfstudio),
-            _ => Err(NerfError::Config(format!(
-                "unknown hash-grid variant '{s}' (expected tcnn or nerfstudio)"
-            ))),
-        }
-    }
-}
+crate::util::from_str_by_name!(HashVariant, NerfError, |s| NerfError::Config(format!(
+    "unknown hash-grid variant '{s}' (expected tcnn or nerfstudio)"
+)), { "tcnn" => Tcnn, "nerfstudio" => Nerfstudio });
 
 /// Hyper-parameters of a hash encoding (nerfacto's names: num_levels, min_res, max_res,
 /// log2_hashmap_size, features_per_level).

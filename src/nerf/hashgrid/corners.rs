@@ -71,20 +71,7 @@ impl<T: Real> HashGrid<T> {
                     };
                     c.rows[idx] = (lv.offset + (local as usize % lv.size)) as u32;
                     c.weights[idx] = w;
-                    for d in 0..3 {
-                        let sign = if idx & (1 << d) == 0 {
-                            -T::one()
-                        } else {
-                            T::one()
-                        };
-                        let mut g = sign * scale;
-                        for e in 0..3 {
-                            if e != d {
-                                g *= fac[e];
-                            }
-                        }
-                        c.dweights[idx][d] = g;
-                    }
+                    c.dweights[idx] = weight_gradient(idx, scale, &fac);
                 }
             }
             HashVariant::Nerfstudio => {
@@ -119,20 +106,7 @@ impl<T: Real> HashGrid<T> {
                         ^ (pos[2].wrapping_mul(PRIMES[2] as i64));
                     c.rows[idx] = (lv.offset as i64 + h.rem_euclid(size)) as u32;
                     c.weights[idx] = w;
-                    for d in 0..3 {
-                        let sign = if idx & (1 << d) == 0 {
-                            -T::one()
-                        } else {
-                            T::one()
-                        };
-                        let mut g = sign * scale;
-                        for e in 0..3 {
-                            if e != d {
-                                g *= fac[e];
-                            }
-                        }
-                        c.dweights[idx][d] = g;
-                    }
+                    c.dweights[idx] = weight_gradient(idx, scale, &fac);
                 }
             }
         }
@@ -287,4 +261,26 @@ impl<T: Real> HashGrid<T> {
             }
         }
     }
+}
+
+/// The gradient of corner `idx`'s trilinear weight with respect to the position: along `d`,
+/// `±scale` (minus for the lower corner) times the other two factors, in axis order.
+#[inline(always)]
+fn weight_gradient<T: Real>(idx: usize, scale: T, fac: &[T; 3]) -> [T; 3] {
+    let mut out = [T::zero(); 3];
+    for (d, o) in out.iter_mut().enumerate() {
+        let sign = if idx & (1 << d) == 0 {
+            -T::one()
+        } else {
+            T::one()
+        };
+        let mut g = sign * scale;
+        for e in 0..3 {
+            if e != d {
+                g *= fac[e];
+            }
+        }
+        *o = g;
+    }
+    out
 }

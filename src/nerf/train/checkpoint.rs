@@ -136,36 +136,21 @@ pub(super) fn write_checkpoint<T: Real>(
 ) -> Result<(), NerfError> {
     let mut npz = Npz::new();
     model.insert_params(&mut npz);
-    let f = |v: &[T]| {
-        v.iter()
-            .map(|x| x.to_f64_lossless() as f32)
-            .collect::<Vec<f32>>()
-    };
-    npz.insert(
-        "adam.table_m",
-        NdArray::f32(&[adam.table_m.len()], f(&adam.table_m)),
-    );
-    npz.insert(
-        "adam.table_v",
-        NdArray::f32(&[adam.table_v.len()], f(&adam.table_v)),
-    );
-    npz.insert(
-        "adam.dense_m",
-        NdArray::f32(&[adam.dense_m.len()], f(&adam.dense_m)),
-    );
-    npz.insert(
-        "adam.dense_v",
-        NdArray::f32(&[adam.dense_v.len()], f(&adam.dense_v)),
-    );
+    let mut moments = vec![
+        ("adam.table_m", &adam.table_m),
+        ("adam.table_v", &adam.table_v),
+        ("adam.dense_m", &adam.dense_m),
+        ("adam.dense_v", &adam.dense_v),
+    ];
     if !adam.camera_m.is_empty() {
-        npz.insert(
-            "adam.camera_m",
-            NdArray::f32(&[adam.camera_m.len()], f(&adam.camera_m)),
-        );
-        npz.insert(
-            "adam.camera_v",
-            NdArray::f32(&[adam.camera_v.len()], f(&adam.camera_v)),
-        );
+        moments.extend([
+            ("adam.camera_m", &adam.camera_m),
+            ("adam.camera_v", &adam.camera_v),
+        ]);
+    }
+    for (name, v) in moments {
+        let f32s = v.iter().map(|x| x.to_f64_lossless() as f32).collect();
+        npz.insert(name, NdArray::f32(&[v.len()], f32s));
     }
     npz.insert("step", NdArray::i64(&[1], vec![model.meta.step as i64]));
     let prog = serde_json::to_vec(progress).map_err(|e| NerfError::File {

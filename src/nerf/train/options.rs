@@ -21,19 +21,9 @@ pub enum Preset {
     Quality,
 }
 
-impl std::str::FromStr for Preset {
-    type Err = NerfError;
-    fn from_str(s: &str) -> Result<Self, NerfError> {
-        match s {
-            "ci" => Ok(Preset::Ci),
-            "laptop" => Ok(Preset::Laptop),
-            "quality" => Ok(Preset::Quality),
-            _ => Err(NerfError::Config(format!(
-                "unknown preset '{s}' (ci, laptop, quality)"
-            ))),
-        }
-    }
-}
+crate::util::from_str_by_name!(Preset, NerfError, |s| NerfError::Config(format!(
+    "unknown preset '{s}' (ci, laptop, quality)"
+)), { "ci" => Ci, "laptop" => Laptop, "quality" => Quality });
 
 /// Training options.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
