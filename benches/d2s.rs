@@ -24,7 +24,7 @@ fn bench(c: &mut Criterion) {
         b.iter(|| pool.install(|| model.predict(&desc).unwrap()))
     });
     let cfg = Preset::Paper.config();
-    let adam = Adam::new(&model.params(), cfg.adam);
+    let adam = Adam::new(model.params(), cfg.adam);
     // iteration 0.9 * total: the reprojection term is active, as in the last 20% of a run
     let mut st = TrainState {
         model: model.clone(),

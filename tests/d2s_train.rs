@@ -383,7 +383,7 @@ fn steps_are_bit_identical_for_one_and_two_threads() {
                 cfg.seed,
             )
             .unwrap();
-            let adam = Adam::new(&model.params(), cfg.adam);
+            let adam = Adam::new(model.params(), cfg.adam);
             let mut st = TrainState {
                 model,
                 adam,
@@ -486,7 +486,7 @@ fn fresh_state(cfg: &TrainConfig, set: &TrainingSet) -> TrainState<f64> {
         set,
     )
     .unwrap();
-    let adam = Adam::new(&model.params(), cfg.adam);
+    let adam = Adam::new(model.params(), cfg.adam);
     TrainState {
         model,
         adam,
@@ -567,7 +567,7 @@ fn batch_gradient_is_the_mean_of_the_images_gradients() {
         let lb = train_step_batch(&mut b, &[img], &cfg, 1e-3).unwrap();
         assert_eq!(la.total.to_bits(), lb.total.to_bits());
     }
-    assert!(bits_equal(&a.model.params(), &b.model.params()));
+    assert!(bits_equal(a.model.params(), b.model.params()));
     // an empty batch is a typed error
     assert!(batch_gradients::<f64>(&st.model, &[], &cfg, 0).is_err());
 }
@@ -606,7 +606,7 @@ fn batched_training_is_deterministic_and_resumable() {
     train_until::<f64>(&set, &b, &cfg, false, 4).unwrap();
     let (resumed, rep) = train::<f64>(&set, &b, &cfg, true).unwrap();
     assert_eq!(rep.start_iteration, 4);
-    assert!(bits_equal(&full.params(), &resumed.params()));
+    assert!(bits_equal(full.params(), resumed.params()));
     // a different batch is a different configuration: its checkpoint is refused
     let one = TrainConfig {
         batch_images: 1,

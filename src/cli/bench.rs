@@ -251,7 +251,7 @@ fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
                 (format!("{k} keypoints, D 256, 5 layers"), s)
             } else {
                 let cfg = Preset::Paper.config();
-                let adam = Adam::new(&model.params(), cfg.adam);
+                let adam = Adam::new(model.params(), cfg.adam);
                 // iteration 0.9 T: the reprojection term is active, as in the last 20 % of a run
                 let at = cfg.iterations * 9 / 10;
                 let mut st = TrainState {

@@ -516,7 +516,7 @@ pub fn load_checkpoint<T: Real>(
         .filter(|v| v.len() == 3)
         .ok_or_else(|| bad("state must hold 3 integers".into()))?;
     let mut model = D2s::<T>::new_random(model_config, cfg.seed)?;
-    let mut adam = Adam::new(&model.params(), cfg.adam);
+    let mut adam = Adam::new(model.params(), cfg.adam);
     let names: Vec<String> = model.params().names().to_vec();
     for (id, name) in names.iter().enumerate() {
         let shape = model.params().value(id).shape().to_vec();
@@ -609,7 +609,7 @@ pub fn train_until<T: Real>(
         load_checkpoint::<T>(&ckpt, cfg, model_config)?
     } else {
         let model = initial_model::<T>(cfg, model_config, set)?;
-        let adam = Adam::new(&model.params(), cfg.adam);
+        let adam = Adam::new(model.params(), cfg.adam);
         TrainState {
             model,
             adam,
