@@ -16,7 +16,7 @@ fn keypoint_file(z: &Npz, side: usize, path: &Path) {
         NdArray::f64(&[k.shape()[0], 2], k.to_f64_vec()),
     );
     let d = z.get(&format!("descriptors{side}")).unwrap();
-    w.insert("descriptors", NdArray::f64(&d.shape(), d.to_f64_vec()));
+    w.insert("descriptors", NdArray::f64(d.shape(), d.to_f64_vec()));
     let size = z.get("image_size").unwrap().to_f64_vec();
     w.insert("image_size", NdArray::f64(&[2], size));
     w.write(path).unwrap();

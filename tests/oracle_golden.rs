@@ -151,7 +151,7 @@ fn export(isa: &str, out: &Path) {
 /// The values of an array widened to 64 bits: float bits (float32 / float16 widened exactly to
 /// float64), or integers and bools as `i64`.
 fn words(a: &NdArray) -> Vec<u64> {
-    match &a.data() {
+    match a.data() {
         Data::F64(_) | Data::F32(_) | Data::F16(_) => {
             a.to_f64_vec().iter().map(|v| v.to_bits()).collect()
         }

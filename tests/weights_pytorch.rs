@@ -46,7 +46,7 @@ fn assert_same(
             .get(name)
             .unwrap_or_else(|| panic!("{label}: '{name}' missing from the .pt"));
         assert_eq!(t.shape(), a.shape(), "{name}: shape");
-        match (&t.data(), &a.data()) {
+        match (t.data(), a.data()) {
             (Data::F32(x), Data::F32(y)) => {
                 let same = x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits());
                 assert!(same && x.len() == y.len(), "{name}: values differ");

@@ -145,8 +145,8 @@ fn seeded_weights(spec: &serde_json::Value) -> BTreeMap<String, NdArray> {
     };
     map.into_iter()
         .map(|(k, v)| {
-            let v = match &v.data() {
-                Data::F64(x) => NdArray::f32(&v.shape(), x.iter().map(|&a| a as f32).collect()),
+            let v = match v.data() {
+                Data::F64(x) => NdArray::f32(v.shape(), x.iter().map(|&a| a as f32).collect()),
                 _ => v,
             };
             (k, v)
