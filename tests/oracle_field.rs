@@ -47,7 +47,7 @@ fn with_value(z: &Npz, name: &str, i: usize, dx: f64) -> Npz {
     let mut v = a.to_f64_vec();
     v[i] += dx;
     let mut z = z.clone();
-    z.insert(name, NdArray::f64(&a.shape, v));
+    z.insert(name, NdArray::f64(a.shape(), v));
     z
 }
 
@@ -64,7 +64,7 @@ fn backward_matches_central_differences_in_f64() {
         names.extend(["appearance_embedding", "positions", "directions"]);
         for name in names {
             let grad = out.get(&format!("grad_{name}")).unwrap();
-            assert_eq!(grad.shape, z.get(name).unwrap().shape, "grad_{name}");
+            assert_eq!(grad.shape(), z.get(name).unwrap().shape(), "grad_{name}");
             let grad = grad.to_f64_vec();
             let len = grad.len();
             // every value of the small arrays; a stride through the table, whose rows the
@@ -101,7 +101,7 @@ fn without_embeddings_the_colour_ignores_the_image() {
     assert!(!z.arrays.contains_key("camera_indices"));
     let out = run_oracle(g, ShConvention::Nerfstudio, &z, Precision::F64).unwrap();
     assert!(!out.arrays.contains_key("grad_appearance_embedding"));
-    assert_eq!(out.get("rgb").unwrap().shape, vec![SHAPE.samples, 3]);
+    assert_eq!(out.get("rgb").unwrap().shape(), vec![SHAPE.samples, 3]);
     assert!(out
         .get("density")
         .unwrap()
@@ -116,7 +116,7 @@ fn f32_is_within_the_documented_tolerance_of_f64() {
     let z = example_input(g, SHAPE, 5).unwrap();
     let e = run_oracle(g, ShConvention::Tcnn, &z, Precision::F64).unwrap();
     let a = run_oracle(g, ShConvention::Tcnn, &z, Precision::F32).unwrap();
-    assert_eq!(a.get("rgb").unwrap().data.dtype_name(), "float32");
+    assert_eq!(a.get("rgb").unwrap().data().dtype_name(), "float32");
     let (_, f32_tol) = descsynth::oracle::export::tolerances("field");
     let report = compare_npz(&e, &a, f32_tol.unwrap());
     assert!(report.passed(), "{}", report.table());
@@ -159,7 +159,7 @@ fn the_command_gives_the_contracts_bits() {
         assert_eq!(got.arrays.len(), want.arrays.len());
         for (name, a) in &want.arrays {
             let b = got.get(name).unwrap();
-            assert_eq!(a.shape, b.shape, "{name}");
+            assert_eq!(a.shape(), b.shape(), "{name}");
             assert_eq!(a.to_npy_bytes(), b.to_npy_bytes(), "{name} ({precision})");
         }
     }
