@@ -4,7 +4,7 @@
 //! The problem is also written to `target/pnp_bench_problem.npz` so that the peer
 //! (`benches/peer/pnp_poselib.py`, poselib 2.x) times exactly the same input in the same session:
 //!     cargo bench --bench pnp -- --warm-up-time 1 --measurement-time 3
-//!     /work/venv/bin/python benches/peer/pnp_poselib.py
+//!     target/peer-venv/bin/python benches/peer/pnp_poselib.py
 use criterion::{criterion_group, criterion_main, Criterion};
 use descsynth::geometry::camera::Camera;
 use descsynth::geometry::pose::CamFromWorld;

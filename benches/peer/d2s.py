@@ -3,7 +3,7 @@
 float32, torch.set_num_threads(2). Times one forward (no_grad) and one training step
 (forward + coordinate/reliability/reprojection loss + backward + Adam) on 2048 keypoints.
 
-Run: /work/venv/bin/python benches/peer/d2s.py [--repeats 10]
+Run: target/peer-venv/bin/python benches/peer/d2s.py [--repeats 10]
 Prints JSON with median seconds; peak RSS of the process is reported as well.
 """
 import argparse, json, resource, time

@@ -4,7 +4,7 @@ recipe, docs/components/d2s.md). Uses the PyTorch definition of benches/peer/d2s
 
 Data: a training set written by `tests/d2s_room.rs` (`write_room_sets`, ignored test), e.g.
   D2S_ROOM_DIR=/tmp/d2s-room-320 cargo test --release --test d2s_room -- --ignored write_room_sets
-Run: /work/venv/bin/python benches/peer/d2s_init_scale.py /tmp/d2s-room-320/train
+Run: target/peer-venv/bin/python benches/peer/d2s_init_scale.py /tmp/d2s-room-320/train
 Prints, per configuration, std/mean across keypoints of each hidden ReLU layer and the std (m) of
 the x, y, z outputs across keypoints (measured: ~0.0013 m torch init, ~0.1 m He init).
 """

@@ -1,6 +1,6 @@
 """Paired, interleaved timing of descsynth against its peer, for hosts whose speed drifts.
 
-    /work/venv/bin/python benches/peer/interleave.py --component lightglue [--rounds 8] [--repeats 3]
+    target/peer-venv/bin/python benches/peer/interleave.py --component lightglue [--rounds 8] [--repeats 3]
         [--descsynth target/release/descsynth] [--isa avx2|avx512|scalar]
 
 Each round runs `descsynth bench --component C --repeats R --json ...` and then the peer script

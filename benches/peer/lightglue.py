@@ -1,7 +1,7 @@
 """Peer for benches/lightglue.rs: kornia's LightGlue (PyPI kornia, the port LighterGlue uses) on
 2048 x 2048 random keypoints, float32, torch.set_num_threads(2), no early stopping or pruning.
 
-    /work/venv/bin/python benches/peer/lightglue.py [--repeats 5] [--threads 2] [--only lightglue|lighterglue]
+    target/peer-venv/bin/python benches/peer/lightglue.py [--repeats 5] [--threads 2] [--only lightglue|lighterglue]
 
 Prints the median wall time per forward pass of LightGlue (9 layers, 4 heads, 256-dim, random
 weights) and LighterGlue (6 layers, 1 head, input 64, width 96).

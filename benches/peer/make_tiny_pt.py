@@ -1,6 +1,6 @@
 """Writes the tiny PyTorch checkpoints under fixtures/weights_tiny/ that tests/weights_*.rs read.
 
-Run from the repository root with the project venv:  /work/venv/bin/python benches/peer/make_tiny_pt.py
+Run from the repository root with the project venv:  target/peer-venv/bin/python benches/peer/make_tiny_pt.py
 The values are stated in the tests; this script only has to be re-run if the fixture design changes.
 """
 import collections

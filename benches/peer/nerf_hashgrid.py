@@ -3,7 +3,7 @@
 forward + backward on the CPU: 16 levels, T = 2^19, F = 2, batch 2^16. Prints the median of
 `--repeats` runs after one warm-up, and the forward's share of it.
 
-    /work/venv/bin/python benches/peer/nerf_hashgrid.py [--threads 2]
+    target/peer-venv/bin/python benches/peer/nerf_hashgrid.py [--threads 2]
 """
 import argparse
 import time

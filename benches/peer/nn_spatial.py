@@ -1,7 +1,7 @@
 """Peer of benches/nn_spatial.rs: PyTorch CPU float32 GEMM 1024^3 and conv2d 3x3 64->64 on
 1x64x480x640, 2 threads. Prints GFLOP/s (median of timed repetitions).
 
-Run: /work/venv/bin/python benches/peer/nn_spatial.py
+Run: target/peer-venv/bin/python benches/peer/nn_spatial.py
 """
 import time
 import torch

@@ -5,7 +5,7 @@ Times exactly the problem that `cargo bench --bench pnp` wrote to target/pnp_ben
 poselib's defaults otherwise, single-threaded. Prints `name: value unit` lines.
 
     cargo bench --bench pnp -- --warm-up-time 1 --measurement-time 3
-    /work/venv/bin/python benches/peer/pnp_poselib.py [path/to/problem.npz]
+    target/peer-venv/bin/python benches/peer/pnp_poselib.py [path/to/problem.npz]
 """
 import pathlib
 import sys
