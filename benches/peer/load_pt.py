@@ -1,6 +1,6 @@
 """Peer for the weight reader: torch.load of the released XFeat checkpoints (best of 5, CPU, 1 thread).
 
-Run: DESCSYNTH_REFERENCE=/work/shared/reference target/peer-venv/bin/python benches/peer/load_pt.py
+Run: DESCSYNTH_REFERENCE=../shared/reference target/peer-venv/bin/python benches/peer/load_pt.py
 Compare with: cargo test --release --test weights_pytorch -- --ignored --nocapture
 """
 import os
