@@ -2,7 +2,6 @@
 //! backward, on given parameters and samples (contract in `descsynth::oracle::field`,
 //! docs/ORACLE.md).
 
-use descsynth::nerf::hashgrid::{HashGridConfig, HashVariant};
 use descsynth::nerf::sh::ShConvention;
 use descsynth::oracle::field::run_oracle;
 
@@ -11,24 +10,8 @@ use descsynth::oracle::field::run_oracle;
 #[command(mut_arg("input", |a| a.help("Input npz: hash_table (L*2^T x F), density_mlp_0 (H x L*F), density_mlp_1 (1+G x H), color_mlp_0 (H x 16+G+A), color_mlp_1 (H x H), color_mlp_2 (3 x H), [appearance_embedding (I x A), camera_indices (N)], positions (N x 3), directions (N x 3), upstream_grad_density (N x 1), upstream_grad_rgb (N x 3)")))]
 #[command(mut_arg("output", |a| a.help("Output npz: density (N x 1), rgb (N x 3), grad_hash_table, grad_density_mlp_{0,1}, grad_color_mlp_{0,1,2}, [grad_appearance_embedding], grad_positions, grad_directions (N x 3)")))]
 pub struct Args {
-    /// Hash encoding: tcnn (tiny-cuda-nn HashGrid) or nerfstudio (torch HashEncoding).
-    #[arg(long, default_value = "tcnn")]
-    pub variant: String,
-    /// Number of levels L.
-    #[arg(long, default_value_t = 16)]
-    pub levels: usize,
-    /// Coarsest resolution.
-    #[arg(long, default_value_t = 16.0)]
-    pub min_res: f64,
-    /// Finest resolution.
-    #[arg(long, default_value_t = 2048.0)]
-    pub max_res: f64,
-    /// log2 of the per-level table size T.
-    #[arg(long, default_value_t = 19)]
-    pub log2_table: u32,
-    /// Features per level F.
-    #[arg(long, default_value_t = 2)]
-    pub features: usize,
+    #[command(flatten)]
+    pub grid: super::hashgrid::GridArgs,
     /// Spherical-harmonics signs: tcnn (tiny-cuda-nn, nerfacto on a GPU) or nerfstudio (torch).
     #[arg(long, default_value = "tcnn")]
     pub sh: String,
@@ -38,16 +21,8 @@ pub struct Args {
 
 /// Runs `descsynth oracle field`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let variant: HashVariant = args.variant.parse()?;
+    let grid = args.grid.config()?;
     let sh: ShConvention = args.sh.parse()?;
-    let grid = HashGridConfig {
-        variant,
-        levels: args.levels,
-        min_res: args.min_res,
-        max_res: args.max_res,
-        log2_table: args.log2_table,
-        features: args.features,
-    };
     args.contract
         .run(|input, precision| run_oracle(grid, sh, input, precision))
 }

@@ -9,7 +9,16 @@ use descsynth::oracle::hashgrid::run_oracle;
 #[command(mut_arg("input", |a| a.help("Input npz: hash_table (L*2^T x F, or tcnn's packed rows x F), positions (N x 3), upstream_grad (N x L*F)")))]
 #[command(mut_arg("output", |a| a.help("Output npz: encoded, grad_hash_table, grad_positions")))]
 pub struct Args {
-    /// tcnn (tiny-cuda-nn HashGrid) or nerfstudio (torch HashEncoding).
+    #[command(flatten)]
+    pub grid: GridArgs,
+    #[command(flatten)]
+    pub contract: super::NpzContract,
+}
+
+/// The hash grid's flags, shared by `oracle hashgrid` and `oracle field`.
+#[derive(clap::Args, Debug)]
+pub struct GridArgs {
+    /// Hash encoding: tcnn (tiny-cuda-nn HashGrid) or nerfstudio (torch HashEncoding).
     #[arg(long, default_value = "tcnn")]
     pub variant: String,
     /// Number of levels L.
@@ -27,21 +36,26 @@ pub struct Args {
     /// Features per level F.
     #[arg(long, default_value_t = 2)]
     pub features: usize,
-    #[command(flatten)]
-    pub contract: super::NpzContract,
+}
+
+impl GridArgs {
+    /// The grid these flags name (an unknown variant is an error).
+    pub fn config(&self) -> anyhow::Result<HashGridConfig> {
+        let variant: HashVariant = self.variant.parse()?;
+        Ok(HashGridConfig {
+            variant,
+            levels: self.levels,
+            min_res: self.min_res,
+            max_res: self.max_res,
+            log2_table: self.log2_table,
+            features: self.features,
+        })
+    }
 }
 
 /// Runs `descsynth oracle hashgrid`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let variant: HashVariant = args.variant.parse()?;
-    let config = HashGridConfig {
-        variant,
-        levels: args.levels,
-        min_res: args.min_res,
-        max_res: args.max_res,
-        log2_table: args.log2_table,
-        features: args.features,
-    };
+    let config = args.grid.config()?;
     args.contract
         .run(|input, precision| run_oracle(config, input, precision))
 }
