@@ -198,6 +198,22 @@ pub fn train_with_eval<T: Real>(
         .stop_at
         .map_or(opts.iterations, |s| s.min(opts.iterations));
     let mut end = end;
+    // Writes the checkpoint (when one is kept) of the state after `secs` seconds of training.
+    macro_rules! checkpoint {
+        ($secs:expr) => {
+            if let (Some(p), Some(j)) = (&ckpt_path, &ckpt_meta) {
+                let prog = TrainProgress::of(
+                    &history,
+                    last_loss,
+                    last_mse,
+                    total_samples,
+                    rays_done,
+                    $secs,
+                );
+                write_checkpoint(&model, &adam, &prog, p, j)?;
+            }
+        };
+    }
     for step in start..end {
         if opts
             .time_budget_s
@@ -329,34 +345,13 @@ pub fn train_with_eval<T: Real>(
             ));
         }
         pb.set_position(t as u64);
-        if let (Some(p), Some(j)) = (&ckpt_path, &ckpt_meta) {
-            if t.is_multiple_of(opts.checkpoint_every.max(1)) || t == end {
-                let prog = TrainProgress::of(
-                    &history,
-                    last_loss,
-                    last_mse,
-                    total_samples,
-                    rays_done,
-                    secs,
-                );
-                write_checkpoint(&model, &adam, &prog, p, j)?;
-            }
+        if t.is_multiple_of(opts.checkpoint_every.max(1)) || t == end {
+            checkpoint!(secs);
         }
     }
     pb.finish_and_clear();
-    if let (Some(p), Some(j)) = (&ckpt_path, &ckpt_meta) {
-        if end > start && !end.is_multiple_of(opts.checkpoint_every.max(1)) {
-            let secs = prior_secs + t0.elapsed().as_secs_f64() - eval_secs;
-            let prog = TrainProgress::of(
-                &history,
-                last_loss,
-                last_mse,
-                total_samples,
-                rays_done,
-                secs,
-            );
-            write_checkpoint(&model, &adam, &prog, p, j)?;
-        }
+    if end > start && !end.is_multiple_of(opts.checkpoint_every.max(1)) {
+        checkpoint!(prior_secs + t0.elapsed().as_secs_f64() - eval_secs);
     }
     let secs = prior_secs + t0.elapsed().as_secs_f64() - eval_secs;
     if !heldout.is_empty() && opts.eval_every_s.is_some() {
