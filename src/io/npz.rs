@@ -63,6 +63,18 @@ pub enum NpzError {
     },
 }
 
+/// The elements of `b` as consecutive `N`-byte groups, each decoded by `f` (e.g.
+/// `f32::from_le_bytes`); a trailing partial group is ignored.
+pub fn decode_elements<const N: usize, T>(b: &[u8], f: fn([u8; N]) -> T) -> Vec<T> {
+    b.chunks_exact(N)
+        .map(|c| {
+            let mut a = [0u8; N];
+            a.copy_from_slice(c);
+            f(a)
+        })
+        .collect()
+}
+
 /// The element data of an array, in the dtype it was stored with.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Data {

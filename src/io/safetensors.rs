@@ -9,7 +9,7 @@
 //! Checks on read: header length within the file, valid JSON object, known dtype, `end - begin` equal
 //! to the element count times the element size, offsets inside the data section.
 
-use super::npz::{Data, NdArray};
+use super::npz::{decode_elements, Data, NdArray};
 use super::weights::WeightsError;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -33,34 +33,23 @@ fn elem_size(dtype: &str) -> Option<usize> {
 }
 
 fn decode(dtype: &str, b: &[u8]) -> Data {
-    macro_rules! conv {
-        ($t:ty, $n:expr) => {
-            b.chunks_exact($n)
-                .map(|c| {
-                    let mut a = [0u8; $n];
-                    a.copy_from_slice(c);
-                    <$t>::from_le_bytes(a)
-                })
-                .collect()
-        };
-    }
     match dtype {
-        "F64" => Data::F64(conv!(f64, 8)),
-        "F32" => Data::F32(conv!(f32, 4)),
-        "F16" => Data::F16(conv!(u16, 2)),
+        "F64" => Data::F64(decode_elements(b, f64::from_le_bytes)),
+        "F32" => Data::F32(decode_elements(b, f32::from_le_bytes)),
+        "F16" => Data::F16(decode_elements(b, u16::from_le_bytes)),
         "BF16" => Data::F32(
             b.chunks_exact(2)
                 .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
                 .collect(),
         ),
-        "I64" => Data::I64(conv!(i64, 8)),
-        "I32" => Data::I32(conv!(i32, 4)),
-        "I16" => Data::I16(conv!(i16, 2)),
-        "I8" => Data::I8(conv!(i8, 1)),
+        "I64" => Data::I64(decode_elements(b, i64::from_le_bytes)),
+        "I32" => Data::I32(decode_elements(b, i32::from_le_bytes)),
+        "I16" => Data::I16(decode_elements(b, i16::from_le_bytes)),
+        "I8" => Data::I8(decode_elements(b, i8::from_le_bytes)),
         "U8" => Data::U8(b.to_vec()),
-        "U16" => Data::U16(conv!(u16, 2)),
-        "U32" => Data::U32(conv!(u32, 4)),
-        "U64" => Data::U64(conv!(u64, 8)),
+        "U16" => Data::U16(decode_elements(b, u16::from_le_bytes)),
+        "U32" => Data::U32(decode_elements(b, u32::from_le_bytes)),
+        "U64" => Data::U64(decode_elements(b, u64::from_le_bytes)),
         _ => Data::Bool(b.iter().map(|&x| x != 0).collect()),
     }
 }

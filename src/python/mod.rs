@@ -25,7 +25,7 @@ use crate::features::xfeat::XFeatConfig;
 use crate::geometry::quaternion::Quat;
 use crate::geometry::synthesis::{InterpolationSpace, SynthesisOptions};
 use crate::geometry::upstream::UpstreamOptions;
-use crate::io::npz::{Data, NdArray, Npz};
+use crate::io::npz::{decode_elements, Data, NdArray, Npz};
 use crate::io::weights::{Weights, WeightsError};
 use crate::nerf::hashgrid::{HashGridConfig, HashVariant};
 use crate::nerf::sh::ShConvention;
@@ -67,17 +67,6 @@ fn to_py_err(e: &(dyn std::error::Error + 'static)) -> PyErr {
     PyValueError::new_err(msg)
 }
 
-/// `chunks` of `N` little-endian bytes decoded by `f`.
-fn le<const N: usize, T>(b: &[u8], f: fn([u8; N]) -> T) -> Vec<T> {
-    b.chunks_exact(N)
-        .map(|c| {
-            let mut a = [0u8; N];
-            a.copy_from_slice(c);
-            f(a)
-        })
-        .collect()
-}
-
 /// The crate's array of a `(dtype, shape, data)` triple; `name` labels the errors.
 fn decode(name: &str, dtype: &str, shape: Vec<usize>, b: &[u8]) -> PyResult<NdArray> {
     let size = |n: usize| -> PyResult<()> {
@@ -91,17 +80,17 @@ fn decode(name: &str, dtype: &str, shape: Vec<usize>, b: &[u8]) -> PyResult<NdAr
         }
     };
     let data = match dtype {
-        "<f8" => size(8).map(|_| Data::F64(le(b, f64::from_le_bytes)))?,
-        "<f4" => size(4).map(|_| Data::F32(le(b, f32::from_le_bytes)))?,
-        "<f2" => size(2).map(|_| Data::F16(le(b, u16::from_le_bytes)))?,
-        "<i8" => size(8).map(|_| Data::I64(le(b, i64::from_le_bytes)))?,
-        "<i4" => size(4).map(|_| Data::I32(le(b, i32::from_le_bytes)))?,
-        "<i2" => size(2).map(|_| Data::I16(le(b, i16::from_le_bytes)))?,
+        "<f8" => size(8).map(|_| Data::F64(decode_elements(b, f64::from_le_bytes)))?,
+        "<f4" => size(4).map(|_| Data::F32(decode_elements(b, f32::from_le_bytes)))?,
+        "<f2" => size(2).map(|_| Data::F16(decode_elements(b, u16::from_le_bytes)))?,
+        "<i8" => size(8).map(|_| Data::I64(decode_elements(b, i64::from_le_bytes)))?,
+        "<i4" => size(4).map(|_| Data::I32(decode_elements(b, i32::from_le_bytes)))?,
+        "<i2" => size(2).map(|_| Data::I16(decode_elements(b, i16::from_le_bytes)))?,
         "|i1" => size(1).map(|_| Data::I8(b.iter().map(|&x| x as i8).collect()))?,
         "|u1" => size(1).map(|_| Data::U8(b.to_vec()))?,
-        "<u2" => size(2).map(|_| Data::U16(le(b, u16::from_le_bytes)))?,
-        "<u4" => size(4).map(|_| Data::U32(le(b, u32::from_le_bytes)))?,
-        "<u8" => size(8).map(|_| Data::U64(le(b, u64::from_le_bytes)))?,
+        "<u2" => size(2).map(|_| Data::U16(decode_elements(b, u16::from_le_bytes)))?,
+        "<u4" => size(4).map(|_| Data::U32(decode_elements(b, u32::from_le_bytes)))?,
+        "<u8" => size(8).map(|_| Data::U64(decode_elements(b, u64::from_le_bytes)))?,
         "|b1" => size(1).map(|_| Data::Bool(b.iter().map(|&x| x != 0).collect()))?,
         other => {
             return Err(PyValueError::new_err(format!(

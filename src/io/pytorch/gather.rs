@@ -5,8 +5,8 @@
 use super::archive::storage_err;
 use super::pickle::StorageDtype;
 use super::select::TensorRef;
-use crate::io::npz::Data;
 use crate::io::npz::NdArray;
+use crate::io::npz::{decode_elements, Data};
 use crate::io::weights::WeightsError;
 use std::path::Path;
 
@@ -78,17 +78,11 @@ pub(super) fn decode_run(
 ) -> NdArray {
     macro_rules! conv {
         ($t:ty, $n:expr) => {
-            b.chunks_exact($n)
-                .map(|c| {
-                    let mut a = [0u8; $n];
-                    a.copy_from_slice(c);
-                    if big_endian {
-                        <$t>::from_be_bytes(a)
-                    } else {
-                        <$t>::from_le_bytes(a)
-                    }
-                })
-                .collect()
+            if big_endian {
+                decode_elements(b, <$t>::from_be_bytes)
+            } else {
+                decode_elements(b, <$t>::from_le_bytes)
+            }
         };
     }
     let data = match dtype {
