@@ -254,19 +254,26 @@ pub fn read_pose_txt(path: &Path) -> Result<WorldFromCam<f64>, DatasetError> {
     parse_pose_txt(&text, path)
 }
 
+/// The white-space separated numbers of `text`, the file at `path`; a word that is not a number is
+/// a [`DatasetError::Format`].
+pub(crate) fn parse_numbers(text: &str, path: &Path) -> Result<Vec<f64>, DatasetError> {
+    text.split_whitespace()
+        .map(|s| {
+            s.parse::<f64>().map_err(|_| DatasetError::Format {
+                path: path.to_path_buf(),
+                why: format!("'{s}' is not a number"),
+            })
+        })
+        .collect()
+}
+
 /// Parses the text of a 4x4 pose file (see [`read_pose_txt`]).
 pub fn parse_pose_txt(text: &str, path: &Path) -> Result<WorldFromCam<f64>, DatasetError> {
     let fmt = |why: String| DatasetError::Format {
         path: path.to_path_buf(),
         why,
     };
-    let vals: Vec<f64> = text
-        .split_whitespace()
-        .map(|s| {
-            s.parse::<f64>()
-                .map_err(|_| fmt(format!("'{s}' is not a number")))
-        })
-        .collect::<Result<_, _>>()?;
+    let vals = parse_numbers(text, path)?;
     if vals.len() != 16 {
         return Err(fmt(format!("expected 16 numbers, found {}", vals.len())));
     }

@@ -79,13 +79,7 @@ pub fn read_intrinsics_file(path: &Path) -> Result<Camera, DatasetError> {
         path: path.to_path_buf(),
         why,
     };
-    let v: Vec<f64> = text
-        .split_whitespace()
-        .map(|s| {
-            s.parse::<f64>()
-                .map_err(|_| fmt(format!("'{s}' is not a number")))
-        })
-        .collect::<Result<_, _>>()?;
+    let v = super::parse_numbers(&text, path)?;
     if v.len() != 6 {
         return Err(fmt(format!(
             "expected 'width height fx fy cx cy', found {} numbers",
