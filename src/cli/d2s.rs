@@ -100,34 +100,24 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         .with_context(|| format!("reading training data {}", a.data.display()))?;
     let mut cfg = a.preset.config();
     cfg.seed = a.seed;
-    if let Some(n) = a.iterations {
-        cfg.iterations = n;
+    // Each given flag overrides the preset's value of its field.
+    macro_rules! set {
+        ($flag:ident => $($field:ident).+) => {
+            if let Some(v) = a.$flag {
+                cfg.$($field).+ = v;
+            }
+        };
     }
-    if let Some(lr) = a.lr {
-        cfg.lr = lr;
-        cfg.adam.lr = lr;
-    }
-    if let Some(c) = a.checkpoint_every {
-        cfg.checkpoint_every = c;
-    }
-    if let Some(l) = a.layers {
-        cfg.num_layers = l;
-    }
-    if let Some(h) = a.lr_halvings {
-        cfg.lr_halvings = h;
-    }
-    if let Some(h) = a.lr_hold {
-        cfg.lr_hold = h;
-    }
-    if let Some(b) = a.batch {
-        cfg.batch_images = b;
-    }
-    if let Some(i) = a.output_init {
-        cfg.output_init = i;
-    }
-    if let Some(i) = a.mapping_init {
-        cfg.mapping_init = i;
-    }
+    set!(iterations => iterations);
+    set!(lr => lr);
+    set!(lr => adam.lr);
+    set!(checkpoint_every => checkpoint_every);
+    set!(layers => num_layers);
+    set!(lr_halvings => lr_halvings);
+    set!(lr_hold => lr_hold);
+    set!(batch => batch_images);
+    set!(output_init => output_init);
+    set!(mapping_init => mapping_init);
     if a.no_reprojection {
         cfg.reprojection.apply = false;
     }
