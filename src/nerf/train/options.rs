@@ -6,7 +6,6 @@ use crate::nerf::hashgrid::HashGridConfig;
 use crate::nerf::hashgrid::HashVariant;
 use crate::nerf::model::NovelAppearance;
 use crate::nerf::sampler::SamplerConfig;
-use crate::nerf::sh::ShConvention;
 use crate::nerf::NerfError;
 use std::path::PathBuf;
 
@@ -203,12 +202,7 @@ impl TrainOptions {
             scene_padding: 0.05,
             field: FieldConfig {
                 grid: g,
-                hidden: 64,
-                geo_features: 15,
-                appearance_dim: 0,
-                num_images: 0,
-                sh: ShConvention::Tcnn,
-                table_init: 1e-4,
+                ..FieldConfig::default()
             },
             background: [0.0, 0.0, 0.0],
             checkpoint: None,
