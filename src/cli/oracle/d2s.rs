@@ -4,7 +4,6 @@ use anyhow::Context;
 use descsynth::d2s::{oracle::run_oracle, D2s};
 use descsynth::io::npz::Npz;
 use descsynth::oracle::Precision;
-use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle d2s`.
 #[derive(clap::Args, Debug)]
@@ -12,10 +11,8 @@ use std::path::PathBuf;
 #[command(mut_arg("input", |a| a.help("Input archive: descriptors 1xDxN [, gt_points3D 1x3xN, valid 1xN]")))]
 #[command(mut_arg("output", |a| a.help("Output archive: points3D, reliability [, losses and gradients]")))]
 pub struct Args {
-    #[arg(long)]
-    pub weights: PathBuf,
     #[command(flatten)]
-    pub files: super::Files,
+    pub net: super::NetworkFiles,
     #[arg(long, value_enum, default_value = "f64")]
     pub precision: Precision,
     /// Attention heads (not stored in checkpoints; upstream uses 4).
@@ -24,11 +21,11 @@ pub struct Args {
 }
 
 fn go<T: descsynth::Real>(args: &Args) -> anyhow::Result<()> {
-    let model = D2s::<T>::load(&args.weights, args.heads)
-        .with_context(|| format!("loading D2S weights {}", args.weights.display()))?;
-    let input = Npz::read(&args.files.input)?;
+    let model = D2s::<T>::load(&args.net.weights, args.heads)
+        .with_context(|| format!("loading D2S weights {}", args.net.weights.display()))?;
+    let input = Npz::read(&args.net.files.input)?;
     let out = run_oracle(&model, &input)?;
-    out.write(&args.files.output)?;
+    out.write(&args.net.files.output)?;
     Ok(())
 }
 

@@ -12,7 +12,6 @@ use descsynth::features::lightglue::LightGlueConfig;
 use descsynth::io::npz::Npz;
 use descsynth::io::weights::Weights;
 use descsynth::oracle::{lightglue::run_oracle, Precision};
-use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle lightglue`.
 #[derive(clap::Args, Debug)]
@@ -20,10 +19,8 @@ use std::path::PathBuf;
 #[command(mut_arg("input", |a| a.help("Input arrays (.npz)")))]
 #[command(mut_arg("output", |a| a.help("Output arrays (.npz), written atomically")))]
 pub struct Args {
-    #[arg(long)]
-    pub weights: PathBuf,
     #[command(flatten)]
-    pub files: super::Files,
+    pub net: super::NetworkFiles,
     /// Input descriptor dimension (256 SuperPoint, 64 XFeat).
     #[arg(long)]
     pub input_dim: usize,
@@ -66,10 +63,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         filter_threshold: args.filter_threshold,
     };
     let precision: Precision = args.precision.parse()?;
-    let input = Npz::read(&args.files.input)?;
-    let weights = Weights::load(&args.weights)
-        .with_context(|| format!("loading LightGlue weights {}", args.weights.display()))?;
+    let input = Npz::read(&args.net.files.input)?;
+    let weights = Weights::load(&args.net.weights)
+        .with_context(|| format!("loading LightGlue weights {}", args.net.weights.display()))?;
     let out = run_oracle(&weights, config, &input, precision)?;
-    out.write(&args.files.output)?;
+    out.write(&args.net.files.output)?;
     Ok(())
 }

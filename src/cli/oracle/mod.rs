@@ -32,6 +32,16 @@ pub struct Files {
     pub output: PathBuf,
 }
 
+/// The weight file and the input and output files of a network's entry point (SuperPoint, XFeat,
+/// LightGlue, D2S); each command gives them its own help texts.
+#[derive(clap::Args, Debug)]
+pub struct NetworkFiles {
+    #[arg(long)]
+    pub weights: PathBuf,
+    #[command(flatten)]
+    pub files: Files,
+}
+
 /// The files and the `--precision` (a name the library parses: a bad one is a runtime error)
 /// of the entry points whose contract is npz in, npz out.
 #[derive(clap::Args, Debug)]
@@ -59,13 +69,12 @@ impl NpzContract {
 /// Reads the input npz and the network's `weights`, runs `contract` and writes its output (the
 /// detectors' entry points).
 pub fn run_network(
-    weights: &std::path::Path,
-    files: &Files,
+    net: &NetworkFiles,
     contract: impl FnOnce(&Weights, &Npz) -> Result<Npz, OracleError>,
 ) -> anyhow::Result<()> {
-    let z = Npz::read(&files.input).with_context(|| "reading the input npz")?;
-    let weights = Weights::load(weights)?;
-    contract(&weights, &z)?.write(&files.output)?;
+    let z = Npz::read(&net.files.input).with_context(|| "reading the input npz")?;
+    let weights = Weights::load(&net.weights)?;
+    contract(&weights, &z)?.write(&net.files.output)?;
     Ok(())
 }
 

@@ -5,7 +5,6 @@
 use descsynth::features::superpoint::SuperPointConfig;
 use descsynth::oracle::superpoint::run_oracle;
 use descsynth::oracle::Precision;
-use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle superpoint`.
 #[derive(clap::Args, Debug)]
@@ -13,10 +12,8 @@ use std::path::PathBuf;
 #[command(mut_arg("input", |a| a.help("Input npz with `image` (1x1xHxW, values in [0, 1])")))]
 #[command(mut_arg("output", |a| a.help("Output npz")))]
 pub struct Args {
-    #[arg(long)]
-    pub weights: PathBuf,
     #[command(flatten)]
-    pub files: super::Files,
+    pub net: super::NetworkFiles,
     /// Arithmetic precision.
     #[arg(long, value_enum, default_value = "f64")]
     pub precision: Precision,
@@ -43,7 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_num_keypoints: args.max_keypoints,
     };
     let precision = args.precision;
-    super::run_network(&args.weights, &args.files, |weights, input| {
+    super::run_network(&args.net, |weights, input| {
         run_oracle(weights, config, input, precision)
     })
 }

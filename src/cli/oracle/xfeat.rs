@@ -5,7 +5,6 @@
 use descsynth::features::xfeat::XFeatConfig;
 use descsynth::oracle::xfeat::run_oracle;
 use descsynth::oracle::Precision;
-use std::path::PathBuf;
 
 /// Arguments of `descsynth oracle xfeat`.
 #[derive(clap::Args, Debug)]
@@ -13,10 +12,8 @@ use std::path::PathBuf;
 #[command(mut_arg("input", |a| a.help("Input npz with `image_rgb_u8` (HxWx3 uint8)")))]
 #[command(mut_arg("output", |a| a.help("Output npz")))]
 pub struct Args {
-    #[arg(long)]
-    pub weights: PathBuf,
     #[command(flatten)]
-    pub files: super::Files,
+    pub net: super::NetworkFiles,
     /// Maximum number of keypoints.
     #[arg(long, default_value_t = 4096)]
     pub top_k: usize,
@@ -35,7 +32,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         detection_threshold: args.detection_threshold,
     };
     let precision = args.precision;
-    super::run_network(&args.weights, &args.files, |weights, input| {
+    super::run_network(&args.net, |weights, input| {
         run_oracle(weights, config, input, precision)
     })
 }
