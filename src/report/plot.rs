@@ -33,6 +33,14 @@ impl Common {
             y_range: None,
         }
     }
+
+    /// A white canvas of the plot's size with frame `f`'s axes, title and labels drawn
+    /// (`x_labels`: named ticks of a categorical x axis).
+    fn canvas(&self, f: &Frame, x_labels: Option<&[(f64, String)]>) -> Canvas {
+        let mut c = Canvas::new(self.width, self.height, colors::WHITE);
+        f.draw_axes(&mut c, &self.title, &self.xlabel, &self.ylabel, x_labels);
+        c
+    }
 }
 
 macro_rules! common_setters {
@@ -99,6 +107,18 @@ pub struct Series {
     pub marker: Option<Marker>,
 }
 
+impl Series {
+    /// The series `name` of `points` in `color`, with `marker` at each point.
+    pub fn new(name: &str, points: &[(f64, f64)], color: Color, marker: Option<Marker>) -> Series {
+        Series {
+            name: name.to_string(),
+            points: points.to_vec(),
+            color,
+            marker,
+        }
+    }
+}
+
 /// Line plot of several series, e.g. cumulative error curves or PSNR against wall time; optional
 /// log10 x axis.
 #[derive(Clone, Debug)]
@@ -122,15 +142,9 @@ impl LinePlot {
     common_setters!();
 
     /// Adds a series drawn in the next palette colour, points joined in the given order.
-    pub fn series(mut self, name: &str, points: &[(f64, f64)]) -> Self {
+    pub fn series(self, name: &str, points: &[(f64, f64)]) -> Self {
         let color = colors::series(self.series.len());
-        self.series.push(Series {
-            name: name.to_string(),
-            points: points.to_vec(),
-            color,
-            marker: None,
-        });
-        self
+        self.series_styled(name, points, color, None)
     }
 
     /// Adds a series with an explicit colour and optional point markers.
@@ -141,12 +155,7 @@ impl LinePlot {
         color: Color,
         marker: Option<Marker>,
     ) -> Self {
-        self.series.push(Series {
-            name: name.to_string(),
-            points: points.to_vec(),
-            color,
-            marker,
-        });
+        self.series.push(Series::new(name, points, color, marker));
         self
     }
 
@@ -183,8 +192,7 @@ impl LinePlot {
     pub fn render(&self) -> Canvas {
         let f = self.frame();
         let c0 = &self.common;
-        let mut c = Canvas::new(c0.width, c0.height, colors::WHITE);
-        f.draw_axes(&mut c, &c0.title, &c0.xlabel, &c0.ylabel, None);
+        let mut c = c0.canvas(&f, None);
         let mut legend = Vec::new();
         for s in &self.series {
             let mut prev: Option<(f64, f64)> = None;
@@ -288,15 +296,9 @@ impl ScatterPlot {
     common_setters!();
 
     /// Adds a series in the next palette colour with disc markers.
-    pub fn series(mut self, name: &str, points: &[(f64, f64)]) -> Self {
+    pub fn series(self, name: &str, points: &[(f64, f64)]) -> Self {
         let color = colors::series(self.series.len());
-        self.series.push(Series {
-            name: name.to_string(),
-            points: points.to_vec(),
-            color,
-            marker: Some(Marker::Disc),
-        });
-        self
+        self.series_styled(name, points, color, Marker::Disc)
     }
 
     /// Adds a series with an explicit colour and marker.
@@ -307,12 +309,8 @@ impl ScatterPlot {
         color: Color,
         marker: Marker,
     ) -> Self {
-        self.series.push(Series {
-            name: name.to_string(),
-            points: points.to_vec(),
-            color,
-            marker: Some(marker),
-        });
+        self.series
+            .push(Series::new(name, points, color, Some(marker)));
         self
     }
 
@@ -365,8 +363,7 @@ impl ScatterPlot {
     pub fn render(&self) -> Canvas {
         let f = self.frame();
         let c0 = &self.common;
-        let mut c = Canvas::new(c0.width, c0.height, colors::WHITE);
-        f.draw_axes(&mut c, &c0.title, &c0.xlabel, &c0.ylabel, None);
+        let mut c = c0.canvas(&f, None);
         let mut legend = Vec::new();
         for s in &self.series {
             let m = s.marker.unwrap_or(Marker::Disc);
@@ -500,14 +497,13 @@ impl BoxPlot {
     pub fn render(&self) -> Canvas {
         let f = self.frame();
         let c0 = &self.common;
-        let mut c = Canvas::new(c0.width, c0.height, colors::WHITE);
         let labels: Vec<(f64, String)> = self
             .groups
             .iter()
             .enumerate()
             .map(|(i, g)| (i as f64, g.0.clone()))
             .collect();
-        f.draw_axes(&mut c, &c0.title, &c0.xlabel, &c0.ylabel, Some(&labels));
+        let mut c = c0.canvas(&f, Some(&labels));
         let (l, _, r, _) = f.area;
         let mut legend = Vec::new();
         for (k, (y, name)) in self.hlines.iter().enumerate() {
@@ -615,14 +611,13 @@ impl BarPlot {
     pub fn render(&self) -> Canvas {
         let f = self.frame();
         let c0 = &self.common;
-        let mut c = Canvas::new(c0.width, c0.height, colors::WHITE);
         let labels: Vec<(f64, String)> = self
             .categories
             .iter()
             .enumerate()
             .map(|(i, s)| (i as f64, s.clone()))
             .collect();
-        f.draw_axes(&mut c, &c0.title, &c0.xlabel, &c0.ylabel, Some(&labels));
+        let mut c = c0.canvas(&f, Some(&labels));
         let ns = self.series.len().max(1) as f64;
         let group_w = 0.8;
         let bar_w = group_w / ns;
