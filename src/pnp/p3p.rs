@@ -112,7 +112,9 @@ pub fn p3p(
         // The plane u · Λ = 0.
         let u = e1 - e2 * s;
         let switch_12 = u.x.abs() < u.y.abs();
-        if switch_12 {
+        // λp = w0 λq + w1 λ3 with τ = λ3 / λq: (p, q) = (2, 1) when switch_12, else (1, 2).
+        // b_q3, a_q3 are the coefficients of the pair (q, 3).
+        let (w0, w1, qa, qb, qc, b_q3, a_q3) = if switch_12 {
             if u.y == 0.0 {
                 continue;
             }
@@ -122,29 +124,7 @@ pub fn p3p(
             let qa = a13 * (w1 * w1 - 2.0 * b23 * w1 + 1.0) - a23;
             let qb = 2.0 * (a13 * w0 * w1 - a13 * b23 * w0 + a23 * b13);
             let qc = a13 * w0 * w0 - a23;
-            for tau in quadratic_roots(qa, qb, qc).into_iter().flatten() {
-                if !(tau > 0.0) {
-                    continue;
-                }
-                let den = tau * (tau - 2.0 * b13) + 1.0;
-                if !(den > 0.0) {
-                    continue;
-                }
-                let l1 = (a13 / den).sqrt();
-                let l3 = tau * l1;
-                let l2 = w0 * l1 + w1 * l3;
-                if !(l2 > 0.0) {
-                    continue;
-                }
-                push_pose(
-                    &y,
-                    x,
-                    &xx_inv,
-                    [l1, l2, l3],
-                    [a12, a13, a23, b12, b13, b23],
-                    out,
-                );
-            }
+            (w0, w1, qa, qb, qc, b13, a13)
         } else {
             if u.x == 0.0 {
                 continue;
@@ -155,29 +135,28 @@ pub fn p3p(
             let qa = (a13 - a12) * w1 * w1 + 2.0 * a12 * b13 * w1 - a12;
             let qb = 2.0 * ((a13 - a12) * w0 * w1 - a13 * b12 * w1 + a12 * b13 * w0);
             let qc = (a13 - a12) * w0 * w0 - 2.0 * a13 * b12 * w0 + a13;
-            for tau in quadratic_roots(qa, qb, qc).into_iter().flatten() {
-                if !(tau > 0.0) {
-                    continue;
-                }
-                let den = tau * (tau - 2.0 * b23) + 1.0;
-                if !(den > 0.0) {
-                    continue;
-                }
-                let l2 = (a23 / den).sqrt();
-                let l3 = tau * l2;
-                let l1 = w0 * l2 + w1 * l3;
-                if !(l1 > 0.0) {
-                    continue;
-                }
-                push_pose(
-                    &y,
-                    x,
-                    &xx_inv,
-                    [l1, l2, l3],
-                    [a12, a13, a23, b12, b13, b23],
-                    out,
-                );
+            (w0, w1, qa, qb, qc, b23, a23)
+        };
+        for tau in quadratic_roots(qa, qb, qc).into_iter().flatten() {
+            if !(tau > 0.0) {
+                continue;
             }
+            let den = tau * (tau - 2.0 * b_q3) + 1.0;
+            if !(den > 0.0) {
+                continue;
+            }
+            let lq = (a_q3 / den).sqrt();
+            let l3 = tau * lq;
+            let lp = w0 * lq + w1 * l3;
+            if !(lp > 0.0) {
+                continue;
+            }
+            let lambdas = if switch_12 {
+                [lq, lp, l3]
+            } else {
+                [lp, lq, l3]
+            };
+            push_pose(&y, x, &xx_inv, lambdas, [a12, a13, a23, b12, b13, b23], out);
         }
     }
     out.len()
