@@ -111,6 +111,30 @@ impl Data {
         }
     }
 
+    /// Appends the elements to `out` as little-endian bytes (`bool` as 0 / 1), the layout of npy
+    /// and safetensors data.
+    pub fn extend_le_bytes(&self, out: &mut Vec<u8>) {
+        macro_rules! le {
+            ($v:expr) => {
+                $v.iter()
+                    .for_each(|x| out.extend_from_slice(&x.to_le_bytes()))
+            };
+        }
+        match self {
+            Data::F64(v) => le!(v),
+            Data::F32(v) => le!(v),
+            Data::F16(v) | Data::U16(v) => le!(v),
+            Data::I64(v) => le!(v),
+            Data::I32(v) => le!(v),
+            Data::I16(v) => le!(v),
+            Data::I8(v) => le!(v),
+            Data::U8(v) => out.extend_from_slice(v),
+            Data::U32(v) => le!(v),
+            Data::U64(v) => le!(v),
+            Data::Bool(v) => out.extend(v.iter().map(|&x| x as u8)),
+        }
+    }
+
     fn len(&self) -> usize {
         match self {
             Data::F64(v) => v.len(),
@@ -325,37 +349,7 @@ impl NdArray {
         out.extend_from_slice(b"\x93NUMPY\x01\x00");
         out.extend_from_slice(&(header.len() as u16).to_le_bytes());
         out.extend_from_slice(header.as_bytes());
-        match &self.data {
-            Data::F64(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::F32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::F16(v) | Data::U16(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::I64(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::I32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::I16(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::I8(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::U8(v) => out.extend_from_slice(v),
-            Data::U32(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::U64(v) => v
-                .iter()
-                .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
-            Data::Bool(v) => v.iter().for_each(|&x| out.push(x as u8)),
-        }
+        self.data.extend_le_bytes(&mut out);
         out
     }
 }

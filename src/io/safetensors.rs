@@ -165,65 +165,20 @@ pub fn to_safetensors_bytes(tensors: &BTreeMap<String, NdArray>) -> Vec<u8> {
     let mut body: Vec<u8> = Vec::new();
     for (name, a) in tensors {
         let begin = body.len();
+        a.data.extend_le_bytes(&mut body);
         let dtype = match &a.data {
-            Data::F64(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "F64"
-            }
-            Data::F32(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "F32"
-            }
-            Data::F16(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "F16"
-            }
-            Data::U16(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "U16"
-            }
-            Data::I64(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "I64"
-            }
-            Data::I32(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "I32"
-            }
-            Data::I16(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "I16"
-            }
-            Data::I8(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "I8"
-            }
-            Data::U8(v) => {
-                body.extend_from_slice(v);
-                "U8"
-            }
-            Data::U32(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "U32"
-            }
-            Data::U64(v) => {
-                v.iter()
-                    .for_each(|x| body.extend_from_slice(&x.to_le_bytes()));
-                "U64"
-            }
-            Data::Bool(v) => {
-                body.extend(v.iter().map(|&x| x as u8));
-                "BOOL"
-            }
+            Data::F64(_) => "F64",
+            Data::F32(_) => "F32",
+            Data::F16(_) => "F16",
+            Data::U16(_) => "U16",
+            Data::I64(_) => "I64",
+            Data::I32(_) => "I32",
+            Data::I16(_) => "I16",
+            Data::I8(_) => "I8",
+            Data::U8(_) => "U8",
+            Data::U32(_) => "U32",
+            Data::U64(_) => "U64",
+            Data::Bool(_) => "BOOL",
         };
         header.insert(
             name.clone(),
