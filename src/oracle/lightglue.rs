@@ -66,6 +66,25 @@ fn scales_oris<T: Real>(z: &Npz, side: usize) -> Result<Array2<T>, OracleError> 
     }))
 }
 
+/// The forward pass's view of image `side`'s arrays; the dtype of `keypoints{side}` sets
+/// `f32_keypoints`.
+fn glue_input<'a, T: Real>(
+    z: &Npz,
+    side: usize,
+    keypoints: &'a Array2<T>,
+    descriptors: &'a Array2<T>,
+    size: [f64; 2],
+    scales_oris: Option<&'a Array2<T>>,
+) -> Result<GlueInput<'a, T>, OracleError> {
+    Ok(GlueInput {
+        keypoints: keypoints.view(),
+        descriptors: descriptors.view(),
+        image_size: [T::of(size[0]), T::of(size[1])],
+        scales_oris: scales_oris.map(|a| a.view()),
+        f32_keypoints: z.get(&format!("keypoints{side}"))?.data.dtype_name() == "float32",
+    })
+}
+
 fn run_t<T: Real>(weights: &Weights, config: LightGlueConfig, z: &Npz) -> Result<Npz, OracleError> {
     let net = LightGlue::<T>::new(config.clone(), weights)?;
     let k0 = matrix::<T>(z, "keypoints0", 2)?;
@@ -90,20 +109,8 @@ fn run_t<T: Real>(weights: &Weights, config: LightGlueConfig, z: &Npz) -> Result
     } else {
         (None, None)
     };
-    let in0 = GlueInput {
-        keypoints: k0.view(),
-        descriptors: d0.view(),
-        image_size: [T::of(s0[0]), T::of(s0[1])],
-        scales_oris: so0.as_ref().map(|a| a.view()),
-        f32_keypoints: z.get("keypoints0")?.data.dtype_name() == "float32",
-    };
-    let in1 = GlueInput {
-        keypoints: k1.view(),
-        descriptors: d1.view(),
-        image_size: [T::of(s1[0]), T::of(s1[1])],
-        scales_oris: so1.as_ref().map(|a| a.view()),
-        f32_keypoints: z.get("keypoints1")?.data.dtype_name() == "float32",
-    };
+    let in0 = glue_input(z, 0, &k0, &d0, s0, so0.as_ref())?;
+    let in1 = glue_input(z, 1, &k1, &d1, s1, so1.as_ref())?;
     let out: GlueOutput<T> = net.forward(&in0, &in1)?;
     let (m, n) = (k0.nrows(), k1.nrows());
     let (r, c) = out.log_assignment.dim();
