@@ -72,6 +72,20 @@ impl DepthFromColour {
     }
 }
 
+/// The depth map has the size of `camera` (named `what` in the error).
+fn check_size(depth: &DepthMap, camera: &Camera, what: &str) -> Result<(), GeometryError> {
+    if depth.width() != camera.width || depth.height() != camera.height {
+        return Err(GeometryError::Invalid(format!(
+            "depth map {}x{} does not match the {what} {}x{}",
+            depth.width(),
+            depth.height(),
+            camera.width,
+            camera.height
+        )));
+    }
+    Ok(())
+}
+
 /// Registers `depth` (metres, NaN = none, in `depth_camera`) to `colour_camera`: for each valid depth
 /// pixel (u, v, d), X_d = unproject(u, v, d), X_c = R^T (X_d - t), (u', v') = project_colour(X_c);
 /// the colour pixel nearest to (u', v') keeps the smallest X_c.z (z-buffer). Colour pixels no depth
@@ -83,15 +97,7 @@ pub fn register_depth(
     colour_camera: &Camera,
     depth_from_colour: &DepthFromColour,
 ) -> Result<DepthMap, GeometryError> {
-    if depth.width() != depth_camera.width || depth.height() != depth_camera.height {
-        return Err(GeometryError::Invalid(format!(
-            "depth map {}x{} does not match the depth camera {}x{}",
-            depth.width(),
-            depth.height(),
-            depth_camera.width,
-            depth_camera.height
-        )));
-    }
+    check_size(depth, depth_camera, "depth camera")?;
     let (w, h) = (colour_camera.width, colour_camera.height);
     if depth_from_colour.is_identity() && depth_camera == colour_camera {
         return Ok(depth.clone());
@@ -133,15 +139,7 @@ pub fn scene_coordinates(
     camera: &Camera,
     pose: &WorldFromCam<f64>,
 ) -> Result<Vec<Vector3<f64>>, GeometryError> {
-    if depth.width() != camera.width || depth.height() != camera.height {
-        return Err(GeometryError::Invalid(format!(
-            "depth map {}x{} does not match the camera {}x{}",
-            depth.width(),
-            depth.height(),
-            camera.width,
-            camera.height
-        )));
-    }
+    check_size(depth, camera, "camera")?;
     let nan = Vector3::repeat(f64::NAN);
     let mut out = Vec::with_capacity(depth.metres().len());
     for v in 0..depth.height() {
