@@ -93,32 +93,28 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
         let mut written = 0usize;
         for (vi, s) in synth.iter().enumerate() {
             let name = format!("synth_{vi:06}");
-            // a view that cannot be rendered or extracted is dropped and reported, never
+            // a view that cannot be rendered, extracted or matched is dropped and reported, never
             // replaced by a blank image or invented labels
-            let rendered = renderer
+            macro_rules! or_drop {
+                ($result:expr) => {
+                    match $result {
+                        Ok(v) => v,
+                        Err(e) => {
+                            dropped.insert(name, serde_json::Value::String(format!("{e:#}")));
+                            pb.inc(1);
+                            continue;
+                        }
+                    }
+                };
+            }
+            let RenderedView { color, depth } = or_drop!(renderer
                 .renderer
                 .render(&camera, &s.pose)
-                .with_context(|| format!("rendering {name}"));
-            let RenderedView { color, depth } = match rendered {
-                Ok(v) => v,
-                Err(e) => {
-                    dropped.insert(name, serde_json::Value::String(format!("{e:#}")));
-                    pb.inc(1);
-                    continue;
-                }
-            };
-            let k = match features
+                .with_context(|| format!("rendering {name}")));
+            let k = or_drop!(features
                 .extractor
                 .extract(&color)
-                .with_context(|| format!("extracting {name}"))
-            {
-                Ok(k) => k,
-                Err(e) => {
-                    dropped.insert(name, serde_json::Value::String(format!("{e:#}")));
-                    pb.inc(1);
-                    continue;
-                }
-            };
+                .with_context(|| format!("extracting {name}")));
             write_rgb(
                 &stage.dir.join("views").join(format!("{name}.color.png")),
                 &color,
@@ -129,21 +125,13 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
                 &dmap,
             )?;
             written += 1;
-            let outcome = match filter_view(
+            let outcome = or_drop!(filter_view(
                 features.matcher.as_ref(),
                 &k,
                 &[&refs[s.ref_i], &refs[s.ref_j]],
                 o.eta,
             )
-            .with_context(|| format!("matching {name}"))
-            {
-                Ok(m) => m,
-                Err(e) => {
-                    dropped.insert(name, serde_json::Value::String(format!("{e:#}")));
-                    pb.inc(1);
-                    continue;
-                }
-            };
+            .with_context(|| format!("matching {name}")));
             counts.push(outcome.best_count());
             let mut labelled = 0;
             if outcome.is_kept() {
