@@ -181,6 +181,19 @@ where
     dict_of(py, &out)
 }
 
+/// The precision, input archive and weights of a network's contract, checked in that order.
+fn network_inputs(
+    precision: &str,
+    arrays: &Bound<'_, PyDict>,
+    weights: &Bound<'_, PyAny>,
+) -> PyResult<(Precision, Npz, Weights)> {
+    Ok((
+        precision_of(precision)?,
+        npz_of("input", arrays)?,
+        weights_of(weights)?,
+    ))
+}
+
 /// `descsynth oracle superpoint`: keypoints, scores and descriptors of `image` (1x1xHxW).
 #[pyfunction]
 #[pyo3(signature = (weights, arrays, precision, nms_radius, remove_borders, detection_threshold, max_keypoints))]
@@ -195,9 +208,7 @@ fn superpoint<'py>(
     detection_threshold: f64,
     max_keypoints: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let precision = precision_of(precision)?;
-    let input = npz_of("input", arrays)?;
-    let weights = weights_of(weights)?;
+    let (precision, input, weights) = network_inputs(precision, arrays, weights)?;
     let config = SuperPointConfig {
         nms_radius,
         remove_borders,
@@ -220,9 +231,7 @@ fn xfeat<'py>(
     top_k: usize,
     detection_threshold: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let precision = precision_of(precision)?;
-    let input = npz_of("input", arrays)?;
-    let weights = weights_of(weights)?;
+    let (precision, input, weights) = network_inputs(precision, arrays, weights)?;
     let config = XFeatConfig {
         top_k,
         detection_threshold,
@@ -250,9 +259,7 @@ fn lightglue<'py>(
     width_confidence: f64,
     add_scale_ori: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let precision = precision_of(precision)?;
-    let input = npz_of("input", arrays)?;
-    let weights = weights_of(weights)?;
+    let (precision, input, weights) = network_inputs(precision, arrays, weights)?;
     let config = LightGlueConfig {
         input_dim,
         descriptor_dim,
@@ -278,9 +285,7 @@ fn d2s<'py>(
     precision: &str,
     heads: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let precision = precision_of(precision)?;
-    let input = npz_of("input", arrays)?;
-    let weights = weights_of(weights)?;
+    let (precision, input, weights) = network_inputs(precision, arrays, weights)?;
     run(py, || match precision {
         Precision::F64 => {
             let model = D2s::<f64>::from_weights(&weights, heads)?;
@@ -374,26 +379,30 @@ fn run_contract<'py>(
     run(py, || contract(&input, precision))
 }
 
-/// `descsynth oracle render`: volume rendering, forward and backward.
-#[pyfunction]
-fn render<'py>(
-    py: Python<'py>,
-    arrays: &Bound<'py, PyDict>,
-    precision: &str,
-) -> PyResult<Bound<'py, PyDict>> {
-    run_contract(py, arrays, precision, oracle::render::run_oracle)
+/// The Python function `name(arrays, precision)` of a contract without settings.
+macro_rules! settingless_contract {
+    ($(#[$doc:meta])* $name:ident => $contract:path) => {
+        $(#[$doc])*
+        #[pyfunction]
+        fn $name<'py>(
+            py: Python<'py>,
+            arrays: &Bound<'py, PyDict>,
+            precision: &str,
+        ) -> PyResult<Bound<'py, PyDict>> {
+            run_contract(py, arrays, precision, $contract)
+        }
+    };
 }
 
-/// `descsynth oracle camera-opt`: nerfacto's SO3xR3 camera optimizer on rays, forward and
-/// backward.
-#[pyfunction]
-fn camera_opt<'py>(
-    py: Python<'py>,
-    arrays: &Bound<'py, PyDict>,
-    precision: &str,
-) -> PyResult<Bound<'py, PyDict>> {
-    run_contract(py, arrays, precision, oracle::camera_opt::run_oracle)
-}
+settingless_contract!(
+    /// `descsynth oracle render`: volume rendering, forward and backward.
+    render => oracle::render::run_oracle
+);
+settingless_contract!(
+    /// `descsynth oracle camera-opt`: nerfacto's SO3xR3 camera optimizer on rays, forward and
+    /// backward.
+    camera_opt => oracle::camera_opt::run_oracle
+);
 
 /// `descsynth oracle poses`: pose synthesis, the paper's or the published script's convention.
 #[pyfunction]
