@@ -1,5 +1,5 @@
 //! Reports: PNG plots drawn by the crate itself (no plotting crates, no font files read at run
-//! time), JSON and CSV writers and the CSV reader. Every file is written atomically
+//! time: the fonts are compiled in), JSON and CSV writers and the CSV reader. Every file is written atomically
 //! (`util::atomic`).
 //!
 //! - [`plot`]: [`LinePlot`] (several series, optional log x; e.g. cumulative error curves, PSNR vs
@@ -7,15 +7,14 @@
 //!   (Tukey box plots, e.g. match counts per scene against eta), [`BarPlot`].
 //! - [`panel`]: images side by side with captions, keypoints and match lines; colour maps.
 //! - [`canvas`], [`axes`], [`font`]: the raster, axes and the text face underneath (DejaVu Sans
-//!   rasterised at 11 and 18 px into `font_data`, licence in `src/report/fonts/`).
+//!   rasterised at 11 and 18 px into the greymap BDF fonts of `src/report/fonts/`, with their
+//!   licence).
 //! - [`csv`] and [`write_json`].
 
 pub mod axes;
 pub mod canvas;
 pub mod csv;
 pub mod font;
-#[rustfmt::skip]
-mod font_data;
 pub mod panel;
 pub mod plot;
 
