@@ -3,24 +3,13 @@
 
 Run: target/peer-venv/bin/python benches/peer/nn_spatial.py
 """
-import time
 import torch
 import torch.nn.functional as F
 
+from timing import bench
+
 torch.set_num_threads(2)
 torch.manual_seed(0)
-
-
-def bench(fn, reps, warm=2):
-    for _ in range(warm):
-        fn()
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    ts.sort()
-    return ts[len(ts) // 2]
 
 
 with torch.inference_mode():

@@ -7,10 +7,11 @@ Run: target/peer-venv/bin/python benches/peer/superpoint_xfeat.py [--threads 2] 
 --component xfeat`.
 """
 import argparse
-import time
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from timing import bench
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--threads", type=int, default=2)
@@ -19,18 +20,6 @@ ap.add_argument("--reps", type=int, default=10)
 args = ap.parse_args()
 torch.set_num_threads(args.threads)
 torch.manual_seed(0)
-
-
-def bench(fn, reps=10, warm=2):
-    for _ in range(warm):
-        fn()
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    ts.sort()
-    return ts[len(ts) // 2]
 
 
 def simple_nms(scores, r):
