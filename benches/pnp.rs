@@ -12,6 +12,7 @@ use descsynth::geometry::quaternion::Quat;
 use descsynth::io::npz::{NdArray, Npz};
 use descsynth::pnp::{estimate_absolute_pose, p3p::p3p, RansacOptions};
 use descsynth::util::rng::Rng;
+use descsynth::util::workloads::pnp_correspondences;
 use nalgebra::{Vector2, Vector3};
 
 /// A synthetic query: points 1..6 m in front of a 640x480, f = 525 camera.
@@ -26,25 +27,7 @@ fn problem(
         .normalized()
         .unwrap();
     let gt = CamFromWorld::from_quat(&q, Vector3::new(rng.normal(), rng.normal(), rng.normal()));
-    let inv = gt.inverse();
-    let (mut p2, mut p3) = (Vec::new(), Vec::new());
-    for i in 0..n {
-        let (u, v) = (rng.uniform_range(0.0, 640.0), rng.uniform_range(0.0, 480.0));
-        let d = rng.uniform_range(1.0, 6.0);
-        let pc = Vector3::new((u - 320.0) / 525.0 * d, (v - 240.0) / 525.0 * d, d);
-        p3.push(inv.transform_point(&pc));
-        if (i as f64) < outliers * n as f64 {
-            p2.push(Vector2::new(
-                rng.uniform_range(0.0, 640.0),
-                rng.uniform_range(0.0, 480.0),
-            ));
-        } else {
-            p2.push(Vector2::new(
-                u + noise * rng.normal(),
-                v + noise * rng.normal(),
-            ));
-        }
-    }
+    let (p2, p3) = pnp_correspondences(&mut rng, &gt, n, (1.0, 6.0), outliers, noise);
     (p2, p3, gt)
 }
 

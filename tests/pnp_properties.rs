@@ -9,6 +9,7 @@ use descsynth::geometry::pose::{center_error, rotation_error, CamFromWorld};
 use descsynth::geometry::quaternion::Quat;
 use descsynth::pnp::{estimate_absolute_pose, p3p::p3p, RansacOptions};
 use descsynth::util::rng::Rng;
+use descsynth::util::workloads::pnp_correspondences;
 use nalgebra::{Vector2, Vector3};
 use proptest::prelude::*;
 
@@ -37,25 +38,7 @@ fn scene(
 ) -> (Vec<Vector2<f64>>, Vec<Vector3<f64>>, CamFromWorld<f64>) {
     let gt = pose_from(seed);
     let mut rng = Rng::new(seed ^ 0xABCD);
-    let inv = gt.inverse();
-    let (mut p2, mut p3) = (vec![], vec![]);
-    for i in 0..n {
-        let (u, v) = (rng.uniform_range(0.0, 640.0), rng.uniform_range(0.0, 480.0));
-        let d = rng.uniform_range(0.5, 8.0);
-        let pc = Vector3::new((u - 320.0) / 525.0 * d, (v - 240.0) / 525.0 * d, d);
-        p3.push(inv.transform_point(&pc));
-        if (i as f64) < outliers * n as f64 {
-            p2.push(Vector2::new(
-                rng.uniform_range(0.0, 640.0),
-                rng.uniform_range(0.0, 480.0),
-            ));
-        } else {
-            p2.push(Vector2::new(
-                u + noise * rng.normal(),
-                v + noise * rng.normal(),
-            ));
-        }
-    }
+    let (p2, p3) = pnp_correspondences(&mut rng, &gt, n, (0.5, 8.0), outliers, noise);
     (p2, p3, gt)
 }
 

@@ -8,6 +8,7 @@ use crate::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
 use crate::nerf::{NerfError, TrainingView};
 use crate::scene::{scene_camera, synthesis_test_path, test_path, training_path, Room, SceneError};
 use crate::util::rng::Rng;
+use nalgebra::{Vector2, Vector3};
 use ndarray::{Array2, Array4};
 
 /// Image width and height of every workload (640 x 480, the issues' benchmark size).
@@ -203,4 +204,38 @@ pub fn room_views(
             }
         })
         .collect())
+}
+
+/// `n` 2D-3D correspondences of points seen by `pose`'s 640x480 pinhole camera (f 525, principal
+/// point at the image centre) at depths uniform in `depth` (metres): the first `outliers` share
+/// of them with a uniformly random pixel, the others with Gaussian pixel noise `noise` (the PnP
+/// benchmark's and property tests' queries).
+pub fn pnp_correspondences(
+    rng: &mut Rng,
+    pose: &CamFromWorld<f64>,
+    n: usize,
+    depth: (f64, f64),
+    outliers: f64,
+    noise: f64,
+) -> (Vec<Vector2<f64>>, Vec<Vector3<f64>>) {
+    let inv = pose.inverse();
+    let (mut p2, mut p3) = (Vec::new(), Vec::new());
+    for i in 0..n {
+        let (u, v) = (rng.uniform_range(0.0, 640.0), rng.uniform_range(0.0, 480.0));
+        let d = rng.uniform_range(depth.0, depth.1);
+        let pc = Vector3::new((u - 320.0) / 525.0 * d, (v - 240.0) / 525.0 * d, d);
+        p3.push(inv.transform_point(&pc));
+        if (i as f64) < outliers * n as f64 {
+            p2.push(Vector2::new(
+                rng.uniform_range(0.0, 640.0),
+                rng.uniform_range(0.0, 480.0),
+            ));
+        } else {
+            p2.push(Vector2::new(
+                u + noise * rng.normal(),
+                v + noise * rng.normal(),
+            ));
+        }
+    }
+    (p2, p3)
 }
