@@ -26,17 +26,33 @@ pub enum Cmd {
     Eval(EvalArgs),
 }
 
+/// A scene, a list of its frames and an output folder (`nerf train`, `nerf eval`); each command
+/// gives `--frames` and `--out` its own help text.
 #[derive(clap::Args, Debug)]
-pub struct TrainArgs {
+pub struct SceneFrames {
     /// Scene root in the 7-Scenes layout.
     #[arg(long)]
     pub scene: PathBuf,
-    /// Frames to train on: a text file with one frame name per line (first column; a pose list works).
     #[arg(long)]
     pub frames: PathBuf,
-    /// Output directory (also holds checkpoint.npz).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+impl SceneFrames {
+    /// The scene and the names of the listed frames.
+    fn open(&self) -> anyhow::Result<(Dataset, Vec<String>)> {
+        let ds = open_7scenes(&self.scene, &SevenScenesOptions::default())?;
+        Ok((ds, read_frame_names(&self.frames)?))
+    }
+}
+
+#[derive(clap::Args, Debug)]
+#[command(mut_arg("frames", |a| a.help("Frames to train on: a text file with one frame name per line (first column; a pose list works)")))]
+#[command(mut_arg("out", |a| a.help("Output directory (also holds checkpoint.npz)")))]
+pub struct TrainArgs {
+    #[command(flatten)]
+    pub data: SceneFrames,
     /// Training resolution WxH (default: the scene's).
     #[arg(long, value_parser = super::scene::parse_size)]
     pub size: Option<(usize, usize)>,
@@ -131,6 +147,8 @@ pub struct RenderArgs {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(mut_arg("frames", |a| a.help("Held-out frames (one name per line)")))]
+#[command(mut_arg("out", |a| a.help("Output directory: eval.json and one side-by-side PNG per frame")))]
 pub struct EvalArgs {
     /// Model directory written by `nerf train` (or `--points-from` for the no-learning baseline).
     #[arg(
@@ -147,15 +165,8 @@ pub struct EvalArgs {
     /// Evaluation size WxH for `--points-from` (a model evaluates at its training size).
     #[arg(long, value_parser = super::scene::parse_size)]
     pub size: Option<(usize, usize)>,
-    /// Scene root in the 7-Scenes layout.
-    #[arg(long)]
-    pub scene: PathBuf,
-    /// Held-out frames (one name per line).
-    #[arg(long)]
-    pub frames: PathBuf,
-    /// Output directory: eval.json and one side-by-side PNG per frame.
-    #[arg(long)]
-    pub out: PathBuf,
+    #[command(flatten)]
+    pub data: SceneFrames,
     /// Rays per pixel side (k x k stratified sub-pixel rays averaged, 1..=8; 1 = pixel centre).
     #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
     pub supersample: usize,
@@ -262,11 +273,10 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         opts.depth_weight = 0.0;
         opts.sampler.depth_samples = 0;
     }
-    opts.checkpoint = Some(a.out.clone());
+    opts.checkpoint = Some(a.data.out.clone());
     opts.resume = a.resume;
     opts.progress = !progress::is_quiet();
-    let ds = open_7scenes(&a.scene, &SevenScenesOptions::default())?;
-    let names = read_frame_names(&a.frames)?;
+    let (ds, names) = a.data.open()?;
     let views = load_views(&ds, &names, a.size, !a.no_depth)?;
     progress::status(&format!(
         "nerf train: {} views at {}x{}, preset {}, {} iterations",
@@ -295,6 +305,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     opts.eval_supersample = a.eval_supersample;
     opts.train_supersample = a.train_supersample;
     let real_data = !a
+        .data
         .scene
         .join(descsynth::dataset::sevenscenes::INTRINSICS_FILE)
         .exists();
@@ -356,7 +367,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         }
     ));
     let (model, report) = train_with_eval::<f32>(&views, &heldout, &opts)?;
-    model.save(&a.out)?;
+    model.save(&a.data.out)?;
     if !model.camera_adjust().is_empty() {
         let entries: Vec<descsynth::io::poselist::PoseEntry> = names
             .iter()
@@ -372,17 +383,17 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
                     })
             })
             .collect();
-        descsynth::io::poselist::write_pose_list(&a.out.join("refined_poses.txt"), &entries)?;
+        descsynth::io::poselist::write_pose_list(&a.data.out.join("refined_poses.txt"), &entries)?;
     }
     let json = serde_json::to_vec_pretty(&report)?;
-    descsynth::util::atomic::write_atomic(&a.out.join("train_report.json"), &json)?;
-    psnr_plot(&report, &a.out.join("psnr_vs_time.png"))?;
+    descsynth::util::atomic::write_atomic(&a.data.out.join("train_report.json"), &json)?;
+    psnr_plot(&report, &a.data.out.join("psnr_vs_time.png"))?;
     progress::status(&format!(
         "nerf train: {:.0} s, {:.0} rays/s, final training PSNR {:.2} dB -> {}",
         report.seconds,
         report.rays_per_second,
         report.final_psnr,
-        a.out.display()
+        a.data.out.display()
     ));
     Ok(())
 }
@@ -545,8 +556,7 @@ struct EvalReport {
 }
 
 fn eval(a: EvalArgs) -> anyhow::Result<()> {
-    let ds = open_7scenes(&a.scene, &SevenScenesOptions::default())?;
-    let names = read_frame_names(&a.frames)?;
+    let (ds, names) = a.data.open()?;
     enum Source {
         Nerf(Box<NerfModel<f32>>),
         Points(descsynth::pipeline::renderer::PointSplatRenderer),
@@ -645,7 +655,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
                 side.put_pixel(2 * w + x, y, image::Rgb([e, e, e]));
             }
         }
-        write_rgb(&a.out.join(format!("{}.side.png", stem(name))), &side)?;
+        write_rgb(&a.data.out.join(format!("{}.side.png", stem(name))), &side)?;
         frames.push(FrameEval {
             name: name.clone(),
             psnr,
@@ -669,7 +679,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
         frames,
     };
     descsynth::util::atomic::write_atomic(
-        &a.out.join("eval.json"),
+        &a.data.out.join("eval.json"),
         &serde_json::to_vec_pretty(&report)?,
     )?;
     println!(
