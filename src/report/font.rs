@@ -76,7 +76,7 @@ fn parse_bdf(text: &str) -> Result<RasterFont, String> {
     while let Some((i, line)) = lines.next() {
         let mut f = line.split_whitespace();
         match f.next() {
-            Some("SIZE") if f.nth(2) != Some("8") => {
+            Some("SIZE") if f.nth(3) != Some("8") => {
                 return Err(format!("line {}: not 8 bits per pixel", i + 1))
             }
             Some("FONT_ASCENT") => ascent = Some(num(f.next(), "FONT_ASCENT", i)?),
