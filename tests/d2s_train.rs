@@ -7,8 +7,8 @@
 mod common;
 
 use descsynth::d2s::train::{
-    batch_gradients, image_at, image_gradients, images_at, initial_model, label_mean, lr_at,
-    train_step, train_step_batch, TrainState,
+    batch_gradients, descriptors_dn, image_at, image_gradients, images_at, initial_model,
+    label_mean, lr_at, noisy_descriptors_dn, train_step, train_step_batch, TrainState,
 };
 use descsynth::d2s::{
     median_coordinate_error, train, train_until, D2s, D2sConfig, MappingInit, OutputInit, Preset,
@@ -620,4 +620,92 @@ fn batched_training_is_deterministic_and_resumable() {
     assert!(train::<f64>(&set, &tmpdir("batch-0"), &zero, false).is_err());
     std::fs::remove_dir_all(&a).unwrap();
     std::fs::remove_dir_all(&b).unwrap();
+}
+
+/// Descriptor noise: sigma 0 is the plain descriptors bit for bit; otherwise every column has unit
+/// length, the draw fixes the noise (same draw, same bits; another draw, other values) and its
+/// size follows sigma (mean cosine to the clean descriptor near 1/sqrt(1 + D sigma^2)); noisy
+/// batched training is the same bits for 1 and 2 threads and on resume; a negative or NaN sigma
+/// is refused.
+#[test]
+fn descriptor_noise_is_seeded_unit_length_and_thread_independent() {
+    let set = synthetic_set(4, 20, 5, 12);
+    let img = &set.images[0];
+    let clean = descriptors_dn::<f64>(img);
+    assert!(noisy_descriptors_dn::<f64>(img, 0.0, 5, 3)
+        .iter()
+        .zip(clean.iter())
+        .all(|(a, b)| a.to_bits() == b.to_bits()));
+    let sigma = 0.06;
+    let a = noisy_descriptors_dn::<f64>(img, sigma, 5, 3);
+    let b = noisy_descriptors_dn::<f64>(img, sigma, 5, 3);
+    let c = noisy_descriptors_dn::<f64>(img, sigma, 5, 4);
+    assert!(a
+        .iter()
+        .zip(b.iter())
+        .all(|(x, y)| x.to_bits() == y.to_bits()));
+    assert!(a.iter().zip(c.iter()).any(|(x, y)| x != y));
+    let d = clean.nrows() as f64;
+    let mut mean_cos = 0.0;
+    for i in 0..a.ncols() {
+        let col = a.column(i);
+        assert!((col.dot(&col) - 1.0).abs() < 1e-12);
+        let cn = clean.column(i);
+        mean_cos += col.dot(&cn) / cn.dot(&cn).sqrt() / a.ncols() as f64;
+    }
+    let expected = 1.0 / (1.0 + d * sigma * sigma).sqrt();
+    assert!(
+        (mean_cos - expected).abs() < 0.03,
+        "mean cosine {mean_cos} vs {expected}"
+    );
+
+    let cfg = TrainConfig {
+        batch_images: 3,
+        descriptor_noise: sigma,
+        ..small_config(8)
+    };
+    let run = |threads: usize| {
+        common::with_threads(threads, || {
+            let mut st = fresh_state(&cfg, &set);
+            for it in 0..3u64 {
+                let batch: Vec<&TrainingImage> = images_at(cfg.seed, set.images.len(), 3, it)
+                    .into_iter()
+                    .map(|i| &set.images[i])
+                    .collect();
+                train_step_batch(&mut st, &batch, &cfg, 1e-3).unwrap();
+            }
+            st.model.params().clone()
+        })
+    };
+    let one = run(1);
+    assert!(bits_equal(&one, &run(2)));
+    // the noise changes the steps: the same run without it ends elsewhere
+    let quiet = TrainConfig {
+        descriptor_noise: 0.0,
+        ..cfg
+    };
+    let mut st = fresh_state(&quiet, &set);
+    for it in 0..3u64 {
+        let batch: Vec<&TrainingImage> = images_at(quiet.seed, set.images.len(), 3, it)
+            .into_iter()
+            .map(|i| &set.images[i])
+            .collect();
+        train_step_batch(&mut st, &batch, &quiet, 1e-3).unwrap();
+    }
+    assert!(!bits_equal(&one, st.model.params()));
+    let full_dir = tmpdir("noise-a");
+    let (full, _) = train::<f64>(&set, &full_dir, &cfg, false).unwrap();
+    let part_dir = tmpdir("noise-b");
+    train_until::<f64>(&set, &part_dir, &cfg, false, 4).unwrap();
+    let (resumed, _) = train::<f64>(&set, &part_dir, &cfg, true).unwrap();
+    assert!(bits_equal(full.params(), resumed.params()));
+    for bad in [-0.1, f64::NAN] {
+        let c = TrainConfig {
+            descriptor_noise: bad,
+            ..cfg
+        };
+        assert!(train::<f64>(&set, &tmpdir("noise-bad"), &c, false).is_err());
+    }
+    std::fs::remove_dir_all(&full_dir).unwrap();
+    std::fs::remove_dir_all(&part_dir).unwrap();
 }

@@ -50,6 +50,10 @@ pub struct TrainArgs {
     /// Images per step (the paper: 4); their gradients are averaged.
     #[arg(long)]
     pub batch: Option<usize>,
+    /// Standard deviation of the Gaussian noise added to each training descriptor component
+    /// before renormalising to unit length (0: none, upstream).
+    #[arg(long)]
+    pub descriptor_noise: Option<f64>,
     /// Initial xyz bias of the last layer: torch (upstream) or label-mean.
     #[arg(long, value_enum)]
     pub output_init: Option<OutputInit>,
@@ -121,6 +125,9 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     }
     if let Some(b) = a.batch {
         cfg.batch_images = b;
+    }
+    if let Some(s) = a.descriptor_noise {
+        cfg.descriptor_noise = s;
     }
     if let Some(i) = a.output_init {
         cfg.output_init = i;

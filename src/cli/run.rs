@@ -86,6 +86,10 @@ pub struct Common {
     /// parallel and their gradients are averaged.
     #[arg(long)]
     pub d2s_batch: Option<usize>,
+    /// D2S training descriptor noise for both models: the standard deviation of the Gaussian noise
+    /// added to each descriptor component before renormalising (0: none, upstream).
+    #[arg(long)]
+    pub d2s_descriptor_noise: Option<f64>,
     /// DSAC*-style augmented copies of each real training image for both D2S models (scale
     /// 2/3-3/2, roll +-30 deg, brightness and contrast 0.02; 0: none, upstream's 7-Scenes default).
     #[arg(long)]
@@ -161,6 +165,7 @@ impl Common {
         set!(seed);
         set!(d2s_lr);
         set!(d2s_batch);
+        set!(d2s_descriptor_noise);
         set!(structure_reference);
         set!(d2s_eval_every);
         if let Some(c) = self.augment_copies {
@@ -168,6 +173,12 @@ impl Common {
         }
         if o.d2s_batch == 0 {
             bail!("--d2s-batch must be at least 1");
+        }
+        if !(o.d2s_descriptor_noise.is_finite() && o.d2s_descriptor_noise >= 0.0) {
+            bail!(
+                "--d2s-descriptor-noise {} is not a number >= 0",
+                o.d2s_descriptor_noise
+            );
         }
         if !(o.d2s_lr.is_finite() && o.d2s_lr > 0.0) {
             bail!("--d2s-lr {} is not a positive number", o.d2s_lr);

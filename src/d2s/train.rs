@@ -65,6 +65,17 @@ pub struct TrainConfig {
     /// one-image runs keep their checkpoints and stage keys.
     #[serde(default = "one_image", skip_serializing_if = "is_one_image")]
     pub batch_images: usize,
+    /// Standard deviation `sigma` of the Gaussian noise added to every component of each training
+    /// descriptor before it is scaled back to unit length, `d' = (d + sigma n) / ||d + sigma n||`,
+    /// `n ~ N(0, I)` drawn afresh for every step and image ([`noisy_descriptors_dn`]); 0 (upstream,
+    /// and absent in configs written before this field): the descriptors as extracted. A
+    /// deviation from upstream for few map frames (docs/components/d2s.md, "Descriptor noise").
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub descriptor_noise: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn one_image() -> usize {
@@ -175,6 +186,7 @@ impl Preset {
             },
             lr_hold: if short { 0.5 } else { 0.0 },
             batch_images: 1,
+            descriptor_noise: 0.0,
         }
     }
 }
@@ -313,6 +325,41 @@ pub fn descriptors_dn<T: Real>(img: &TrainingImage) -> Array2<T> {
     img.descriptors.t().mapv(|v| T::of(v as f64))
 }
 
+/// RNG stream of [`TrainConfig::descriptor_noise`] (independent of the image order's draws).
+pub const DESCRIPTOR_NOISE_STREAM: u64 = 0x6465_7363;
+
+/// Descriptors `D x N` of `img` as `T` with the training noise of [`TrainConfig::descriptor_noise`]:
+/// column i becomes `(d_i + sigma n_i) / ||d_i + sigma n_i||` (in f64, then cast), with `n_i` the
+/// next D standard normals of `Rng::new(seed).fork(DESCRIPTOR_NOISE_STREAM).fork(draw)`, where
+/// `draw` is the image's position in the stream of visited images (`iteration * batch + b`), so
+/// the noise depends neither on the thread count nor on resuming. `sigma = 0` returns
+/// [`descriptors_dn`] exactly.
+pub fn noisy_descriptors_dn<T: Real>(
+    img: &TrainingImage,
+    sigma: f64,
+    seed: u64,
+    draw: u64,
+) -> Array2<T> {
+    if sigma == 0.0 {
+        return descriptors_dn(img);
+    }
+    let mut rng = Rng::new(seed).fork(DESCRIPTOR_NOISE_STREAM).fork(draw);
+    let (n, d) = img.descriptors.dim();
+    let mut out = Array2::<T>::zeros((d, n));
+    let mut col = vec![0.0f64; d];
+    for i in 0..n {
+        for (k, c) in col.iter_mut().enumerate() {
+            *c = img.descriptors[[i, k]] as f64 + sigma * rng.normal();
+        }
+        let norm = col.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let inv = if norm > 0.0 { 1.0 / norm } else { 0.0 };
+        for (k, c) in col.iter().enumerate() {
+            out[[k, i]] = T::of(c * inv);
+        }
+    }
+    out
+}
+
 /// Labels of `img` as `T`.
 pub fn labels_of<T: Real>(img: &TrainingImage) -> Labels<T> {
     let n = img.len();
@@ -381,9 +428,11 @@ pub fn batch_gradients<T: Real>(
             "a training step needs at least one image".into(),
         ));
     }
+    let b0 = iteration * imgs.len() as u64;
     let per_image: Vec<NnResult<LossAndGradients<T>>> = imgs
         .par_iter()
-        .map(|img| image_gradients(model, img, cfg, iteration))
+        .enumerate()
+        .map(|(b, img)| image_gradients_at(model, img, cfg, iteration, b0 + b as u64))
         .collect();
     let b = imgs.len() as f64;
     let scale = T::of(1.0 / b);
@@ -426,8 +475,21 @@ pub fn image_gradients<T: Real>(
     cfg: &TrainConfig,
     iteration: u64,
 ) -> NnResult<LossAndGradients<T>> {
+    image_gradients_at(model, img, cfg, iteration, iteration)
+}
+
+/// [`image_gradients`] for the image at position `draw` of the stream of visited images (its
+/// descriptor noise, [`noisy_descriptors_dn`]); a batch of one has `draw = iteration`.
+pub fn image_gradients_at<T: Real>(
+    model: &D2s<T>,
+    img: &TrainingImage,
+    cfg: &TrainConfig,
+    iteration: u64,
+    draw: u64,
+) -> NnResult<LossAndGradients<T>> {
     let mut tape = Tape::new();
-    let desc = tape.constant(descriptors_dn::<T>(img).into_dyn());
+    let desc = tape
+        .constant(noisy_descriptors_dn::<T>(img, cfg.descriptor_noise, cfg.seed, draw).into_dyn());
     let fwd = model.forward(&mut tape, desc)?;
     let labels = labels_of::<T>(img);
     let target = target_of(img);
@@ -592,6 +654,12 @@ pub fn train_until<T: Real>(
     }
     if cfg.batch_images == 0 {
         return Err(D2sError::Invalid("batch_images must be at least 1".into()));
+    }
+    if !(cfg.descriptor_noise.is_finite() && cfg.descriptor_noise >= 0.0) {
+        return Err(D2sError::Invalid(format!(
+            "descriptor_noise must be a finite number >= 0, got {}",
+            cfg.descriptor_noise
+        )));
     }
     if !(0.0..1.0).contains(&cfg.lr_hold) {
         return Err(D2sError::Invalid(format!(

@@ -52,6 +52,7 @@ pub fn d2s_config(o: &PipelineOptions) -> TrainConfig {
     cfg.lr = o.d2s_lr;
     cfg.adam.lr = o.d2s_lr;
     cfg.batch_images = o.d2s_batch;
+    cfg.descriptor_noise = o.d2s_descriptor_noise;
     cfg.num_layers = o.d2s_layers;
     cfg.num_heads = o.d2s_heads;
     cfg.seed = o.seed;

@@ -215,6 +215,10 @@ pub struct PipelineOptions {
     /// written before it: 1).
     #[serde(default = "one_image")]
     pub d2s_batch: usize,
+    /// D2S training descriptor noise ([`crate::d2s::train::TrainConfig::descriptor_noise`]; absent
+    /// in options written before it, and left out when 0: none).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub d2s_descriptor_noise: f64,
     pub d2s_layers: usize,
     pub d2s_heads: usize,
     /// PnP: reprojection threshold (px) and reliability filter.
@@ -303,6 +307,7 @@ impl PipelineOptions {
             d2s_iterations: 300,
             d2s_lr: 5e-4,
             d2s_batch: 1,
+            d2s_descriptor_noise: 0.0,
             d2s_layers: 2,
             d2s_heads: 4,
             pnp_threshold: 12.0,
@@ -366,4 +371,8 @@ pub const PAPER_LIGHTGLUE_WEIGHTS: &str = "superpoint_lightglue.pth";
 
 fn one_image() -> usize {
     1
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }

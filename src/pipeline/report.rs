@@ -261,12 +261,17 @@ impl RunReport {
             .collect();
         let d2s_budget = format!(
             "both models: the same D2S recipe ({:?} preset initialisation and schedule, lr {}, {} \
-             layers, {} heads, {} image(s) per step, seed {}) and the same number of iterations ({})",
+             layers, {} heads, {} image(s) per step{}, seed {}) and the same number of iterations ({})",
             o.d2s_preset,
             o.d2s_lr,
             o.d2s_layers,
             o.d2s_heads,
             o.d2s_batch,
+            if o.d2s_descriptor_noise > 0.0 {
+                format!(", descriptor noise {}", o.d2s_descriptor_noise)
+            } else {
+                String::new()
+            },
             o.seed,
             o.d2s_iterations
         );
