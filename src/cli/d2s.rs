@@ -50,6 +50,10 @@ pub struct TrainArgs {
     /// Images per step (the paper: 4); their gradients are averaged.
     #[arg(long)]
     pub batch: Option<usize>,
+    /// Standard deviation of the Gaussian noise added to each training descriptor component
+    /// before renormalising to unit length (0: none, upstream).
+    #[arg(long)]
+    pub descriptor_noise: Option<f64>,
     /// Initial xyz bias of the last layer: torch (upstream) or label-mean.
     #[arg(long, value_enum)]
     pub output_init: Option<OutputInit>,
@@ -116,6 +120,7 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     set!(lr_halvings => lr_halvings);
     set!(lr_hold => lr_hold);
     set!(batch => batch_images);
+    set!(descriptor_noise => descriptor_noise);
     set!(output_init => output_init);
     set!(mapping_init => mapping_init);
     if a.no_reprojection {
