@@ -572,6 +572,25 @@ fn batch_gradient_is_the_mean_of_the_images_gradients() {
     assert!(batch_gradients::<f64>(&st.model, &[], &cfg, 0).is_err());
 }
 
+/// The parameters after `steps` steps of `cfg.batch_images` images each at lr 1e-3 from
+/// [`fresh_state`], the batches drawn as training draws them ([`images_at`]).
+fn batched_steps(
+    cfg: &TrainConfig,
+    set: &TrainingSet,
+    steps: u64,
+) -> descsynth::nn::autograd::ParamStore<f64> {
+    let mut st = fresh_state(cfg, set);
+    for it in 0..steps {
+        let batch: Vec<&TrainingImage> =
+            images_at(cfg.seed, set.images.len(), cfg.batch_images, it)
+                .into_iter()
+                .map(|i| &set.images[i])
+                .collect();
+        train_step_batch(&mut st, &batch, cfg, 1e-3).unwrap();
+    }
+    st.model.params().clone()
+}
+
 /// With B images per step: the image stream is the one-image stream cut into batches, the steps
 /// are the same bits for 1 and 2 threads, resume is bit-identical, and B = 0 is refused.
 #[test]
@@ -586,19 +605,7 @@ fn batched_training_is_deterministic_and_resumable() {
         batch_images: 3,
         ..small_config(8)
     };
-    let run = |threads: usize| {
-        common::with_threads(threads, || {
-            let mut st = fresh_state(&cfg, &set);
-            for it in 0..3u64 {
-                let batch: Vec<&TrainingImage> = images_at(cfg.seed, set.images.len(), 3, it)
-                    .into_iter()
-                    .map(|i| &set.images[i])
-                    .collect();
-                train_step_batch(&mut st, &batch, &cfg, 1e-3).unwrap();
-            }
-            st.model.params().clone()
-        })
-    };
+    let run = |threads: usize| common::with_threads(threads, || batched_steps(&cfg, &set, 3));
     assert!(bits_equal(&run(1), &run(2)));
     let a = tmpdir("batch-a");
     let (full, _) = train::<f64>(&set, &a, &cfg, false).unwrap();
@@ -664,19 +671,7 @@ fn descriptor_noise_is_seeded_unit_length_and_thread_independent() {
         descriptor_noise: sigma,
         ..small_config(8)
     };
-    let run = |threads: usize| {
-        common::with_threads(threads, || {
-            let mut st = fresh_state(&cfg, &set);
-            for it in 0..3u64 {
-                let batch: Vec<&TrainingImage> = images_at(cfg.seed, set.images.len(), 3, it)
-                    .into_iter()
-                    .map(|i| &set.images[i])
-                    .collect();
-                train_step_batch(&mut st, &batch, &cfg, 1e-3).unwrap();
-            }
-            st.model.params().clone()
-        })
-    };
+    let run = |threads: usize| common::with_threads(threads, || batched_steps(&cfg, &set, 3));
     let one = run(1);
     assert!(bits_equal(&one, &run(2)));
     // the noise changes the steps: the same run without it ends elsewhere
@@ -684,15 +679,7 @@ fn descriptor_noise_is_seeded_unit_length_and_thread_independent() {
         descriptor_noise: 0.0,
         ..cfg
     };
-    let mut st = fresh_state(&quiet, &set);
-    for it in 0..3u64 {
-        let batch: Vec<&TrainingImage> = images_at(quiet.seed, set.images.len(), 3, it)
-            .into_iter()
-            .map(|i| &set.images[i])
-            .collect();
-        train_step_batch(&mut st, &batch, &quiet, 1e-3).unwrap();
-    }
-    assert!(!bits_equal(&one, st.model.params()));
+    assert!(!bits_equal(&one, &batched_steps(&quiet, &set, 3)));
     let full_dir = tmpdir("noise-a");
     let (full, _) = train::<f64>(&set, &full_dir, &cfg, false).unwrap();
     let part_dir = tmpdir("noise-b");

@@ -74,7 +74,9 @@ pub struct TrainConfig {
     pub descriptor_noise: f64,
 }
 
-fn is_zero(v: &f64) -> bool {
+/// Whether an optional setting is off (serde's `skip_serializing_if` for fields whose 0 means
+/// "as before the field existed").
+pub(crate) fn is_zero(v: &f64) -> bool {
     *v == 0.0
 }
 

@@ -217,7 +217,7 @@ pub struct PipelineOptions {
     pub d2s_batch: usize,
     /// D2S training descriptor noise ([`crate::d2s::train::TrainConfig::descriptor_noise`]; absent
     /// in options written before it, and left out when 0: none).
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "crate::d2s::train::is_zero")]
     pub d2s_descriptor_noise: f64,
     pub d2s_layers: usize,
     pub d2s_heads: usize,
@@ -371,8 +371,4 @@ pub const PAPER_LIGHTGLUE_WEIGHTS: &str = "superpoint_lightglue.pth";
 
 fn one_image() -> usize {
     1
-}
-
-fn is_zero(v: &f64) -> bool {
-    *v == 0.0
 }
