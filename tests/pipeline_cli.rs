@@ -236,12 +236,18 @@ fn laptop_preset_real_data_defaults() {
     assert_eq!(o["eta"], 250);
     assert_eq!(o["augment"]["copies"], 0);
     assert_eq!(o["structure_reference"], true);
+    assert_eq!(o["d2s_layers"], 2);
+    assert_eq!(o["d2s_lr"], 5e-4);
+    assert!(o.get("d2s_descriptor_noise").is_none(), "{o}");
     let kinect = room("real-defaults-kinect");
     std::fs::remove_file(kinect.join("intrinsics.txt")).ok();
     let o = dry_run(&kinect, &["--fraction", "100"]);
     assert_eq!(o["eta"], 125);
     assert_eq!(o["augment"]["copies"], 8);
     assert_eq!(o["augment"]["max_rotation_deg"], 30.0);
+    assert_eq!(o["d2s_layers"], 1);
+    assert_eq!(o["d2s_lr"], 2e-3);
+    assert_eq!(o["d2s_descriptor_noise"], 0.06);
     let o = dry_run(
         &kinect,
         &[
@@ -253,6 +259,12 @@ fn laptop_preset_real_data_defaults() {
             "300",
             "--d2s-eval-every",
             "500",
+            "--d2s-layers",
+            "2",
+            "--d2s-lr",
+            "0.0005",
+            "--d2s-descriptor-noise",
+            "0",
         ],
     );
     assert_eq!(
@@ -260,6 +272,8 @@ fn laptop_preset_real_data_defaults() {
         (300.into(), 2.into())
     );
     assert_eq!(o["d2s_eval_every"], 500);
+    assert_eq!((o["d2s_layers"].clone(), o["d2s_lr"].clone()), (2.into(), 5e-4.into()));
+    assert!(o.get("d2s_descriptor_noise").is_none(), "{o}");
     // the paper preset keeps upstream's 7-Scenes configuration: no augmentation, no reference
     let o = dry_run(
         &kinect,

@@ -249,7 +249,8 @@ pub struct PipelineOptions {
 /// `descsynth scene generate` wrote (a 7-Scenes-layout folder with its own `intrinsics.txt`).
 /// Real frames get the real-data defaults: the NeRF's
 /// [`crate::nerf::train::TrainOptions::apply_real_data_defaults`] and, in the laptop preset, D2S
-/// augmentation and the paper's eta proportion (docs/components/d2s.md).
+/// augmentation, the paper's eta proportion and the real-data D2S recipe (one layer, lr 2e-3,
+/// descriptor noise; docs/components/d2s.md).
 pub fn is_real_data(source: &DataSource) -> bool {
     match source {
         DataSource::Synthetic { .. } => false,
@@ -268,6 +269,20 @@ pub const LAPTOP_REAL_AUGMENT_COPIES: usize = 8;
 /// The laptop preset's eta on real data: the paper's proportion of matches to keypoints
 /// (500 of 2048, about a quarter) at its 512 keypoints.
 pub const LAPTOP_REAL_ETA: usize = 125;
+
+/// GNN layers of the laptop preset's D2S on real data. With one layer (and the learning rate and
+/// descriptor noise below) the baseline halves its median error on a RedKitchen split no recipe
+/// was chosen on, 39.1 cm -> 20.2 cm at the same 2500 iterations (docs/components/d2s.md,
+/// "Descriptor noise"); on the generated room the preset keeps two.
+pub const LAPTOP_REAL_D2S_LAYERS: usize = 1;
+
+/// Adam learning rate of the laptop preset's D2S on real data (the presets' 5e-4 elsewhere).
+pub const LAPTOP_REAL_D2S_LR: f64 = 2e-3;
+
+/// Standard deviation of the Gaussian noise added to each training descriptor (then
+/// renormalised) by the laptop preset's D2S on real data: the regression has to be smooth at the
+/// scale by which a descriptor changes between viewpoints ([`crate::d2s::train::TrainConfig`]).
+pub const LAPTOP_REAL_D2S_DESCRIPTOR_NOISE: f64 = 0.06;
 
 impl PipelineOptions {
     /// The options of `preset` for `source` (selections as the preset's defaults).
@@ -331,6 +346,13 @@ impl PipelineOptions {
                 dedup: false,
                 eta: if real { LAPTOP_REAL_ETA } else { 250 },
                 d2s_iterations: 2500,
+                d2s_layers: if real { LAPTOP_REAL_D2S_LAYERS } else { 2 },
+                d2s_lr: if real { LAPTOP_REAL_D2S_LR } else { 5e-4 },
+                d2s_descriptor_noise: if real {
+                    LAPTOP_REAL_D2S_DESCRIPTOR_NOISE
+                } else {
+                    0.0
+                },
                 augment: crate::d2s::augment::AugmentConfig {
                     copies: if real { LAPTOP_REAL_AUGMENT_COPIES } else { 0 },
                     ..Default::default()
