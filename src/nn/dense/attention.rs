@@ -12,15 +12,18 @@
 //! for every block (docs/components/lightglue.md). The softmax then runs down the columns
 //! ([`exp_sub_cols_sum`]) and the output is `(S^T)^T V`.
 
-use super::simd::{exp_sub_cols_sum, exp_sub_sum, max_cols, max_row_cols};
-use super::{contiguous, scratch};
+use super::simd::{as_f32, as_f32_mut, exp_sub_cols_sum, exp_sub_sum, max_cols, max_row_cols};
+use super::{contiguous, fused, scratch};
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{Array3, ArrayView2, ArrayView3};
 use rayon::prelude::*;
+use std::any::TypeId;
 
 /// Query rows per tile.
 pub const QUERY_BLOCK: usize = 64;
+// the fused kernel takes the same tasks: whole blocks of its own size
+const _: () = assert!(QUERY_BLOCK.is_multiple_of(fused::BR));
 
 /// `out[h] = softmax(scale * q[h] k[h]^T, masked) v[h]` for `q`: `H x N x d`, `k`: `H x M x d`,
 /// `v`: `H x M x dv`; output `H x N x dv`.
@@ -28,7 +31,23 @@ pub const QUERY_BLOCK: usize = 64;
 /// `mask` (`N x M`, shared by all heads) keeps the entries that are `true`; a query row whose
 /// entries are all masked gets a zero output (what LightGlue's `nan_to_num` after torch's NaN
 /// gives). `scale` defaults to `d^-1/2`. An empty `M` gives zeros (upstream `Attention.forward`).
+///
+/// Float32 under `DESCSYNTH_ISA=avx2` runs the fused kernel of [`fused`] (scores, online softmax
+/// and value product per L1 tile); float64 and the other instruction sets the tiled path below.
 pub fn scaled_dot_product_attention<T: Real>(
+    q: ArrayView3<T>,
+    k: ArrayView3<T>,
+    v: ArrayView3<T>,
+    mask: Option<ArrayView2<bool>>,
+    scale: Option<T>,
+) -> NnResult<Array3<T>> {
+    attention_with(fused_kernel::<T>(), q, k, v, mask, scale)
+}
+
+/// [`scaled_dot_product_attention`] with the fused kernel `kernel` (float32 only; ignored for
+/// float64), or the unfused path for `None`.
+pub(crate) fn attention_with<T: Real>(
+    kernel: Option<fused::Kernel>,
     q: ArrayView3<T>,
     k: ArrayView3<T>,
     v: ArrayView3<T>,
@@ -86,6 +105,25 @@ pub fn scaled_dot_product_attention<T: Real>(
     // similarity scratch once, so a forward does a handful of allocations, not one per split
     let chunks = row_chunks(h, n);
     let chunk_rows = n.div_ceil(QUERY_BLOCK).div_ceil(chunks) * QUERY_BLOCK;
+    if let Some(kernel) = kernel {
+        let (qf, kf, vf) = (as_f32(&qs[..]), as_f32(&ks[..]), as_f32(&vs[..]));
+        if let (Some(qf), Some(kf), Some(vf), Some(of)) = (qf, kf, vf, as_f32_mut(&mut out[..])) {
+            let p = fused::Problem {
+                q: qf,
+                k: kf,
+                v: vf,
+                mask_t: mask_t.as_deref(),
+                heads: h,
+                n,
+                m,
+                d,
+                dv,
+                scale: scale.to_f32().unwrap_or(f32::NAN),
+            };
+            fused::attention(kernel, &p, chunk_rows, of);
+            return Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"));
+        }
+    }
     let mut tasks = Vec::with_capacity(h * n.div_ceil(chunk_rows));
     for (head, out_h) in out.chunks_mut(n * dv).enumerate() {
         for (c, out_c) in out_h.chunks_mut(chunk_rows * dv).enumerate() {
@@ -155,6 +193,17 @@ pub fn scaled_dot_product_attention<T: Real>(
         scratch::recycle(st);
     });
     Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"))
+}
+
+/// The fused float32 kernel ([`fused`]) when it serves this call: `T = f32` under
+/// [`crate::isa::Isa::Avx2`] on a CPU with AVX2 and FMA. Float64, `scalar` and `avx512` keep the
+/// unfused path (faer products and the softmax kernels), so `DESCSYNTH_ISA=scalar` reproduces
+/// its float32 bits on any host, and AVX-512 hosts keep the path that was timed there.
+fn fused_kernel<T: Real>() -> Option<fused::Kernel> {
+    if TypeId::of::<T>() != TypeId::of::<f32>() || crate::isa::current() != crate::isa::Isa::Avx2 {
+        return None;
+    }
+    fused::Kernel::avx2()
 }
 
 /// Divides row `r` of the `rows x dv` matrix `out` by `sums[r]` (rows with a zero sum, fully

@@ -14,12 +14,15 @@
 //!   query blocks.
 //! - [`attention::bidirectional_attention`]: LightGlue's cross-attention, one similarity per head
 //!   softmaxed along both axes.
+//! - [`fused`]: the float32 attention of [`attention`] under `DESCSYNTH_ISA=avx2`, fused
+//!   (scores, online softmax and the value product per L1 tile, AVX2 + FMA micro-kernel).
 //! - [`rotary`]: LightGlue's learnable Fourier positional encoding applied as a rotary embedding.
 //! - [`simd`]: run-time dispatched float32 softmax kernels (polynomial `exp`, maxima, sums).
 //! - [`scratch`]: reusable per-thread buffers for the inference paths (no zeroing, no page faults).
 
 pub mod activation;
 pub mod attention;
+pub mod fused;
 pub mod linear;
 pub mod matmul;
 pub mod norm;

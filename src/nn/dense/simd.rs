@@ -151,7 +151,12 @@ fn exp_sub_cols_stripe<const W: usize>(
 }
 
 #[inline(always)]
-fn exp_sub_cols_sum_generic(s: &mut [f32], cols: usize, shifts: &[f32], sums: &mut [f32]) {
+pub(crate) fn exp_sub_cols_sum_generic(
+    s: &mut [f32],
+    cols: usize,
+    shifts: &[f32],
+    sums: &mut [f32],
+) {
     let mut c0 = 0;
     while c0 < cols {
         let w = COL_STRIPE.min(cols - c0);
