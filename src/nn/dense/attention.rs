@@ -245,7 +245,23 @@ fn row_chunks(heads: usize, m: usize) -> usize {
 /// count) that run in parallel; their partial `(c, z, u)` are merged in chunk order, `out_b_j =
 /// sum_c e^(c_cj - c_j) u_cj / sum_c e^(c_cj - c_j) z_cj`, so results are bit-identical for any
 /// number of threads. No `M x N` buffer is allocated.
+///
+/// Float32 under `DESCSYNTH_ISA=avx2` with `dv` a multiple of 16 computes each task with the
+/// fused kernel ([`fused::bidirectional_task`]: per 64 x 64 tile of `s`, both directions'
+/// exponentials and products while the tile is in L1); the merge is the same.
 pub fn bidirectional_attention<T: Real>(
+    a: ArrayView3<T>,
+    b: ArrayView3<T>,
+    va: ArrayView3<T>,
+    vb: ArrayView3<T>,
+) -> NnResult<(Array3<T>, Array3<T>)> {
+    bidirectional_with(fused_kernel::<T>(), a, b, va, vb)
+}
+
+/// [`bidirectional_attention`] with the fused kernel `kernel` (float32 and `dv` a multiple of
+/// 16 only; otherwise, and for `None`, the unfused path).
+pub(crate) fn bidirectional_with<T: Real>(
+    kernel: Option<fused::Kernel>,
     a: ArrayView3<T>,
     b: ArrayView3<T>,
     va: ArrayView3<T>,
@@ -303,9 +319,40 @@ pub fn bidirectional_attention<T: Real>(
             }
         }
     }
+    let kernel = kernel.filter(|_| dv.is_multiple_of(fused::STRIP));
+    let views = (
+        as_f32(&asl[..]),
+        as_f32(&bsl[..]),
+        as_f32(&vasl[..]),
+        as_f32(&vbsl[..]),
+    );
     tasks
         .into_par_iter()
         .for_each(|(head, c0, oa, cm, cs, ac)| {
+            if let (Some(kernel), (Some(af), Some(bf), Some(vaf), Some(vbf))) = (kernel, views) {
+                let outs = (
+                    as_f32_mut(&mut *oa),
+                    as_f32_mut(&mut *cm),
+                    as_f32_mut(&mut *cs),
+                    as_f32_mut(&mut *ac),
+                );
+                if let (Some(oa), Some(cm), Some(cs), Some(ac)) = outs {
+                    let p = fused::Problem {
+                        q: af,
+                        k: bf,
+                        v: vbf,
+                        mask_t: None,
+                        heads: h,
+                        n: m,
+                        m: n,
+                        d,
+                        dv,
+                        scale: 1.0,
+                    };
+                    fused::bidirectional_task(kernel, &p, vaf, head, c0, oa, cm, cs, ac);
+                    return;
+                }
+            }
             // s (S^T of a block, n x rows): written by the block product, e: by the exponentials
             // of the column direction, before any read
             let mut sbuf = scratch::take(n * QUERY_BLOCK);

@@ -30,15 +30,15 @@
 //! the same arithmetic with `f32::mul_add`) runs: the two are bit-identical (tested). They do
 //! differ from the unfused path by float32 rounding (another summation order).
 
-use super::simd::{exp_f32, exp_sub_cols_sum_generic};
+use super::simd::{exp_f32, exp_sub_cols_sum_generic, exp_sub_sum_generic};
 use rayon::prelude::*;
 
 /// Query rows per block: the vector lanes of the score tile (four strips of [`STRIP`]).
 pub const BR: usize = 64;
 /// Keys per block: the rows of the score tile (`BC x BR` floats, 16 KB).
 pub const BC: usize = 64;
-/// Lanes of one micro-tile (two AVX2 vectors).
-const STRIP: usize = 16;
+/// Lanes of one micro-tile (two AVX2 vectors); the cross attention's `dv` must be a multiple.
+pub const STRIP: usize = 16;
 /// Rows of one micro-tile (12 accumulators).
 const MR: usize = 6;
 
@@ -286,9 +286,35 @@ impl Work {
     }
 }
 
-/// One block of `rows <= BR` queries from row `r0` of head `head`: `out` is `rows x dv`.
+/// The column direction of the cross attention for one task ([`bidirectional_task`]): per key
+/// `j` (a row of `b`) the running maximum `c_j`, sum `z_j` and accumulator `u_j` (`dv` values)
+/// of `e^(s_ij - c_j)` and `e^(s_ij - c_j) va_i` over the task's query rows `i`.
+struct Columns<'a> {
+    /// `va` of the head, `rows(a) x dv`.
+    va: &'a [f32],
+    cmax: &'a mut [f32],
+    csum: &'a mut [f32],
+    acc: &'a mut [f32],
+    /// The column numerators of one tile, `BC x BR`.
+    et: &'a mut [f32],
+}
+
+/// Ones: the accumulator start of a product into a running state that was rescaled already.
+const ONES: [f32; STRIP] = [1.0; STRIP];
+
+/// One block of `rows <= BR` queries from row `r0` of head `head`: `out` is `rows x dv`; with
+/// `cols`, also the column direction (the scores of the pad lanes are then `-inf`, so that they
+/// add nothing to a column).
 #[inline(always)]
-fn query_block(kernel: Kernel, p: &Problem, head: usize, r0: usize, out: &mut [f32], w: &mut Work) {
+fn query_block(
+    kernel: Kernel,
+    p: &Problem,
+    head: usize,
+    r0: usize,
+    out: &mut [f32],
+    w: &mut Work,
+    mut cols: Option<&mut Columns>,
+) {
     let (n, m, d, dv) = (p.n, p.m, p.d, p.dv);
     let rows = out.len() / dv;
     debug_assert!(rows >= 1 && rows <= BR && r0 + rows <= n);
@@ -348,9 +374,13 @@ fn query_block(kernel: Kernel, p: &Problem, head: usize, r0: usize, out: &mut [f
         // (`f32::max` rather than a compare-and-select, which compiles to masked stores; the
         // two agree here: scores are never NaN, and which zero is kept does not change e^(s - m))
         w.bmax.fill(f32::NEG_INFINITY);
-        for row in st.chunks_exact(BR) {
-            for (b, &x) in w.bmax.iter_mut().zip(row) {
-                *b = b.max(x);
+        if let Some(c) = cols.as_deref_mut() {
+            column_pass(kernel, c, st, rows, j0, dv, &mut w.bmax);
+        } else {
+            for row in st.chunks_exact(BR) {
+                for (b, &x) in w.bmax.iter_mut().zip(row) {
+                    *b = b.max(x);
+                }
             }
         }
         for i in 0..BR {
@@ -406,12 +436,166 @@ fn query_block(kernel: Kernel, p: &Problem, head: usize, r0: usize, out: &mut [f
     }
 }
 
+/// The column direction of one score tile `st` (`bc x BR`, queries `r0 .. r0 + rows` of the
+/// task in the lanes, keys `j0 ..` in the rows), and the lane maxima `bmax` of the row
+/// direction on the way: per key row `j` the row maximum `b_j`; where `b_j > c_j` the running
+/// `z_j` and `u_j` are rescaled by `e^(c_j - b_j)` (0 when `c_j = -inf`) and `c_j = b_j`; then
+/// `e_ij = e^(s_ij - c_j)`, `z_j += sum_i e_ij` ([`exp_sub_sum_generic`], 16 partials) and
+/// `u_j += sum_i e_ij va_i` (micro-kernel, 16 lanes of `dv`).
+#[inline(always)]
+fn column_pass(
+    kernel: Kernel,
+    c: &mut Columns,
+    st: &mut [f32],
+    rows: usize,
+    j0: usize,
+    dv: usize,
+    bmax: &mut [f32; BR],
+) {
+    let bc = st.len() / BR;
+    for (jj, row) in st.chunks_exact_mut(BR).enumerate() {
+        row[rows..].fill(f32::NEG_INFINITY);
+        let mut lanes = [f32::NEG_INFINITY; STRIP];
+        for (x16, b16) in row.chunks_exact(STRIP).zip(bmax.chunks_exact_mut(STRIP)) {
+            for l in 0..STRIP {
+                lanes[l] = lanes[l].max(x16[l]);
+                b16[l] = b16[l].max(x16[l]);
+            }
+        }
+        let bm = lanes.iter().fold(f32::NEG_INFINITY, |a, &x| a.max(x));
+        let j = j0 + jj;
+        if bm > c.cmax[j] {
+            let f = if c.cmax[j] == f32::NEG_INFINITY {
+                0.0
+            } else {
+                exp_f32(c.cmax[j] - bm)
+            };
+            c.csum[j] *= f;
+            c.acc[j * dv..(j + 1) * dv].iter_mut().for_each(|x| *x *= f);
+            c.cmax[j] = bm;
+        }
+        let e = &mut c.et[jj * BR..(jj + 1) * BR];
+        e.copy_from_slice(row);
+        c.csum[j] += exp_sub_sum_generic(e, c.cmax[j]);
+    }
+    // U_blk += E Va_blk: rows of E are keys, lanes are 16 of the dv values
+    let va_rows = &c.va[..];
+    for s in 0..dv / STRIP {
+        let mut jr = 0;
+        while jr < bc {
+            let r = MR.min(bc - jr);
+            tile(
+                kernel,
+                r,
+                rows,
+                &c.et[jr * BR..],
+                BR,
+                1,
+                &va_rows[s * STRIP..],
+                dv,
+                &mut c.acc[(j0 + jr) * dv + s * STRIP..],
+                dv,
+                Init::Scaled(&ONES),
+            );
+            jr += r;
+        }
+    }
+}
+
 /// The query blocks of one task (`out`: whole blocks of head `head` from row `r0`).
 #[inline(always)]
 fn task(kernel: Kernel, p: &Problem, head: usize, r0: usize, out: &mut [f32]) {
     let mut w = Work::new(p.d, p.dv);
     for (blk, ob) in out.chunks_mut(BR * p.dv).enumerate() {
-        query_block(kernel, p, head, r0 + blk * BR, ob, &mut w);
+        query_block(kernel, p, head, r0 + blk * BR, ob, &mut w, None);
+    }
+}
+
+/// The cross-attention task of `dense::bidirectional_attention` for head `head` and the rows
+/// `r0 .. r0 + rows` of `a` (`p.q`; `p.k` is `b`, `p.v` is `vb`, `p.n` and `p.m` the rows of `a`
+/// and `b`, scale folded in by the caller): `out_a` (`rows x dv`) fully, and the column state of
+/// this chunk, `cmax`, `csum` (`m`), `acc` (`m x dv`), from `-inf`, 0, 0, which the caller merges
+/// over the chunks. `dv` must be a multiple of 16.
+///
+/// # Panics
+/// On sizes that do not match `p`.
+#[allow(clippy::too_many_arguments)]
+pub fn bidirectional_task(
+    kernel: Kernel,
+    p: &Problem,
+    va: &[f32],
+    head: usize,
+    r0: usize,
+    out_a: &mut [f32],
+    cmax: &mut [f32],
+    csum: &mut [f32],
+    acc: &mut [f32],
+) {
+    let (n, m, dv) = (p.n, p.m, p.dv);
+    let rows = out_a.len() / dv;
+    assert!(
+        dv.is_multiple_of(STRIP)
+            && p.mask_t.is_none()
+            && va.len() == p.heads * n * dv
+            && r0 + rows <= n
+            && cmax.len() == m
+            && csum.len() == m
+            && acc.len() == m * dv
+            && p.q.len() == p.heads * n * p.d
+            && p.k.len() == p.heads * m * p.d
+            && p.v.len() == p.heads * m * dv,
+        "fused cross attention: inconsistent sizes"
+    );
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    fn run_avx2(
+        kernel: Kernel,
+        p: &Problem,
+        va: &[f32],
+        head: usize,
+        r0: usize,
+        out_a: &mut [f32],
+        cmax: &mut [f32],
+        csum: &mut [f32],
+        acc: &mut [f32],
+    ) {
+        run(kernel, p, va, head, r0, out_a, cmax, csum, acc)
+    }
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        kernel: Kernel,
+        p: &Problem,
+        va: &[f32],
+        head: usize,
+        r0: usize,
+        out_a: &mut [f32],
+        cmax: &mut [f32],
+        csum: &mut [f32],
+        acc: &mut [f32],
+    ) {
+        let mut w = Work::new(p.d, p.dv);
+        let mut et = vec![0.0f32; BC * BR];
+        let dv = p.dv;
+        let vah = &va[head * p.n * dv..(head + 1) * p.n * dv];
+        for (blk, ob) in out_a.chunks_mut(BR * dv).enumerate() {
+            let rb = r0 + blk * BR;
+            let mut cols = Columns {
+                va: &vah[rb * dv..],
+                cmax: &mut *cmax,
+                csum: &mut *csum,
+                acc: &mut *acc,
+                et: &mut et,
+            };
+            query_block(kernel, p, head, rb, ob, &mut w, Some(&mut cols));
+        }
+    }
+    match kernel {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2Token` exists only on a CPU with AVX2 and FMA (`Kernel::avx2`).
+        Kernel::Avx2(_) => unsafe { run_avx2(kernel, p, va, head, r0, out_a, cmax, csum, acc) },
+        _ => run(kernel, p, va, head, r0, out_a, cmax, csum, acc),
     }
 }
 
@@ -699,12 +883,69 @@ mod tests {
         }
     }
 
+    #[test]
+    fn cross_attention_matches_naive_and_is_bit_identical_across_kernels_and_threads() {
+        use crate::nn::dense::attention::bidirectional_with;
+        use ndarray::Array3;
+        // (heads, rows of a, rows of b, d, dv): partial query and key blocks, several chunks
+        // (maxima rescaled across blocks), tiny b, one row of a
+        for (seed, (h, m, n, d, dv)) in [
+            (1u64, (2, 2 * BR + 9, 3 * BC + 5, 8, 16)),
+            (2, (1, 9 * BR + 5, 70, 4, 32)),
+            (3, (1, 1, 3, 5, 16)),
+            (4, (3, 40, 1, 64, 16)),
+        ] {
+            let mut rng = Rng::new(200 + seed);
+            let mut arr = |r: usize, c: usize, s: f64| {
+                Array3::from_shape_vec((h, r, c), rand(&mut rng, h * r * c, s)).unwrap()
+            };
+            let (a, b) = (arr(m, d, 1.0), arr(n, d, 1.0));
+            let (va, vb) = (arr(m, dv, 1.0), arr(n, dv, 1.0));
+            let wa = naive(
+                a.as_slice().unwrap(),
+                b.as_slice().unwrap(),
+                vb.as_slice().unwrap(),
+                None,
+                (h, m, n, d, dv),
+                1.0,
+            );
+            let wb = naive(
+                b.as_slice().unwrap(),
+                a.as_slice().unwrap(),
+                va.as_slice().unwrap(),
+                None,
+                (h, n, m, d, dv),
+                1.0,
+            );
+            let run = |kern: Kernel, threads: usize| {
+                crate::util::on_threads(threads, || {
+                    bidirectional_with(Some(kern), a.view(), b.view(), va.view(), vb.view())
+                        .unwrap()
+                })
+            };
+            let (ra, rb) = run(Kernel::Portable, 1);
+            for (x, y) in ra.iter().zip(&wa).chain(rb.iter().zip(&wb)) {
+                assert!((*x as f64 - y).abs() < 1e-5 * (1.0 + y.abs()), "{x} vs {y}");
+            }
+            let bits = |x: &Array3<f32>| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            for kern in kernels() {
+                for threads in [1, 2] {
+                    let (xa, xb) = run(kern, threads);
+                    assert!(
+                        bits(&xa) == bits(&ra) && bits(&xb) == bits(&rb),
+                        "{kern:?}, {threads} threads"
+                    );
+                }
+            }
+        }
+    }
+
     /// Times the products of a LightGlue layer at 2048 x 2048 keypoints (not a test: run with
     /// `cargo test --release --lib nn::dense::fused -- --ignored --nocapture`).
     #[test]
     #[ignore]
     fn profile_lightglue_layer_parts() {
-        use crate::nn::dense::attention::{attention_with, bidirectional_attention};
+        use crate::nn::dense::attention::{attention_with, bidirectional_with};
         use crate::nn::dense::gemm_row_tasks;
         use ndarray::Array3;
         let mut rng = Rng::new(1);
@@ -747,9 +988,22 @@ mod tests {
             unfused * 1e3,
             fused * 1e3
         );
-        time("cross attention (bidirectional)", &mut || {
-            bidirectional_attention(q.view(), k.view(), v.view(), q.view()).unwrap();
-        });
+        let (mut unfused, mut fused) = (f64::INFINITY, f64::INFINITY);
+        for _ in 0..4 {
+            for (best, kk) in [(&mut unfused, None), (&mut fused, kern)] {
+                let ns = crate::util::on_threads(1, || {
+                    let c0 = cpu_ns();
+                    bidirectional_with(kk, q.view(), k.view(), v.view(), q.view()).unwrap();
+                    cpu_ns() - c0
+                });
+                *best = best.min(ns as f64 * 1e-9);
+            }
+        }
+        eprintln!(
+            "cross attention 4 x 2048 x 2048 x 64, CPU time on 1 thread: unfused {:.1} ms, fused {:.1} ms",
+            unfused * 1e3,
+            fused * 1e3
+        );
         let x = rand(&mut rng, n * 512, 1.0);
         let w = rand(&mut rng, 768 * 512, 1.0);
         let mut y = vec![0.0f32; n * 768];

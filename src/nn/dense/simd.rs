@@ -94,7 +94,7 @@ fn lane_sum(acc: &[f32; LANES]) -> f32 {
 }
 
 #[inline(always)]
-fn exp_sub_sum_generic(x: &mut [f32], shift: f32) -> f32 {
+pub(crate) fn exp_sub_sum_generic(x: &mut [f32], shift: f32) -> f32 {
     let mut acc = [0.0f32; LANES];
     let mut chunks = x.chunks_exact_mut(LANES);
     for c in &mut chunks {
