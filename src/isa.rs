@@ -3,18 +3,20 @@
 //! The crate is built for the x86-64 baseline (no `-C target-cpu=native`); its kernels are
 //! compiled several times (`#[target_feature]`) and one build is picked at run time:
 //!
-//! | [`Isa`] | needs | direct convolution (`nn::spatial::direct`) | softmax / GELU kernels (`nn::dense::simd`) | hash grid (`nerf::hashgrid`) |
-//! |---|---|---|---|---|
-//! | `avx512` | AVX-512F, AVX2, FMA | AVX-512 intrinsics, fused | AVX-512 build | AVX2 + FMA build |
-//! | `avx2` | AVX2, FMA | AVX2 + FMA build, fused | AVX2 + FMA build | AVX2 + FMA build |
-//! | `scalar` | nothing (x86-64 baseline, or any other target) | separate multiply and add | baseline build (software `fma`) | exact software `fma` / `floor` |
+//! | [`Isa`] | needs | direct convolution (`nn::spatial::direct`) | softmax / GELU kernels (`nn::dense::simd`) | float32 attention (`nn::dense::attention`) | hash grid (`nerf::hashgrid`) |
+//! |---|---|---|---|---|---|
+//! | `avx512` | AVX-512F, AVX2, FMA | AVX-512 intrinsics, fused | AVX-512 build | unfused: faer products + softmax kernels | AVX2 + FMA build |
+//! | `avx2` | AVX2, FMA | AVX2 + FMA build, fused | AVX2 + FMA build | fused, AVX2 + FMA micro-kernel (`nn::dense::fused`) | AVX2 + FMA build |
+//! | `scalar` | nothing (x86-64 baseline, or any other target) | separate multiply and add | baseline build (software `fma`) | unfused, as `avx512` | exact software `fma` / `floor` |
 //!
 //! Which results agree across the choices (tested in each module by running every ISA the host
 //! has): the softmax / GELU kernels and the hash grid give bit-identical results under every
 //! [`Isa`] (their source fixes each rounding); the direct convolution gives bit-identical results
 //! under `avx2` and `avx512` and differs from them under `scalar` by float32 rounding only (a
-//! multiply and an add are two roundings where the fused forms round once). GEMM is faer's, which
-//! picks its own kernels from the CPU and is not governed by this switch.
+//! multiply and an add are two roundings where the fused forms round once); the float32
+//! attention gives the same bits under `scalar` and `avx512` and, fused, differs from them under
+//! `avx2` by float32 rounding (another summation order; its portable build gives the AVX2 bits).
+//! GEMM is faer's, which picks its own kernels from the CPU and is not governed by this switch.
 //!
 //! Choice, read once per process: the environment variable `DESCSYNTH_ISA` (`scalar`, `avx2` or
 //! `avx512`), else [`Isa::best`] for the host. A value that is not one of those names, or names

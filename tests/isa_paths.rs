@@ -1,13 +1,14 @@
 //! Every instruction-set path the host supports (`descsynth::isa`), run through the public API:
 //! the results agree bit for bit where docs/components/cnn.md and the `isa` module say so (hash
 //! grid, softmax kernels, the fused direct-convolution kernels, a whole XFeat forward between
-//! `avx2` and `avx512`) and within float32 rounding elsewhere (the `scalar` direct convolution).
+//! `avx2` and `avx512`, the unfused attention under `scalar` and `avx512`) and within float32
+//! rounding elsewhere (the `scalar` direct convolution, the fused attention under `avx2`).
 
 use descsynth::features::xfeat::{XFeat, XFeatConfig};
 use descsynth::features::XFEAT_WEIGHTS;
 use descsynth::isa::{self, Isa};
 use descsynth::nerf::hashgrid::{HashGrid, HashGridConfig, HashVariant};
-use descsynth::nn::dense::attention::scaled_dot_product_attention;
+use descsynth::nn::dense::attention::{bidirectional_attention, scaled_dot_product_attention};
 use descsynth::nn::spatial::conv::{Activation, Conv2d};
 use descsynth::util::rng::Rng;
 use ndarray::{Array1, Array3, Array4};
@@ -66,20 +67,51 @@ fn direct_convolution_layers_agree_across_isas() {
 }
 
 #[test]
-fn attention_and_hash_grid_give_the_same_bits_under_every_isa() {
+fn attention_is_fused_under_avx2_and_the_same_bits_elsewhere() {
+    // scalar and avx512 run the unfused path (faer products, softmax kernels with fixed
+    // rounding): the same bits; avx2 the fused kernel (nn::dense::fused), another summation
+    // order: within float32 rounding of a softmax-weighted mean of values of size ~1
     let mut rng = Rng::new(9);
     let (h, n, m, d) = (2, 70, 131, 32);
     let q = Array3::from_shape_fn((h, n, d), |_| rng.normal() as f32);
     let k = Array3::from_shape_fn((h, m, d), |_| rng.normal() as f32);
     let v = Array3::from_shape_fn((h, m, d), |_| rng.normal() as f32);
-    let att = under_each(|| {
+    let va = Array3::from_shape_fn((h, n, d), |_| rng.normal() as f32);
+    let runs = under_each(|| {
         let o = scaled_dot_product_attention(q.view(), k.view(), v.view(), None, None).unwrap();
-        bits(o.iter().copied())
+        let (x0, x1) = bidirectional_attention(q.view(), k.view(), va.view(), v.view()).unwrap();
+        (o, x0, x1)
     });
-    for (i, o) in &att {
-        assert!(*o == att[0].1, "attention under {i} differs from scalar");
+    let unfused = &runs[0].1;
+    for (i, (o, x0, x1)) in &runs {
+        let pairs = [(o, &unfused.0), (x0, &unfused.1), (x1, &unfused.2)];
+        match i {
+            Isa::Scalar | Isa::Avx512 => {
+                for (a, b) in pairs {
+                    assert_eq!(bits(a.iter().copied()), bits(b.iter().copied()), "{i}");
+                }
+            }
+            Isa::Avx2 => {
+                for (t, (a, b)) in pairs.into_iter().enumerate() {
+                    let worst = a
+                        .iter()
+                        .zip(b.iter())
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0f32, f32::max);
+                    assert!(worst <= 2e-6, "output {t}: avx2 (fused) off by {worst}");
+                    // the self attention rounds otherwise when fused (the cross attention's
+                    // column direction can agree bit for bit: same FMA order, one block per
+                    // chunk here, hence no rescaling)
+                    assert!(t > 0 || worst > 0.0, "self attention not fused under avx2?");
+                }
+            }
+        }
     }
+}
 
+#[test]
+fn hash_grid_gives_the_same_bits_under_every_isa() {
+    let mut rng = Rng::new(9);
     let cfg = HashGridConfig {
         variant: HashVariant::Tcnn,
         levels: 8,

@@ -20,7 +20,8 @@
 //! governs float32 kernels only). Each component's float32 command (`command_f32` of the manifest)
 //! runs under every ISA and must meet the manifest's f32 tolerance against the float64 golden
 //! output; its outputs must be bit-identical across ISAs where docs/ORACLE.md says so
-//! ([`F32_SAME_UNDER_EVERY_ISA`], and `avx2` = `avx512` for all). The report is printed (run with
+//! ([`F32_SAME_UNDER_EVERY_ISA`], and `avx2` = `avx512` for the others but LightGlue, whose
+//! `scalar` = `avx512`: [`F32_FUSED_UNDER_AVX2`]). The report is printed (run with
 //! `--nocapture` to read it).
 //!
 //! `DESCSYNTH_WRITE_GOLDEN=1 cargo test --release --test oracle_golden -- --ignored
@@ -66,7 +67,10 @@ const EXACT_KERNELS: [&str; 4] = ["hashgrid", "render", "pnp", "poses"];
 /// (no direct convolution; the softmax / GELU kernels and the hash grid fix every rounding).
 /// SuperPoint and XFeat use the direct convolution: `scalar` rounds twice where `avx2` and
 /// `avx512` fuse, so only those two must agree.
-const F32_SAME_UNDER_EVERY_ISA: [&str; 5] = ["lightglue", "d2s", "hashgrid", "render", "poses"];
+const F32_SAME_UNDER_EVERY_ISA: [&str; 4] = ["d2s", "hashgrid", "render", "poses"];
+/// Components whose float32 attention is fused under `avx2` (`nn::dense::fused`, another
+/// summation order) and unfused under `scalar` and `avx512`: only those two must agree.
+const F32_FUSED_UNDER_AVX2: [&str; 1] = ["lightglue"];
 
 /// Largest array stored in full in the fixture (elements); larger ones are stored as a strided
 /// sample of about [`SAMPLE`] elements. Weights are sampled above [`WEIGHTS_FULL`].
@@ -565,7 +569,11 @@ fn golden_set_is_reproduced_under_every_isa_of_this_host() {
                     "  f32 {c:10} {b} vs {a}: {} of {} arrays bit-identical, max abs difference {max_abs:.2e}\n",
                     r.summary.pass, r.summary.arrays
                 ));
-                let must = F32_SAME_UNDER_EVERY_ISA.contains(&c) || *a != "scalar";
+                let must = if F32_FUSED_UNDER_AVX2.contains(&c) {
+                    *a != "avx2" && *b != "avx2"
+                } else {
+                    F32_SAME_UNDER_EVERY_ISA.contains(&c) || *a != "scalar"
+                };
                 if must && !r.passed() {
                     failures.push(format!(
                         "{c} float32: DESCSYNTH_ISA={b} differs from {a}, docs/ORACLE.md says they agree:\n{}",
