@@ -96,8 +96,7 @@ fn check_tile(
     ldc: usize,
 ) {
     assert!(
-        rows >= 1
-            && rows <= MR
+        (1..=MR).contains(&rows)
             && kk >= 1
             && (rows - 1) * rs + (kk - 1) * cs < a
             && (kk - 1) * ldb + STRIP <= b
@@ -317,7 +316,7 @@ fn query_block(
 ) {
     let (n, m, d, dv) = (p.n, p.m, p.d, p.dv);
     let rows = out.len() / dv;
-    debug_assert!(rows >= 1 && rows <= BR && r0 + rows <= n);
+    debug_assert!((1..=BR).contains(&rows) && r0 + rows <= n);
     let qh = &p.q[(head * n + r0) * d..(head * n + r0 + rows) * d];
     let kh = &p.k[head * m * d..(head + 1) * m * d];
     let vh = &p.v[head * m * dv..(head + 1) * m * dv];
@@ -479,7 +478,7 @@ fn column_pass(
         c.csum[j] += exp_sub_sum_generic(e, c.cmax[j]);
     }
     // U_blk += E Va_blk: rows of E are keys, lanes are 16 of the dv values
-    let va_rows = &c.va[..];
+    let va_rows = c.va;
     for s in 0..dv / STRIP {
         let mut jr = 0;
         while jr < bc {
