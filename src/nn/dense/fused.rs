@@ -241,15 +241,25 @@ fn tile(
 /// `H x M x dv`, the mask transposed to `M x N` (`true` keeps), the score scale.
 #[derive(Clone, Copy)]
 pub struct Problem<'a> {
+    /// Queries, `heads x n x d`.
     pub q: &'a [f32],
+    /// Keys, `heads x m x d`.
     pub k: &'a [f32],
+    /// Values, `heads x m x dv`.
     pub v: &'a [f32],
+    /// The mask transposed, `m x n`, shared by the heads (`true` keeps a score); `None` keeps all.
     pub mask_t: Option<&'a [bool]>,
+    /// Number of heads.
     pub heads: usize,
+    /// Queries per head.
     pub n: usize,
+    /// Keys per head.
     pub m: usize,
+    /// Head dimension of queries and keys.
     pub d: usize,
+    /// Head dimension of the values.
     pub dv: usize,
+    /// The factor `s` of the scores `s q k^T` (applied to the packed queries).
     pub scale: f32,
 }
 
