@@ -12,15 +12,18 @@
 //! for every block (docs/components/lightglue.md). The softmax then runs down the columns
 //! ([`exp_sub_cols_sum`]) and the output is `(S^T)^T V`.
 
-use super::simd::{exp_sub_cols_sum, exp_sub_sum, max_cols, max_row_cols};
-use super::{contiguous, scratch};
+use super::simd::{as_f32, as_f32_mut, exp_sub_cols_sum, exp_sub_sum, max_cols, max_row_cols};
+use super::{contiguous, fused, scratch};
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{Array3, ArrayView2, ArrayView3};
 use rayon::prelude::*;
+use std::any::TypeId;
 
 /// Query rows per tile.
 pub const QUERY_BLOCK: usize = 64;
+// the fused kernel takes the same tasks: whole blocks of its own size
+const _: () = assert!(QUERY_BLOCK.is_multiple_of(fused::BR));
 
 /// `out[h] = softmax(scale * q[h] k[h]^T, masked) v[h]` for `q`: `H x N x d`, `k`: `H x M x d`,
 /// `v`: `H x M x dv`; output `H x N x dv`.
@@ -28,7 +31,23 @@ pub const QUERY_BLOCK: usize = 64;
 /// `mask` (`N x M`, shared by all heads) keeps the entries that are `true`; a query row whose
 /// entries are all masked gets a zero output (what LightGlue's `nan_to_num` after torch's NaN
 /// gives). `scale` defaults to `d^-1/2`. An empty `M` gives zeros (upstream `Attention.forward`).
+///
+/// Float32 under `DESCSYNTH_ISA=avx2` runs the fused kernel of [`fused`] (scores, online softmax
+/// and value product per L1 tile); float64 and the other instruction sets the tiled path below.
 pub fn scaled_dot_product_attention<T: Real>(
+    q: ArrayView3<T>,
+    k: ArrayView3<T>,
+    v: ArrayView3<T>,
+    mask: Option<ArrayView2<bool>>,
+    scale: Option<T>,
+) -> NnResult<Array3<T>> {
+    attention_with(fused_kernel::<T>(), q, k, v, mask, scale)
+}
+
+/// [`scaled_dot_product_attention`] with the fused kernel `kernel` (float32 only; ignored for
+/// float64), or the unfused path for `None`.
+pub(crate) fn attention_with<T: Real>(
+    kernel: Option<fused::Kernel>,
     q: ArrayView3<T>,
     k: ArrayView3<T>,
     v: ArrayView3<T>,
@@ -86,6 +105,25 @@ pub fn scaled_dot_product_attention<T: Real>(
     // similarity scratch once, so a forward does a handful of allocations, not one per split
     let chunks = row_chunks(h, n);
     let chunk_rows = n.div_ceil(QUERY_BLOCK).div_ceil(chunks) * QUERY_BLOCK;
+    if let Some(kernel) = kernel {
+        let (qf, kf, vf) = (as_f32(&qs[..]), as_f32(&ks[..]), as_f32(&vs[..]));
+        if let (Some(qf), Some(kf), Some(vf), Some(of)) = (qf, kf, vf, as_f32_mut(&mut out[..])) {
+            let p = fused::Problem {
+                q: qf,
+                k: kf,
+                v: vf,
+                mask_t: mask_t.as_deref(),
+                heads: h,
+                n,
+                m,
+                d,
+                dv,
+                scale: scale.to_f32().unwrap_or(f32::NAN),
+            };
+            fused::attention(kernel, &p, chunk_rows, of);
+            return Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"));
+        }
+    }
     let mut tasks = Vec::with_capacity(h * n.div_ceil(chunk_rows));
     for (head, out_h) in out.chunks_mut(n * dv).enumerate() {
         for (c, out_c) in out_h.chunks_mut(chunk_rows * dv).enumerate() {
@@ -157,6 +195,17 @@ pub fn scaled_dot_product_attention<T: Real>(
     Ok(Array3::from_shape_vec((h, n, dv), out).expect("sized"))
 }
 
+/// The fused float32 kernel ([`fused`]) when it serves this call: `T = f32` under
+/// [`crate::isa::Isa::Avx2`] on a CPU with AVX2 and FMA. Float64, `scalar` and `avx512` keep the
+/// unfused path (faer products and the softmax kernels), so `DESCSYNTH_ISA=scalar` reproduces
+/// its float32 bits on any host, and AVX-512 hosts keep the path that was timed there.
+fn fused_kernel<T: Real>() -> Option<fused::Kernel> {
+    if TypeId::of::<T>() != TypeId::of::<f32>() || crate::isa::current() != crate::isa::Isa::Avx2 {
+        return None;
+    }
+    fused::Kernel::avx2()
+}
+
 /// Divides row `r` of the `rows x dv` matrix `out` by `sums[r]` (rows with a zero sum, fully
 /// masked, stay zero).
 fn normalise_rows<T: Real>(out: &mut [T], dv: usize, sums: &[T]) {
@@ -196,7 +245,23 @@ fn row_chunks(heads: usize, m: usize) -> usize {
 /// count) that run in parallel; their partial `(c, z, u)` are merged in chunk order, `out_b_j =
 /// sum_c e^(c_cj - c_j) u_cj / sum_c e^(c_cj - c_j) z_cj`, so results are bit-identical for any
 /// number of threads. No `M x N` buffer is allocated.
+///
+/// Float32 under `DESCSYNTH_ISA=avx2` with `dv` a multiple of 16 computes each task with the
+/// fused kernel ([`fused::bidirectional_task`]: per 64 x 64 tile of `s`, both directions'
+/// exponentials and products while the tile is in L1); the merge is the same.
 pub fn bidirectional_attention<T: Real>(
+    a: ArrayView3<T>,
+    b: ArrayView3<T>,
+    va: ArrayView3<T>,
+    vb: ArrayView3<T>,
+) -> NnResult<(Array3<T>, Array3<T>)> {
+    bidirectional_with(fused_kernel::<T>(), a, b, va, vb)
+}
+
+/// [`bidirectional_attention`] with the fused kernel `kernel` (float32 and `dv` a multiple of
+/// 16 only; otherwise, and for `None`, the unfused path).
+pub(crate) fn bidirectional_with<T: Real>(
+    kernel: Option<fused::Kernel>,
     a: ArrayView3<T>,
     b: ArrayView3<T>,
     va: ArrayView3<T>,
@@ -254,9 +319,40 @@ pub fn bidirectional_attention<T: Real>(
             }
         }
     }
+    let kernel = kernel.filter(|_| dv.is_multiple_of(fused::STRIP));
+    let views = (
+        as_f32(&asl[..]),
+        as_f32(&bsl[..]),
+        as_f32(&vasl[..]),
+        as_f32(&vbsl[..]),
+    );
     tasks
         .into_par_iter()
         .for_each(|(head, c0, oa, cm, cs, ac)| {
+            if let (Some(kernel), (Some(af), Some(bf), Some(vaf), Some(vbf))) = (kernel, views) {
+                let outs = (
+                    as_f32_mut(&mut *oa),
+                    as_f32_mut(&mut *cm),
+                    as_f32_mut(&mut *cs),
+                    as_f32_mut(&mut *ac),
+                );
+                if let (Some(oa), Some(cm), Some(cs), Some(ac)) = outs {
+                    let p = fused::Problem {
+                        q: af,
+                        k: bf,
+                        v: vbf,
+                        mask_t: None,
+                        heads: h,
+                        n: m,
+                        m: n,
+                        d,
+                        dv,
+                        scale: 1.0,
+                    };
+                    fused::bidirectional_task(kernel, &p, vaf, head, c0, oa, cm, cs, ac);
+                    return;
+                }
+            }
             // s (S^T of a block, n x rows): written by the block product, e: by the exponentials
             // of the column direction, before any read
             let mut sbuf = scratch::take(n * QUERY_BLOCK);
