@@ -272,7 +272,10 @@ fn laptop_preset_real_data_defaults() {
         (300.into(), 2.into())
     );
     assert_eq!(o["d2s_eval_every"], 500);
-    assert_eq!((o["d2s_layers"].clone(), o["d2s_lr"].clone()), (2.into(), 5e-4.into()));
+    assert_eq!(
+        (o["d2s_layers"].clone(), o["d2s_lr"].clone()),
+        (2.into(), 5e-4.into())
+    );
     assert!(o.get("d2s_descriptor_noise").is_none(), "{o}");
     // the paper preset keeps upstream's 7-Scenes configuration: no augmentation, no reference
     let o = dry_run(
