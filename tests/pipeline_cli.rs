@@ -238,6 +238,7 @@ fn laptop_preset_real_data_defaults() {
     assert_eq!(o["structure_reference"], true);
     assert_eq!(o["d2s_layers"], 2);
     assert_eq!(o["d2s_lr"], 5e-4);
+    assert_eq!(o["d2s_iterations"], 2500);
     assert!(o.get("d2s_descriptor_noise").is_none(), "{o}");
     let kinect = room("real-defaults-kinect");
     std::fs::remove_file(kinect.join("intrinsics.txt")).ok();
@@ -246,6 +247,7 @@ fn laptop_preset_real_data_defaults() {
     assert_eq!(o["augment"]["copies"], 8);
     assert_eq!(o["augment"]["max_rotation_deg"], 30.0);
     assert_eq!(o["d2s_layers"], 1);
+    assert_eq!(o["d2s_iterations"], 5000);
     assert_eq!(o["d2s_lr"], 2e-3);
     assert_eq!(o["d2s_descriptor_noise"], 0.06);
     let o = dry_run(

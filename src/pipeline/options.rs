@@ -250,7 +250,7 @@ pub struct PipelineOptions {
 /// Real frames get the real-data defaults: the NeRF's
 /// [`crate::nerf::train::TrainOptions::apply_real_data_defaults`] and, in the laptop preset, D2S
 /// augmentation, the paper's eta proportion and the real-data D2S recipe (one layer, lr 2e-3,
-/// descriptor noise; docs/components/d2s.md).
+/// descriptor noise, 5000 iterations; docs/components/d2s.md).
 pub fn is_real_data(source: &DataSource) -> bool {
     match source {
         DataSource::Synthetic { .. } => false,
@@ -275,6 +275,12 @@ pub const LAPTOP_REAL_ETA: usize = 125;
 /// was chosen on, 39.1 cm -> 20.2 cm at the same 2500 iterations (docs/components/d2s.md,
 /// "Descriptor noise"); on the generated room the preset keeps two.
 pub const LAPTOP_REAL_D2S_LAYERS: usize = 1;
+
+/// D2S iterations of the laptop preset on real data (2500 on the generated room). At 5000 the
+/// recipe's synthesis model localises RedKitchen's queries from 16 map frames at 11.3 cm / 2.8 deg
+/// (baseline 14.9 cm), and the whole run takes about 40 minutes on 2 cores; with 8 map frames the
+/// extra iterations neither help nor hurt the translation (docs/components/d2s.md).
+pub const LAPTOP_REAL_D2S_ITERATIONS: u64 = 5000;
 
 /// Adam learning rate of the laptop preset's D2S on real data (the presets' 5e-4 elsewhere).
 pub const LAPTOP_REAL_D2S_LR: f64 = 2e-3;
@@ -345,7 +351,11 @@ impl PipelineOptions {
                 n: 4,
                 dedup: false,
                 eta: if real { LAPTOP_REAL_ETA } else { 250 },
-                d2s_iterations: 2500,
+                d2s_iterations: if real {
+                    LAPTOP_REAL_D2S_ITERATIONS
+                } else {
+                    2500
+                },
                 d2s_layers: if real { LAPTOP_REAL_D2S_LAYERS } else { 2 },
                 d2s_lr: if real { LAPTOP_REAL_D2S_LR } else { 5e-4 },
                 d2s_descriptor_noise: if real {
