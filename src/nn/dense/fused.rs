@@ -57,17 +57,12 @@ pub enum Kernel {
 pub struct Avx2Token(());
 
 impl Kernel {
-    /// The AVX2 kernel when the CPU has AVX2 and FMA.
+    /// The AVX2 kernel when the CPU has AVX2 and FMA ([`crate::isa::Isa::is_supported`], the
+    /// crate's one detector).
     pub fn avx2() -> Option<Kernel> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return Some(Kernel::Avx2(Avx2Token(())));
-            }
-        }
-        None
+        crate::isa::Isa::Avx2
+            .is_supported()
+            .then_some(Kernel::Avx2(Avx2Token(())))
     }
 }
 
