@@ -341,34 +341,26 @@ impl PipelineOptions {
         };
         match preset {
             PipelinePreset::Ci => ci,
-            PipelinePreset::Laptop => PipelineOptions {
-                renderer: RendererKind::Points,
-                nerf_preset: "laptop".into(),
-                nerf_iterations: 2000,
-                nerf_width: 320,
-                nerf_height: 240,
-                k: 3,
-                n: 4,
-                dedup: false,
-                eta: if real { LAPTOP_REAL_ETA } else { 250 },
-                d2s_iterations: if real {
-                    LAPTOP_REAL_D2S_ITERATIONS
+            PipelinePreset::Laptop => {
+                let room = PipelineOptions {
+                    renderer: RendererKind::Points,
+                    nerf_preset: "laptop".into(),
+                    nerf_iterations: 2000,
+                    nerf_width: 320,
+                    nerf_height: 240,
+                    k: 3,
+                    n: 4,
+                    dedup: false,
+                    eta: 250,
+                    d2s_iterations: 2500,
+                    ..ci
+                };
+                if real {
+                    room.with_laptop_real_data_recipe()
                 } else {
-                    2500
-                },
-                d2s_layers: if real { LAPTOP_REAL_D2S_LAYERS } else { 2 },
-                d2s_lr: if real { LAPTOP_REAL_D2S_LR } else { 5e-4 },
-                d2s_descriptor_noise: if real {
-                    LAPTOP_REAL_D2S_DESCRIPTOR_NOISE
-                } else {
-                    0.0
-                },
-                augment: crate::d2s::augment::AugmentConfig {
-                    copies: if real { LAPTOP_REAL_AUGMENT_COPIES } else { 0 },
-                    ..Default::default()
-                },
-                ..ci
-            },
+                    room
+                }
+            }
             PipelinePreset::Paper => PipelineOptions {
                 width: 640,
                 height: 480,
@@ -392,6 +384,23 @@ impl PipelineOptions {
                 structure_reference: false,
                 ..ci
             },
+        }
+    }
+
+    /// The laptop preset's changes on real frames: D2S augmentation, the paper's eta proportion
+    /// and the real-data D2S recipe (the `LAPTOP_REAL_*` constants above).
+    fn with_laptop_real_data_recipe(self) -> PipelineOptions {
+        PipelineOptions {
+            eta: LAPTOP_REAL_ETA,
+            d2s_iterations: LAPTOP_REAL_D2S_ITERATIONS,
+            d2s_layers: LAPTOP_REAL_D2S_LAYERS,
+            d2s_lr: LAPTOP_REAL_D2S_LR,
+            d2s_descriptor_noise: LAPTOP_REAL_D2S_DESCRIPTOR_NOISE,
+            augment: crate::d2s::augment::AugmentConfig {
+                copies: LAPTOP_REAL_AUGMENT_COPIES,
+                ..self.augment
+            },
+            ..self
         }
     }
 }
