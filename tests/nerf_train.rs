@@ -44,6 +44,7 @@ fn tiny_options() -> TrainOptions {
         appearance_dim: 2,
         num_images: 0,
         sh: ShConvention::Tcnn,
+        sh_degree: 4,
         table_init: 0.3,
     };
     o.sampler.march_steps = 24;
@@ -519,5 +520,89 @@ fn five_minute_room_target() {
             ps.iter().sum::<f64>() / ps.len() as f64,
             po.iter().sum::<f64>() / po.len() as f64
         );
+    }
+}
+
+/// Novel-view appearance: `nearest` takes the nearest training view's embedding, `blend` mixes the
+/// two nearest with linear-interpolation weights (the training view's own embedding at its pose,
+/// the mean of the two halfway between them), `mean` leaves the mean to the field.
+#[test]
+fn novel_view_appearance_nearest_and_blend() {
+    use descsynth::geometry::pose::CamFromWorld;
+    use descsynth::geometry::slerp::slerp;
+    use descsynth::nerf::model::NovelAppearance;
+    let vs = views(3, 16, 12, false);
+    let mut opts = tiny_options();
+    opts.field.appearance_dim = 2;
+    let mut model = init_model::<f64>(&vs, &opts).unwrap();
+    let emb = |i: usize| model_embedding(&model, i);
+    let e: Vec<Vec<f64>> = (0..3).map(emb).collect();
+    assert_ne!(e[0], e[1]);
+    // halfway between views 0 and 1 (centre and rotation): their embeddings weigh one half each,
+    // provided no third view is nearer (the room's scan moves monotonically)
+    let (p0, p1) = (vs[0].pose, vs[1].pose);
+    let q = slerp(&p0.quat(), &p1.quat(), 0.5);
+    let c = (p0.center() + p1.center()) * 0.5;
+    let mid = CamFromWorld::from_quat(&q, -(q.to_rotation_matrix() * c));
+    for (mode, at0, at_mid) in [
+        (NovelAppearance::Nearest, e[0].clone(), None),
+        (
+            NovelAppearance::Blend,
+            e[0].clone(),
+            Some([(e[0][0] + e[1][0]) / 2.0, (e[0][1] + e[1][1]) / 2.0]),
+        ),
+    ] {
+        model.set_novel_appearance(mode);
+        let got0 = model.novel_appearance_for(&p0).unwrap();
+        for k in 0..2 {
+            assert!((got0[k] - at0[k]).abs() < 1e-12, "{mode:?} at view 0");
+        }
+        let gm = model.novel_appearance_for(&mid).unwrap();
+        match at_mid {
+            None => assert!(gm == e[0] || gm == e[1], "{mode:?}: {gm:?}"),
+            Some(want) => {
+                for k in 0..2 {
+                    assert!((gm[k] - want[k]).abs() < 1e-9, "{gm:?} vs {want:?}");
+                }
+            }
+        }
+    }
+    model.set_novel_appearance(NovelAppearance::Mean);
+    assert!(model.novel_appearance_for(&p0).is_none());
+}
+
+fn model_embedding(model: &NerfModel<f64>, i: usize) -> Vec<f64> {
+    let ad = model.field().config().appearance_dim;
+    model.field().appearance()[i * ad..(i + 1) * ad].to_vec()
+}
+
+/// `mean_render_background`: renders after training get the training pixels' mean colour as
+/// background; without it the fixed background stays.
+#[test]
+fn mean_render_background_is_the_training_pixels_mean_colour() {
+    let vs = views(3, 16, 12, false);
+    let mut opts = tiny_options();
+    let fixed = init_model::<f64>(&vs, &opts).unwrap();
+    assert_eq!(fixed.meta().background, opts.background);
+    opts.mean_render_background = true;
+    let model = init_model::<f64>(&vs, &opts).unwrap();
+    let mut want = [0.0f64; 3];
+    let mut n = 0.0;
+    for v in &vs {
+        for p in v.image.pixels() {
+            for c in 0..3 {
+                want[c] += p.0[c] as f64 / 255.0;
+            }
+            n += 1.0;
+        }
+    }
+    for c in 0..3 {
+        let got = model.meta().background[c];
+        assert!(
+            (got - want[c] / n).abs() < 1e-12,
+            "{got} vs {}",
+            want[c] / n
+        );
+        assert!(got > 0.05, "the room is not black: {got}");
     }
 }

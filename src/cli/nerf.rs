@@ -88,6 +88,11 @@ pub struct TrainArgs {
     /// background), so that the field makes every ray it is trained on opaque.
     #[arg(long)]
     pub random_background: bool,
+    /// Background of renders after training (novel views, held-out evaluation): `mean` (the mean
+    /// colour of the training pixels: what a ray gets where no training ray saw a surface) or
+    /// `black`. Default: the preset's choice for the data.
+    #[arg(long, value_parser = ["mean", "black"])]
+    pub render_background: Option<String>,
     /// Rays per pixel side (k x k, 1..=8) of the held-out renders during training.
     #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
     pub eval_supersample: usize,
@@ -125,6 +130,16 @@ pub struct TrainArgs {
     /// view's). Default: the preset's choice for the data.
     #[arg(long)]
     pub novel_appearance: Option<String>,
+    /// Degree of the SH direction encoding of the colour network, 1..=4 (nerfacto: 4; 1 makes the
+    /// colour independent of the view direction). Default: the preset's choice for the data.
+    #[arg(long)]
+    pub sh_degree: Option<usize>,
+    /// Finest resolution of the hash grid (overrides the preset's; laptop 512, quality 2048).
+    #[arg(long)]
+    pub grid_max_res: Option<f64>,
+    /// log2 of the hash table size per level (overrides the preset's; laptop 16, quality 19).
+    #[arg(long)]
+    pub grid_log2_table: Option<u32>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -170,7 +185,7 @@ pub struct EvalArgs {
     /// Rays per pixel side (k x k stratified sub-pixel rays averaged, 1..=8; 1 = pixel centre).
     #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
     pub supersample: usize,
-    /// Override the model's novel-view appearance (`mean` or `nearest`).
+    /// Override the model's novel-view appearance (`mean`, `nearest` or `blend`).
     #[arg(long)]
     pub novel_appearance: Option<String>,
 }
@@ -314,6 +329,30 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     }
     if let Some(d) = a.appearance_dim {
         opts.field.appearance_dim = d;
+    }
+    if let Some(b) = &a.render_background {
+        opts.mean_render_background = b == "mean";
+    }
+    if let Some(d) = a.sh_degree {
+        if !(1..=4).contains(&d) {
+            bail!("--sh-degree must be 1, 2, 3 or 4, got {d}");
+        }
+        opts.field.sh_degree = d;
+    }
+    if let Some(r) = a.grid_max_res {
+        if !(r.is_finite() && r >= opts.field.grid.min_res) {
+            bail!(
+                "--grid-max-res must be at least the coarsest resolution {}, got {r}",
+                opts.field.grid.min_res
+            );
+        }
+        opts.field.grid.max_res = r;
+    }
+    if let Some(t) = a.grid_log2_table {
+        if !(4..=24).contains(&t) {
+            bail!("--grid-log2-table must be in 4..=24, got {t}");
+        }
+        opts.field.grid.log2_table = t;
     }
     if let Some(m) = &a.camera_opt {
         opts.camera_opt.mode = match m.as_str() {

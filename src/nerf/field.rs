@@ -35,8 +35,18 @@ pub struct FieldConfig {
     /// Number of training images (rows of the appearance table).
     pub num_images: usize,
     pub sh: ShConvention,
+    /// Degree of the direction encoding, 1..=4 (nerfstudio `SHEncoding(levels)`, tcnn's
+    /// `degree`; nerfacto: 4): the colour network sees the first `degree^2` of the 16 SH
+    /// components and the rest are held at zero (so the layout of the colour network does not
+    /// depend on it). 1 makes the colour independent of the view direction.
+    #[serde(default = "default_sh_degree")]
+    pub sh_degree: usize,
     /// Initial table values are uniform in `[-init, init]`.
     pub table_init: f64,
+}
+
+fn default_sh_degree() -> usize {
+    4
 }
 
 impl Default for FieldConfig {
@@ -48,6 +58,7 @@ impl Default for FieldConfig {
             appearance_dim: 0,
             num_images: 0,
             sh: ShConvention::Tcnn,
+            sh_degree: 4,
             table_init: 1e-4,
         }
     }
@@ -152,6 +163,12 @@ impl<T: Real> NerfField<T> {
             return Err(NerfError::Config(
                 "hidden width and geometry features must be positive".into(),
             ));
+        }
+        if !(1..=4).contains(&config.sh_degree) {
+            return Err(NerfError::Config(format!(
+                "the SH degree of the direction encoding must be 1..=4, got {}",
+                config.sh_degree
+            )));
         }
         let grid = HashGrid::new(config.grid, config.table_init, &mut rng.fork(1))?;
         let density_mlp = Mlp::new(
@@ -259,6 +276,7 @@ impl<T: Real> NerfField<T> {
         let geo = self.config.geo_features;
         let ad = self.config.appearance_dim;
         let cin = self.color_mlp.in_dim();
+        let sh_used = self.config.sh_degree * self.config.sh_degree;
         cache.color_in.resize(n * cin, T::zero());
         let mean_app = match novel {
             Some(a) if a.len() == self.config.appearance_dim => a.to_vec(),
@@ -274,6 +292,7 @@ impl<T: Real> NerfField<T> {
                     &[dirs[3 * i], dirs[3 * i + 1], dirs[3 * i + 2]],
                     &mut row[..SH_DIM],
                 );
+                row[sh_used..SH_DIM].fill(T::zero());
                 row[SH_DIM..SH_DIM + geo].copy_from_slice(&h[i * dout + 1..i * dout + 1 + geo]);
                 if ad > 0 {
                     let emb = match images {
@@ -376,12 +395,16 @@ impl<T: Real> NerfField<T> {
     pub fn backward_directions(&self, dirs: &[T], cache: &FieldCache<T>, grad_dirs: &mut [T]) {
         let cin = self.color_mlp.in_dim();
         let n = dirs.len() / 3;
+        let sh_used = self.config.sh_degree * self.config.sh_degree;
+        let mut gsh = [T::zero(); SH_DIM];
         for i in 0..n {
             let mut g = [T::zero(); 3];
+            // the components held at zero do not depend on the direction
+            gsh[..sh_used].copy_from_slice(&cache.grad_color_in[i * cin..i * cin + sh_used]);
             sh::backward(
                 self.config.sh,
                 &[dirs[3 * i], dirs[3 * i + 1], dirs[3 * i + 2]],
-                &cache.grad_color_in[i * cin..i * cin + SH_DIM],
+                &gsh,
                 &mut g,
             );
             grad_dirs[3 * i..3 * i + 3].copy_from_slice(&g);
@@ -452,6 +475,7 @@ mod tests {
             appearance_dim: 2,
             num_images: 3,
             sh: ShConvention::Tcnn,
+            sh_degree: 4,
             table_init: 0.5,
         };
         NerfField::new(cfg, rng).unwrap()
@@ -534,6 +558,90 @@ mod tests {
                 grads.appearance[i],
                 "appearance",
             );
+        }
+    }
+
+    #[test]
+    fn sh_degree_limits_the_view_dependence_and_its_direction_gradient_matches() {
+        let mut rng = Rng::new(22);
+        let n = 5;
+        let pos: Vec<f64> = (0..3 * n).map(|_| rng.uniform()).collect();
+        let unit = |rng: &mut Rng| {
+            let v = [rng.normal(), rng.normal(), rng.normal()];
+            let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            [v[0] / r, v[1] / r, v[2] / r]
+        };
+        let dirs: Vec<f64> = (0..n).flat_map(|_| unit(&mut rng)).collect();
+        let other: Vec<f64> = (0..n).flat_map(|_| unit(&mut rng)).collect();
+        let gr: Vec<f64> = (0..3 * n).map(|_| rng.normal()).collect();
+        let ids: Vec<u32> = (0..n as u32).map(|i| i % 3).collect();
+        let base = tiny(&mut rng);
+        let with_degree = |deg: usize| {
+            let mut cfg = base.config().clone();
+            cfg.sh_degree = deg;
+            let mut f = NerfField::<f64>::new(cfg, &mut Rng::new(23)).unwrap();
+            f.grid.table.clone_from(&base.grid.table);
+            f
+        };
+        let rgb = |f: &NerfField<f64>, dirs: &[f64]| {
+            let mut c = FieldCache::default();
+            let (mut d, mut r) = (vec![0.0; n], vec![0.0; 3 * n]);
+            f.forward(&pos, dirs, Some(&ids), &mut c, &mut d, &mut r);
+            (r, d, c)
+        };
+        // degree 1: the colour does not depend on the direction; degree 4 does
+        let f1 = with_degree(1);
+        assert_eq!(rgb(&f1, &dirs).0, rgb(&f1, &other).0);
+        let f4 = with_degree(4);
+        assert_ne!(rgb(&f4, &dirs).0, rgb(&f4, &other).0);
+        assert!(NerfField::<f64>::new(
+            FieldConfig {
+                sh_degree: 5,
+                ..base.config().clone()
+            },
+            &mut rng
+        )
+        .is_err());
+        // degree 2: backward_directions against central differences of sum(g * rgb)
+        for deg in [1, 2] {
+            let f = with_degree(deg);
+            let (_, d, mut c) = rgb(&f, &dirs);
+            let mut grads = DenseGrads::zeros(&f);
+            let mut ge = vec![0.0; n * f.grid.config.out_dim()];
+            f.backward(
+                Some(&ids),
+                &mut c,
+                &d,
+                &vec![0.0; n],
+                &gr,
+                &mut grads,
+                &mut ge,
+            );
+            let mut gd = vec![0.0; 3 * n];
+            f.backward_directions(&dirs, &c, &mut gd);
+            let loss = |dirs: &[f64]| {
+                rgb(&f, dirs)
+                    .0
+                    .iter()
+                    .zip(&gr)
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
+            };
+            let h = 1e-6;
+            for k in 0..3 * n {
+                let (mut a, mut b) = (dirs.clone(), dirs.clone());
+                a[k] += h;
+                b[k] -= h;
+                let fd = (loss(&a) - loss(&b)) / (2.0 * h);
+                assert!(
+                    (fd - gd[k]).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "degree {deg}: {fd} vs {}",
+                    gd[k]
+                );
+                if deg == 1 {
+                    assert_eq!(gd[k], 0.0);
+                }
+            }
         }
     }
 }

@@ -59,11 +59,16 @@ pub enum NovelAppearance {
     /// training embedding is one the colour network was trained on, where the mean of ten random
     /// codes is not.
     Nearest,
+    /// The two nearest training views' embeddings (the same distance), mixed with the weights of
+    /// linear interpolation between them: `e = (d_b e_a + d_a e_b) / (d_a + d_b)` (`e_a` at a
+    /// training pose itself). A novel pose between two neighbouring training poses gets the
+    /// exposure between theirs.
+    Blend,
 }
 
 crate::util::from_str_by_name!(NovelAppearance, NerfError, |s| NerfError::Config(format!(
-    "unknown novel-view appearance '{s}' (mean, nearest)"
-)), { "mean" => Mean, "nearest" => Nearest });
+    "unknown novel-view appearance '{s}' (mean, nearest, blend)"
+)), { "mean" => Mean, "nearest" => Nearest, "blend" => Blend });
 
 /// A trained (or training) NeRF.
 #[derive(Clone, Debug)]
@@ -245,7 +250,9 @@ impl<T: Real> NerfModel<T> {
         }
         let c = pose.center();
         let q = pose.quat();
+        // the two nearest (distance, index), nearest first; ties keep the lower index
         let mut best = (f64::INFINITY, 0usize);
+        let mut second = (f64::INFINITY, 0usize);
         for (i, tp) in self.meta.train_poses.iter().enumerate() {
             let qi = crate::geometry::quaternion::Quat::new(tp[0], tp[1], tp[2], tp[3]);
             let pi = CamFromWorld::from_quat(&qi, nalgebra::Vector3::new(tp[4], tp[5], tp[6]));
@@ -255,10 +262,28 @@ impl<T: Real> NerfModel<T> {
                 .min(1.0);
             let d = dc + 0.1 * 2.0 * dot.acos();
             if d < best.0 {
+                second = best;
                 best = (d, i);
+            } else if d < second.0 {
+                second = (d, i);
             }
         }
-        Some(self.field.appearance[best.1 * ad..(best.1 + 1) * ad].to_vec())
+        let row = |i: usize| &self.field.appearance[i * ad..(i + 1) * ad];
+        let blend = self.meta.novel_appearance == NovelAppearance::Blend
+            && second.0.is_finite()
+            && best.0 + second.0 > 0.0;
+        if !blend {
+            return Some(row(best.1).to_vec());
+        }
+        let wa = second.0 / (best.0 + second.0);
+        let (wa, wb) = (T::of(wa), T::of(1.0 - wa));
+        Some(
+            row(best.1)
+                .iter()
+                .zip(row(second.1))
+                .map(|(&a, &b)| wa * a + wb * b)
+                .collect(),
+        )
     }
 
     /// [`NerfModel::render_rays`] with the appearance embedding `appearance` for every ray

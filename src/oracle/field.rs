@@ -145,6 +145,7 @@ impl Arrays {
             appearance_dim: ad,
             num_images,
             sh,
+            sh_degree: 4,
             table_init: 0.0,
         };
         Ok(Arrays {

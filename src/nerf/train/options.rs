@@ -102,6 +102,15 @@ pub struct TrainOptions {
     /// use [`background`](Self::background).
     #[serde(default)]
     pub random_background: bool,
+    /// Renders after training (novel views, held-out evaluation) use the mean colour of all
+    /// training pixels as the background instead of [`background`](Self::background): the
+    /// colour a ray gets where it leaves the scene without reaching a surface, i.e. where no
+    /// training ray saw anything. With [`random_background`](Self::random_background) the field
+    /// leaves no transmittance on the surfaces it saw, so this fills only the unseen parts of a
+    /// novel view (with black they are the largest errors of a real held-out frame). Training
+    /// itself is unchanged.
+    #[serde(default)]
+    pub mean_render_background: bool,
     /// Rays per pixel side of the held-out renders of [`train_with_eval`](super::trainer::train_with_eval)
     /// ([`NerfModel::render_supersampled`]; 1 = one ray through the pixel centre).
     #[serde(default = "one")]
@@ -215,6 +224,7 @@ impl TrainOptions {
             eval_every_s: None,
             pixel_jitter: false,
             random_background: false,
+            mean_render_background: false,
             eval_supersample: 1,
             train_supersample: 1,
             camera_opt: CameraOptConfig::default(),

@@ -95,7 +95,11 @@ pub fn init_model<T: Real>(
         sampler: opts.sampler,
         occupancy_res: opts.occupancy_res,
         occupancy_threshold: occ_thr,
-        background: opts.background,
+        background: if opts.mean_render_background {
+            mean_colour(views)
+        } else {
+            opts.background
+        },
         step: 0,
         camera: Some(views[0].camera),
     };
@@ -121,6 +125,27 @@ pub fn init_model<T: Real>(
         camera_adjust,
     };
     Ok(model)
+}
+
+/// The mean colour of all pixels of `views`, in `[0, 1]` (8-bit values / 255), summed per view in
+/// row order and then over views in order (a fixed order: the same bits on every run).
+fn mean_colour(views: &[TrainingView]) -> [f64; 3] {
+    let mut sum = [0.0f64; 3];
+    let mut count = 0usize;
+    for v in views {
+        let mut s = [0u64; 3];
+        for p in v.image.pixels() {
+            for c in 0..3 {
+                s[c] += u64::from(p.0[c]);
+            }
+        }
+        for c in 0..3 {
+            sum[c] += s[c] as f64;
+        }
+        count += v.image.pixels().len();
+    }
+    let n = (count.max(1) as f64) * 255.0;
+    [sum[0] / n, sum[1] / n, sum[2] / n]
 }
 
 /// Trains a NeRF on `views` (see [`train_with_report`]).
