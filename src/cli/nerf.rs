@@ -37,12 +37,48 @@ pub struct SceneFrames {
     pub frames: PathBuf,
     #[arg(long)]
     pub out: PathBuf,
+    /// Poses of the frames: `dataset` (the scene's own, 7-Scenes: KinectFusion's pose.txt) or a
+    /// pose file (`name qw qx qy qz tx ty tz [f]`, colour camera, camera-from-world, e.g. the SfM
+    /// pseudo ground truth of Brachmann et al. 2021), mapped into the scene's metric world frame
+    /// by a similarity fitted to the scene's own camera centres. Default: the scene's
+    /// `pgt_sfm.txt` where it has one (real data), else `dataset`. Give the same to `nerf train`
+    /// and `nerf eval`.
+    #[arg(long)]
+    pub poses: Option<String>,
 }
 
+/// File name of the SfM pseudo ground truth in a scene folder, used by default where present.
+pub const SFM_POSE_FILE: &str = "pgt_sfm.txt";
+
 impl SceneFrames {
-    /// The scene and the names of the listed frames.
+    /// The scene (with the chosen poses) and the names of the listed frames.
     fn open(&self) -> anyhow::Result<(Dataset, Vec<String>)> {
-        let ds = open_7scenes(&self.scene, &SevenScenesOptions::default())?;
+        let mut ds = open_7scenes(&self.scene, &SevenScenesOptions::default())?;
+        let file = match self.poses.as_deref() {
+            Some("dataset") => None,
+            Some(f) => Some(PathBuf::from(f)),
+            None => {
+                let real = !self
+                    .scene
+                    .join(descsynth::dataset::sevenscenes::INTRINSICS_FILE)
+                    .exists();
+                let f = self.scene.join(SFM_POSE_FILE);
+                (real && f.exists()).then_some(f)
+            }
+        };
+        if let Some(f) = file {
+            let fit = ds
+                .use_pose_file(&f)
+                .with_context(|| format!("--poses {}", f.display()))?;
+            progress::status(&format!(
+                "poses from {}: {} frames, scale {:.4} to the scene's, camera centres {:.1} cm from the scene's (median; largest {:.1} cm)",
+                f.display(),
+                fit.frames,
+                fit.scale,
+                100.0 * fit.centre_residual_median_m,
+                100.0 * fit.centre_residual_max_m
+            ));
+        }
         Ok((ds, read_frame_names(&self.frames)?))
     }
 }

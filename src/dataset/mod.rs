@@ -5,6 +5,7 @@
 //! Every loader converts at the edge to the conventions of docs/CONVENTIONS.md: poses of the **colour**
 //! camera as [`WorldFromCam`], pixel centres at integer coordinates, depth in metres (NaN = none).
 
+pub mod pseudo_gt;
 pub mod registration;
 pub mod sevenscenes;
 pub mod subsample;
@@ -206,6 +207,57 @@ impl Dataset {
         let d = self.load_depth(index)?;
         let f = self.frame(index)?;
         Ok(scene_coordinates(&d, &f.camera, &f.pose)?)
+    }
+
+    /// Replaces every frame's pose by the one a pose file gives (visloc / hloc format, colour
+    /// camera, camera-from-world: e.g. the SfM pseudo ground truth of Brachmann et al. 2021),
+    /// mapped into this dataset's world frame and scale by the similarity that fits the file's
+    /// camera centres to the dataset's own ([`pseudo_gt::fit_similarity`]; see
+    /// [`pseudo_gt`] for why). Names match as in [`Dataset::resolve`]. Errors, leaving the poses
+    /// unchanged: an unreadable file, a frame of the dataset without a pose in it, or centres from
+    /// which no similarity follows (fewer than 3, collinear).
+    pub fn use_pose_file(&mut self, path: &Path) -> Result<pseudo_gt::PoseFileFit, DatasetError> {
+        let entries =
+            crate::io::poselist::read_pose_list(path).map_err(|e| DatasetError::Format {
+                path: path.to_path_buf(),
+                why: e.to_string(),
+            })?;
+        let by_stem: std::collections::HashMap<&str, &crate::io::poselist::PoseEntry> = entries
+            .iter()
+            .map(|e| (frame_stem(e.name.strip_prefix("./").unwrap_or(&e.name)), e))
+            .collect();
+        let mut file_poses = Vec::with_capacity(self.frames.len());
+        for f in &self.frames {
+            let e = by_stem
+                .get(frame_stem(&f.name))
+                .ok_or_else(|| DatasetError::Format {
+                    path: path.to_path_buf(),
+                    why: format!("no pose for frame {} of the dataset", f.name),
+                })?;
+            file_poses.push(e.pose.inverse());
+        }
+        let src: Vec<Vector3<f64>> = file_poses.iter().map(|p| p.translation).collect();
+        let dst: Vec<Vector3<f64>> = self.frames.iter().map(|f| f.pose.translation).collect();
+        let sim = pseudo_gt::fit_similarity(&src, &dst).ok_or_else(|| DatasetError::Format {
+            path: path.to_path_buf(),
+            why: format!(
+                "no similarity maps its camera centres onto the dataset's ({} frames; at least 3 not on one line are needed)",
+                src.len()
+            ),
+        })?;
+        let mut residuals = Vec::with_capacity(self.frames.len());
+        for (f, p) in self.frames.iter_mut().zip(&file_poses) {
+            let centre = sim.apply(&p.translation);
+            residuals.push((centre - f.pose.translation).norm());
+            f.pose = WorldFromCam::new(sim.rotation * p.rotation, centre);
+        }
+        residuals.sort_by(f64::total_cmp);
+        Ok(pseudo_gt::PoseFileFit {
+            frames: residuals.len(),
+            scale: sim.scale,
+            centre_residual_median_m: residuals[residuals.len() / 2],
+            centre_residual_max_m: residuals[residuals.len() - 1],
+        })
     }
 
     /// Names of the frames of each sequence, in order (for [`subsample::uniform_subsample`]).
