@@ -66,6 +66,21 @@ fn train_render_eval_on_a_generated_room() {
             assert!(!model.exists(), "{flag} {bad}");
         }
     }
+    // a pose file that is missing, or that misses a frame, is refused before any work, naming it
+    let partial = root.join("partial_poses.txt");
+    std::fs::write(&partial, "seq-01/frame-000000.color.png 1 0 0 0 0 0 0\n").unwrap();
+    for (file, why) in [
+        (root.join("no_such_poses.txt"), "no_such_poses.txt"),
+        (partial.clone(), "no pose for frame seq-01/frame-000001"),
+    ] {
+        let out = train(&["--scene-poses", file.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("--scene-poses") && err.contains(why),
+            "{err}"
+        );
+        assert!(!model.exists());
+    }
     let out = train(&[
         "--preset",
         "ci",

@@ -44,7 +44,7 @@ pub struct SceneFrames {
     /// `pgt_sfm.txt` where it has one (real data), else `dataset`. Give the same to `nerf train`
     /// and `nerf eval`.
     #[arg(long)]
-    pub poses: Option<String>,
+    pub scene_poses: Option<String>,
 }
 
 /// File name of the SfM pseudo ground truth in a scene folder, used by default where present.
@@ -54,7 +54,7 @@ impl SceneFrames {
     /// The scene (with the chosen poses) and the names of the listed frames.
     fn open(&self) -> anyhow::Result<(Dataset, Vec<String>)> {
         let mut ds = open_7scenes(&self.scene, &SevenScenesOptions::default())?;
-        let file = match self.poses.as_deref() {
+        let file = match self.scene_poses.as_deref() {
             Some("dataset") => None,
             Some(f) => Some(PathBuf::from(f)),
             None => {
@@ -69,7 +69,7 @@ impl SceneFrames {
         if let Some(f) = file {
             let fit = ds
                 .use_pose_file(&f)
-                .with_context(|| format!("--poses {}", f.display()))?;
+                .with_context(|| format!("--scene-poses {}", f.display()))?;
             progress::status(&format!(
                 "poses from {}: {} frames, scale {:.4} to the scene's, camera centres {:.1} cm from the scene's (median; largest {:.1} cm)",
                 f.display(),
@@ -121,9 +121,11 @@ pub struct TrainArgs {
     #[arg(long)]
     pub pixel_jitter: bool,
     /// Give each supervised training pixel a random background colour (nerfstudio's "random"
-    /// background), so that the field makes every ray it is trained on opaque.
-    #[arg(long)]
-    pub random_background: bool,
+    /// background), so that the field makes every ray it is trained on opaque: `--random-background`
+    /// (or `=true`) turns it on, `--random-background=false` off. Default: the preset's choice
+    /// for the data (on for real data).
+    #[arg(long, num_args = 0..=1, default_missing_value = "true", require_equals = true)]
+    pub random_background: Option<bool>,
     /// Background of renders after training (novel views, held-out evaluation): `mean` (the mean
     /// colour of the training pixels: what a ray gets where no training ray saw a surface) or
     /// `black`. Default: the preset's choice for the data.
@@ -138,7 +140,7 @@ pub struct TrainArgs {
     pub train_supersample: usize,
     /// Per-image appearance embedding width (nerfacto: 32; 0 turns it off). Default: 32 on real
     /// data (a scene folder without `intrinsics.txt`: the Kinect colour camera adapts exposure and
-    /// white balance between frames), 0 on the generated room. Novel views use the mean embedding.
+    /// white balance between frames), 0 on the generated room. Novel views: `--novel-appearance`.
     #[arg(long)]
     pub appearance_dim: Option<usize>,
     /// Pose refinement of the training views: `so3xr3` (nerfacto's camera optimizer) or `off`.
@@ -162,8 +164,9 @@ pub struct TrainArgs {
     /// their extent on each side (default 0.05).
     #[arg(long)]
     pub scene_padding: Option<f64>,
-    /// Appearance embedding of novel views: `mean` (nerfacto) or `nearest` (the nearest training
-    /// view's). Default: the preset's choice for the data.
+    /// Appearance embedding of novel views: `mean` (nerfacto), `nearest` (the nearest training
+    /// view's) or `blend` (the two nearest, mixed by linear interpolation). Default: the preset's
+    /// choice for the data.
     #[arg(long)]
     pub novel_appearance: Option<String>,
     /// Degree of the SH direction encoding of the colour network, 1..=4 (nerfacto: 4; 1 makes the
@@ -352,7 +355,6 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     }
     opts.time_budget_s = a.time_budget;
     opts.pixel_jitter |= a.pixel_jitter;
-    opts.random_background |= a.random_background;
     opts.eval_supersample = a.eval_supersample;
     opts.train_supersample = a.train_supersample;
     let real_data = !a
@@ -365,6 +367,9 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     }
     if let Some(d) = a.appearance_dim {
         opts.field.appearance_dim = d;
+    }
+    if let Some(b) = a.random_background {
+        opts.random_background = b;
     }
     if let Some(b) = &a.render_background {
         opts.mean_render_background = b == "mean";

@@ -136,12 +136,17 @@ pub struct TrainOptions {
 impl TrainOptions {
     /// The defaults for real RGB-D data (Kinect frames: 7-Scenes, 12-Scenes): nerfacto's per-image
     /// appearance embedding of 32 values (the colour camera adapts exposure and white balance
-    /// between frames).
+    /// between frames), novel views with the blend of the two nearest training views' embeddings,
+    /// depth holes open, a 0.1 scene padding, the random background in training and the training
+    /// pixels' mean colour as the background of renders (docs/components/nerf.md, "Real RGB-D
+    /// data", for what each gains on RedKitchen).
     pub fn apply_real_data_defaults(&mut self) {
         self.field.appearance_dim = 32;
-        self.novel_appearance = NovelAppearance::Nearest;
+        self.novel_appearance = NovelAppearance::Blend;
         self.occupancy_open_holes = true;
         self.scene_padding = 0.1;
+        self.random_background = true;
+        self.mean_render_background = true;
     }
 
     /// Rays rendered per supervised pixel: `train_supersample^2`.
