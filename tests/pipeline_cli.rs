@@ -250,6 +250,8 @@ fn laptop_preset_real_data_defaults() {
     assert_eq!(o["d2s_iterations"], 5000);
     assert_eq!(o["d2s_lr"], 2e-3);
     assert_eq!(o["d2s_descriptor_noise"], 0.06);
+    // the scene's own poses unless a pose file is named (and then no key in options.json)
+    assert!(o.get("scene_poses").is_none(), "{o}");
     let o = dry_run(
         &kinect,
         &[
@@ -267,8 +269,11 @@ fn laptop_preset_real_data_defaults() {
             "0.0005",
             "--d2s-descriptor-noise",
             "0",
+            "--scene-poses",
+            "pgt.txt",
         ],
     );
+    assert_eq!(o["scene_poses"], "pgt.txt");
     assert_eq!(
         (o["eta"].clone(), o["augment"]["copies"].clone()),
         (300.into(), 2.into())

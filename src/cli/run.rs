@@ -103,6 +103,13 @@ pub struct Common {
     /// iterations (`d2s_curves.png`; 0: off). The models do not depend on it.
     #[arg(long)]
     pub d2s_eval_every: Option<u64>,
+    /// Poses of the scene's frames from a pose file (`name qw qx qy qz tx ty tz [f]`, colour camera,
+    /// camera-from-world; e.g. a 7-Scenes scene's `pgt_sfm.txt`, the SfM pseudo ground truth of
+    /// Brachmann et al. 2021), mapped into the scene's metric frame by a similarity fitted to its
+    /// own camera centres. Every stage uses them: the NeRF's training poses, the 3D labels from
+    /// depth, and the test frames' ground truth. Default: the scene's own poses.
+    #[arg(long)]
+    pub scene_poses: Option<PathBuf>,
     /// Seed of every random choice.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -170,6 +177,9 @@ impl Common {
         set!(d2s_eval_every);
         if let Some(c) = self.augment_copies {
             o.augment.copies = c;
+        }
+        if let Some(p) = &self.scene_poses {
+            o.scene_poses = Some(p.clone());
         }
         if o.d2s_batch == 0 {
             bail!("--d2s-batch must be at least 1");

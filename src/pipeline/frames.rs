@@ -100,13 +100,29 @@ pub struct Frames {
 
 /// Runs the `frames` stage.
 pub fn run(o: &PipelineOptions, out: &Path) -> Result<Frames> {
-    let (dataset, room) = open_dataset(&o.source, out, progress::is_quiet())?;
+    let (mut dataset, room) = open_dataset(&o.source, out, progress::is_quiet())?;
+    if let Some(file) = &o.scene_poses {
+        let fit = dataset
+            .use_pose_file(file)
+            .with_context(|| format!("--scene-poses {}", file.display()))?;
+        progress::status(&format!(
+            "frames: poses from {} ({} frames, scale {:.4} to the scene's, camera centres {:.1} cm from the scene's, median)",
+            file.display(),
+            fit.frames,
+            fit.scale,
+            100.0 * fit.centre_residual_median_m
+        ));
+    }
     let (train_idx, test_idx) = select_frames(&dataset, o)?;
-    let key = serde_json::json!({
+    let mut key = serde_json::json!({
         "source": o.source, "train": o.train, "test": o.test, "width": o.width, "height": o.height,
         "train_idx": train_idx, "test_idx": test_idx,
-    })
-    .to_string();
+    });
+    // runs on the scene's own poses keep the key they always had
+    if let Some(file) = &o.scene_poses {
+        key["scene_poses"] = serde_json::json!(file);
+    }
+    let key = key.to_string();
     let stage = Stage::new(out, "frames", &key);
     let t = Instant::now();
     if stage.finished().is_none() {

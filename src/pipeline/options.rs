@@ -242,6 +242,11 @@ pub struct PipelineOptions {
     /// only: the model of a run never depends on it.
     #[serde(default)]
     pub d2s_eval_every: u64,
+    /// Poses of the scene's frames from a pose file instead of the scene's own
+    /// ([`crate::dataset::Dataset::use_pose_file`]: e.g. 7-Scenes' SfM pseudo ground truth), for
+    /// every stage; absent in options written before it, and left out when unset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_poses: Option<std::path::PathBuf>,
     pub seed: u64,
 }
 
@@ -337,6 +342,7 @@ impl PipelineOptions {
             augment: crate::d2s::augment::AugmentConfig::default(),
             structure_reference: true,
             d2s_eval_every: 0,
+            scene_poses: None,
             seed: 0,
         };
         match preset {

@@ -632,7 +632,7 @@ fn matches_panel(out: &Path) -> Result<bool> {
 fn run_dataset(out: &Path) -> Result<(crate::dataset::Dataset, u32, u32)> {
     let opts: PipelineOptions =
         serde_json::from_str(&std::fs::read_to_string(out.join("options.json"))?)?;
-    let ds = match &opts.source {
+    let mut ds = match &opts.source {
         super::options::DataSource::Synthetic { .. } => {
             crate::dataset::sevenscenes::open_7scenes(&out.join("scene"), &Default::default())?
         }
@@ -643,6 +643,9 @@ fn run_dataset(out: &Path) -> Result<(crate::dataset::Dataset, u32, u32)> {
             crate::dataset::twelvescenes::open_12scenes(root)?
         }
     };
+    if let Some(file) = &opts.scene_poses {
+        ds.use_pose_file(file)?;
+    }
     Ok((ds, opts.width as u32, opts.height as u32))
 }
 
