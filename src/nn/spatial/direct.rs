@@ -342,100 +342,73 @@ fn strip_generic<const OB: usize, const W: usize, const FUSED: bool>(
 /// Most vectors of one strip row held in registers (`W / lanes <= MAX_NV`).
 const MAX_NV: usize = 4;
 
-/// AVX2 + FMA form of [`strip_generic`] with `FUSED`: the `OB x W / 8` accumulators live in
-/// registers (12 of the 16 for the blocks of [`BLOCKS_256`]); the same fused multiply-adds in the
-/// same order per element as every other fused kernel, hence the same bits.
-///
-/// # Safety
-/// The CPU must support avx2 and fma; for every step `(s, t)`, `s + j0 + W <= xp.len()` and
-/// `t OB + OB <= wblk.len()`. (`W` a multiple of 8 at most 32 and `acc.len() >= OB W` are
-/// asserted.)
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn strip_avx2<const OB: usize, const W: usize>(
-    xp: &[f32],
-    steps: &[(usize, usize)],
-    wblk: &[f32],
-    j0: usize,
-    acc: &mut [f32],
-) {
-    use std::arch::x86_64::*;
-    assert!(W.is_multiple_of(8) && W / 8 <= MAX_NV && acc.len() >= OB * W);
-    let nv = W / 8;
-    let mut a = [[_mm256_setzero_ps(); MAX_NV]; OB];
-    let xb = xp.as_ptr();
-    let wbp = wblk.as_ptr();
-    for &(s, t) in steps {
-        debug_assert!(s + j0 + W <= xp.len() && t * OB + OB <= wblk.len());
-        // SAFETY: in bounds by the function's contract.
-        let src = unsafe { xb.add(s + j0) };
-        let mut v = [_mm256_setzero_ps(); MAX_NV];
-        for (n, vn) in v.iter_mut().enumerate().take(nv) {
-            // SAFETY: src + 8 n + [0, 8) < s + j0 + W <= xp.len()
-            *vn = unsafe { _mm256_loadu_ps(src.add(8 * n)) };
-        }
-        for (o, ao) in a.iter_mut().enumerate() {
-            // SAFETY: t OB + o < t OB + OB <= wblk.len()
-            let bw = _mm256_set1_ps(unsafe { *wbp.add(t * OB + o) });
-            for n in 0..nv {
-                ao[n] = _mm256_fmadd_ps(bw, v[n], ao[n]);
+/// Defines `$name`, the `$lanes`-lane form of [`strip_generic`] with `FUSED` for one x86
+/// instruction set: the `OB x W / $lanes` accumulators live in registers; the same fused
+/// multiply-adds in the same order per element as every other fused kernel, hence the same bits.
+/// The two instances ([`strip_avx2`], [`strip_avx512`]) differ only in their vector type's
+/// intrinsics.
+macro_rules! strip_kernel {
+    ($(#[$doc:meta])* $name:ident, $feature:literal, $lanes:literal,
+     $zero:ident, $load:ident, $set1:ident, $fmadd:ident, $store:ident) => {
+        $(#[$doc])*
+        ///
+        /// # Safety
+        #[doc = concat!("The CPU must support ", $feature, "; for every step `(s, t)`, ")]
+        /// `s + j0 + W <= xp.len()` and `t OB + OB <= wblk.len()`. (`W` a multiple of the lane
+        /// count, at most `MAX_NV` vectors, and `acc.len() >= OB W` are asserted.)
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $feature)]
+        unsafe fn $name<const OB: usize, const W: usize>(
+            xp: &[f32],
+            steps: &[(usize, usize)],
+            wblk: &[f32],
+            j0: usize,
+            acc: &mut [f32],
+        ) {
+            use std::arch::x86_64::*;
+            assert!(W.is_multiple_of($lanes) && W / $lanes <= MAX_NV && acc.len() >= OB * W);
+            let nv = W / $lanes;
+            let mut a = [[$zero(); MAX_NV]; OB];
+            let xb = xp.as_ptr();
+            let wbp = wblk.as_ptr();
+            for &(s, t) in steps {
+                debug_assert!(s + j0 + W <= xp.len() && t * OB + OB <= wblk.len());
+                // SAFETY: in bounds by the function's contract.
+                let src = unsafe { xb.add(s + j0) };
+                let mut v = [$zero(); MAX_NV];
+                for (n, vn) in v.iter_mut().enumerate().take(nv) {
+                    // SAFETY: src + lanes n + [0, lanes) < s + j0 + W <= xp.len()
+                    *vn = unsafe { $load(src.add($lanes * n)) };
+                }
+                for (o, ao) in a.iter_mut().enumerate() {
+                    // SAFETY: t OB + o < t OB + OB <= wblk.len()
+                    let bw = $set1(unsafe { *wbp.add(t * OB + o) });
+                    for n in 0..nv {
+                        ao[n] = $fmadd(bw, v[n], ao[n]);
+                    }
+                }
+            }
+            for (o, ao) in a.iter().enumerate() {
+                for (n, &an) in ao.iter().enumerate().take(nv) {
+                    // SAFETY: o W + lanes n + [0, lanes) <= OB W <= acc.len() (asserted above)
+                    unsafe { $store(acc.as_mut_ptr().add(o * W + $lanes * n), an) };
+                }
             }
         }
-    }
-    for (o, ao) in a.iter().enumerate() {
-        for (n, &an) in ao.iter().enumerate().take(nv) {
-            // SAFETY: o W + 8 n + [0, 8) <= OB W <= acc.len() (asserted above)
-            unsafe { _mm256_storeu_ps(acc.as_mut_ptr().add(o * W + 8 * n), an) };
-        }
-    }
+    };
 }
 
-/// AVX-512 form of [`strip_generic`] with `FUSED`: the `OB x W / 16` accumulators live in
-/// registers.
-///
-/// # Safety
-/// The CPU must support avx512f; for every step `(s, t)`, `s + j0 + W <= xp.len()` and
-/// `t OB + OB <= wblk.len()`. (`W` a multiple of 16 at most 64 and `acc.len() >= OB W` are
-/// asserted.)
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn strip_avx512<const OB: usize, const W: usize>(
-    xp: &[f32],
-    steps: &[(usize, usize)],
-    wblk: &[f32],
-    j0: usize,
-    acc: &mut [f32],
-) {
-    use std::arch::x86_64::*;
-    assert!(W.is_multiple_of(16) && W / 16 <= MAX_NV && acc.len() >= OB * W);
-    let nv = W / 16;
-    let mut a = [[_mm512_setzero_ps(); MAX_NV]; OB];
-    let xb = xp.as_ptr();
-    let wbp = wblk.as_ptr();
-    for &(s, t) in steps {
-        debug_assert!(s + j0 + W <= xp.len() && t * OB + OB <= wblk.len());
-        // SAFETY: in bounds by the function's contract.
-        let src = unsafe { xb.add(s + j0) };
-        let mut v = [_mm512_setzero_ps(); MAX_NV];
-        for (n, vn) in v.iter_mut().enumerate().take(nv) {
-            // SAFETY: src + 16 n + [0, 16) < s + j0 + W <= xp.len()
-            *vn = unsafe { _mm512_loadu_ps(src.add(16 * n)) };
-        }
-        for (o, ao) in a.iter_mut().enumerate() {
-            // SAFETY: t OB + o < t OB + OB <= wblk.len()
-            let bw = _mm512_set1_ps(unsafe { *wbp.add(t * OB + o) });
-            for n in 0..nv {
-                ao[n] = _mm512_fmadd_ps(bw, v[n], ao[n]);
-            }
-        }
-    }
-    for (o, ao) in a.iter().enumerate() {
-        for (n, &an) in ao.iter().enumerate().take(nv) {
-            // SAFETY: o W + 16 n + [0, 16) <= OB W <= acc.len() (asserted above)
-            unsafe { _mm512_storeu_ps(acc.as_mut_ptr().add(o * W + 16 * n), an) };
-        }
-    }
-}
+strip_kernel!(
+    /// AVX2 + FMA form of [`strip_generic`] with `FUSED` (12 of the 16 registers hold
+    /// accumulators for the blocks of [`BLOCKS_256`]).
+    strip_avx2, "avx2,fma", 8,
+    _mm256_setzero_ps, _mm256_loadu_ps, _mm256_set1_ps, _mm256_fmadd_ps, _mm256_storeu_ps
+);
+strip_kernel!(
+    /// AVX-512 form of [`strip_generic`] with `FUSED`.
+    strip_avx512, "avx512f", 16,
+    _mm512_setzero_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_fmadd_ps, _mm512_storeu_ps
+);
 
 #[cfg(test)]
 mod tests {
