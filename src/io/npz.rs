@@ -180,6 +180,25 @@ pub struct NdArray {
     pub(crate) data: Data,
 }
 
+/// `match $data` with every integer (and bool, as 0 / 1) variant of [`Data`] converted element by
+/// element with `as $t`, and the given arms for the floating-point variants.
+macro_rules! integers_as {
+    ($data:expr, $t:ty, $($float_arms:tt)+) => {
+        match $data {
+            Data::I64(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::I32(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::I16(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::I8(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::U8(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::U16(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::U32(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::U64(v) => v.iter().map(|&x| x as $t).collect(),
+            Data::Bool(v) => v.iter().map(|&x| u8::from(x) as $t).collect(),
+            $($float_arms)+
+        }
+    };
+}
+
 impl NdArray {
     /// An array of `data` with `shape`; errors when `data` does not hold the product of `shape`
     /// values.
@@ -261,36 +280,18 @@ impl NdArray {
 
     /// All elements widened to `f64` (exact for every stored type but 64-bit integers beyond 2^53).
     pub fn to_f64_vec(&self) -> Vec<f64> {
-        match &self.data {
+        integers_as!(&self.data, f64,
             Data::F64(v) => v.clone(),
             Data::F32(v) => v.iter().map(|&x| x as f64).collect(),
             Data::F16(v) => v.iter().map(|&x| f16_to_f64(x)).collect(),
-            Data::I64(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::I32(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::I16(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::I8(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::U8(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::U16(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::U32(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::U64(v) => v.iter().map(|&x| x as f64).collect(),
-            Data::Bool(v) => v.iter().map(|&x| if x { 1.0 } else { 0.0 }).collect(),
-        }
+        )
     }
 
     /// Integer elements as `i64`; `None` for floating-point data.
     pub fn to_i64_vec(&self) -> Option<Vec<i64>> {
-        Some(match &self.data {
-            Data::I64(v) => v.clone(),
-            Data::I32(v) => v.iter().map(|&x| x as i64).collect(),
-            Data::I16(v) => v.iter().map(|&x| x as i64).collect(),
-            Data::I8(v) => v.iter().map(|&x| x as i64).collect(),
-            Data::U8(v) => v.iter().map(|&x| x as i64).collect(),
-            Data::U16(v) => v.iter().map(|&x| x as i64).collect(),
-            Data::U32(v) => v.iter().map(|&x| x as i64).collect(),
-            Data::U64(v) => v.iter().map(|&x| x as i64).collect(),
-            Data::Bool(v) => v.iter().map(|&x| x as i64).collect(),
+        Some(integers_as!(&self.data, i64,
             Data::F64(_) | Data::F32(_) | Data::F16(_) => return None,
-        })
+        ))
     }
 
     /// As an ndarray of `f64` with this shape.
