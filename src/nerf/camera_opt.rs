@@ -376,18 +376,8 @@ mod tests {
         ];
         for tau in taus {
             let g = exp_map_so3xr3_backward(&tau, &gr, &gt);
-            for k in 0..6 {
-                let h = 1e-7;
-                let (mut a, mut b) = (tau, tau);
-                a[k] += h;
-                b[k] -= h;
-                let fd = (loss(&a, &gr, &gt) - loss(&b, &gr, &gt)) / (2.0 * h);
-                assert!(
-                    (fd - g[k]).abs() < 1e-7 * (1.0 + fd.abs()),
-                    "tau {tau:?} k {k}: analytic {} fd {fd}",
-                    g[k]
-                );
-            }
+            let at = |t: &[f64]| loss(&[t[0], t[1], t[2], t[3], t[4], t[5]], &gr, &gt);
+            crate::util::assert_gradient(&format!("tau {tau:?}"), &tau, &g, 1e-7, 1e-7, at);
         }
     }
 

@@ -251,14 +251,7 @@ mod tests {
                     assert!((fd - gw[l][i]).abs() < 1e-6 * (1.0 + fd.abs()), "w{l}[{i}]");
                 }
             }
-            for i in 0..n * 5 {
-                let mut a = x.clone();
-                a[i] += h;
-                let mut b = x.clone();
-                b[i] -= h;
-                let fd = (loss(&mlp, &a) - loss(&mlp, &b)) / (2.0 * h);
-                assert!((fd - gi[i]).abs() < 1e-6 * (1.0 + fd.abs()), "x[{i}]");
-            }
+            crate::util::assert_gradient("x", &x, &gi, h, 1e-6, |a| loss(&mlp, a));
         }
     }
 }

@@ -278,6 +278,7 @@ pub fn render_batch<T: Real>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::util::assert_gradient;
     use crate::util::rng::Rng;
 
     fn ray(rng: &mut Rng, s: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) {
@@ -329,24 +330,12 @@ mod tests {
             backward(
                 &st, &en, &den, &rgb, &bg, 0.0, 100.0, &w, &o, &g, &mut gw, &mut gd, &mut gr,
             );
-            // central differences of the loss in each value of `at` against `grad`
-            let check = |name: &str, at: &[f64], grad: &[f64], loss_at: &dyn Fn(&[f64]) -> f64| {
-                let h = 1e-6;
-                for i in 0..at.len() {
-                    let mut a = at.to_vec();
-                    a[i] += h;
-                    let mut b = at.to_vec();
-                    b[i] -= h;
-                    let fd = (loss_at(&a) - loss_at(&b)) / (2.0 * h);
-                    assert!(
-                        (fd - grad[i]).abs() < 1e-7 * (1.0 + fd.abs()),
-                        "{name} {i}: {fd} vs {}",
-                        grad[i]
-                    );
-                }
-            };
-            check("den", &den, &gd, &|d| loss(&st, &en, d, &rgb, &g, &bg));
-            check("rgb", &rgb, &gr, &|c| loss(&st, &en, &den, c, &g, &bg));
+            assert_gradient("den", &den, &gd, 1e-6, 1e-7, |d| {
+                loss(&st, &en, d, &rgb, &g, &bg)
+            });
+            assert_gradient("rgb", &rgb, &gr, 1e-6, 1e-7, |c| {
+                loss(&st, &en, &den, c, &g, &bg)
+            });
         }
     }
 

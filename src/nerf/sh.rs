@@ -146,26 +146,14 @@ mod tests {
             for _ in 0..20 {
                 let d = [rng.normal(), rng.normal(), rng.normal()];
                 let g: Vec<f64> = (0..SH_DIM).map(|_| rng.normal()).collect();
-                let f = |d: &[f64; 3]| {
+                let f = |d: &[f64]| {
                     let mut o = [0.0; SH_DIM];
-                    encode(conv, d, &mut o);
+                    encode(conv, &[d[0], d[1], d[2]], &mut o);
                     o.iter().zip(&g).map(|(a, b)| a * b).sum::<f64>()
                 };
                 let mut gd = [0.0; 3];
                 backward(conv, &d, &g, &mut gd);
-                for k in 0..3 {
-                    let h = 1e-6;
-                    let mut a = d;
-                    a[k] += h;
-                    let mut b = d;
-                    b[k] -= h;
-                    let fd = (f(&a) - f(&b)) / (2.0 * h);
-                    assert!(
-                        (fd - gd[k]).abs() < 1e-6 * (1.0 + fd.abs()),
-                        "{fd} vs {}",
-                        gd[k]
-                    );
-                }
+                crate::util::assert_gradient("direction", &d, &gd, 1e-6, 1e-6, f);
             }
         }
     }

@@ -23,6 +23,32 @@ macro_rules! from_str_by_name {
 }
 pub(crate) use from_str_by_name;
 
+/// Asserts that `grad` is the gradient of `f` at `x`: in each coordinate the central difference
+/// with step `h` agrees with it within `tol (1 + |fd|)` (the unit tests' gradient check; `name`
+/// labels a failure).
+#[cfg(test)]
+pub(crate) fn assert_gradient(
+    name: &str,
+    x: &[f64],
+    grad: &[f64],
+    h: f64,
+    tol: f64,
+    f: impl Fn(&[f64]) -> f64,
+) {
+    for i in 0..x.len() {
+        let mut a = x.to_vec();
+        a[i] += h;
+        let mut b = x.to_vec();
+        b[i] -= h;
+        let fd = (f(&a) - f(&b)) / (2.0 * h);
+        assert!(
+            (fd - grad[i]).abs() < tol * (1.0 + fd.abs()),
+            "{name} {i}: {fd} vs {}",
+            grad[i]
+        );
+    }
+}
+
 /// Runs `f` on a fresh pool of `threads` worker threads (the unit tests' check that a result
 /// does not depend on the thread count).
 #[cfg(test)]

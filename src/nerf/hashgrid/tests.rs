@@ -65,18 +65,8 @@ fn check_grad(variant: HashVariant) {
     let mut gp = vec![0.0; 3 * n];
     grid.backward_positions(&pos, &up, &mut gp);
     let h = 1e-6;
-    for i in 0..3 * n {
-        let mut a = pos.clone();
-        a[i] += h;
-        let mut b = pos.clone();
-        b[i] -= h;
-        let fd = (loss(&grid, &a) - loss(&grid, &b)) / (2.0 * h);
-        assert!(
-            (fd - gp[i]).abs() < 1e-6 * (1.0 + fd.abs()),
-            "{variant:?} pos {i}: {fd} vs {}",
-            gp[i]
-        );
-    }
+    let name = format!("{variant:?} pos");
+    crate::util::assert_gradient(&name, &pos, &gp, h, 1e-6, |a| loss(&grid, a));
     let mut gt = vec![0.0; grid.table.len()];
     grid.backward_table(&pos, &up, &mut gt, None);
     // The loss is linear in the table: the finite difference is exact up to rounding.
