@@ -489,51 +489,37 @@ mod tests {
         let mut gt = vec![0.0; f.grid.table.len()];
         f.grid.backward_table(&pos, &ge, &mut gt, None);
         let h = 1e-6;
-        let check = |fd: f64, an: f64, what: &str| {
+        // the central difference of the loss in the parameter `at` reaches, against `an`
+        let check = |at: &dyn Fn(&mut NerfField<f64>) -> &mut f64, an: f64, what: &str| {
+            let (mut a, mut b) = (f.clone(), f.clone());
+            *at(&mut a) += h;
+            *at(&mut b) -= h;
+            let fd = (loss(&a) - loss(&b)) / (2.0 * h);
             assert!(
                 (fd - an).abs() < 1e-6 * (1.0 + fd.abs()),
                 "{what}: {fd} vs {an}"
             );
         };
         for i in (0..f.grid.table.len()).step_by(5) {
-            let (mut a, mut b) = (f.clone(), f.clone());
-            a.grid.table[i] += h;
-            b.grid.table[i] -= h;
-            check((loss(&a) - loss(&b)) / (2.0 * h), gt[i], "table");
+            check(&|g| &mut g.grid.table[i], gt[i], "table");
         }
         for l in 0..2 {
             for i in (0..f.density_mlp.weights[l].len()).step_by(3) {
-                let (mut a, mut b) = (f.clone(), f.clone());
-                a.density_mlp.weights[l][i] += h;
-                b.density_mlp.weights[l][i] -= h;
-                check(
-                    (loss(&a) - loss(&b)) / (2.0 * h),
-                    grads.density_mlp[l][i],
-                    "density",
-                );
+                let an = grads.density_mlp[l][i];
+                check(&|g| &mut g.density_mlp.weights[l][i], an, "density");
             }
         }
         for l in 0..3 {
             for i in (0..f.color_mlp.weights[l].len()).step_by(3) {
-                let (mut a, mut b) = (f.clone(), f.clone());
-                a.color_mlp.weights[l][i] += h;
-                b.color_mlp.weights[l][i] -= h;
                 check(
-                    (loss(&a) - loss(&b)) / (2.0 * h),
+                    &|g| &mut g.color_mlp.weights[l][i],
                     grads.color_mlp[l][i],
                     "color",
                 );
             }
         }
         for i in 0..f.appearance.len() {
-            let (mut a, mut b) = (f.clone(), f.clone());
-            a.appearance[i] += h;
-            b.appearance[i] -= h;
-            check(
-                (loss(&a) - loss(&b)) / (2.0 * h),
-                grads.appearance[i],
-                "appearance",
-            );
+            check(&|g| &mut g.appearance[i], grads.appearance[i], "appearance");
         }
     }
 }
