@@ -32,34 +32,34 @@ pub fn log_softmax_lane<T: Real>(mut x: ArrayViewMut1<T>) {
     }
 }
 
-fn check_axis(op: &'static str, shape: &[usize], axis: usize) -> NnResult<()> {
-    if axis >= shape.len() {
+/// A copy of `x` with `f` applied to every lane along `axis` (`op` names an out-of-range axis).
+fn map_lanes<T: Real, D: Dimension>(
+    op: &'static str,
+    x: &Array<T, D>,
+    axis: usize,
+    f: fn(ArrayViewMut1<T>),
+) -> NnResult<Array<T, D>> {
+    if axis >= x.ndim() {
         return Err(NnError::InvalidArgument {
             op,
-            why: format!("axis {axis} out of range for shape {shape:?}"),
+            why: format!("axis {axis} out of range for shape {:?}", x.shape()),
         });
     }
-    Ok(())
+    let mut y = x.clone();
+    for lane in y.lanes_mut(Axis(axis)) {
+        f(lane);
+    }
+    Ok(y)
 }
 
 /// `torch.softmax(x, dim=axis)`: every lane along `axis` normalised to sum 1.
 pub fn softmax<T: Real, D: Dimension>(x: &Array<T, D>, axis: usize) -> NnResult<Array<T, D>> {
-    check_axis("softmax", x.shape(), axis)?;
-    let mut y = x.clone();
-    for lane in y.lanes_mut(Axis(axis)) {
-        softmax_lane(lane);
-    }
-    Ok(y)
+    map_lanes("softmax", x, axis, softmax_lane)
 }
 
 /// `torch.log_softmax(x, dim=axis)`.
 pub fn log_softmax<T: Real, D: Dimension>(x: &Array<T, D>, axis: usize) -> NnResult<Array<T, D>> {
-    check_axis("log_softmax", x.shape(), axis)?;
-    let mut y = x.clone();
-    for lane in y.lanes_mut(Axis(axis)) {
-        log_softmax_lane(lane);
-    }
-    Ok(y)
+    map_lanes("log_softmax", x, axis, log_softmax_lane)
 }
 
 #[cfg(test)]
