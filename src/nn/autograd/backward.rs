@@ -1,6 +1,7 @@
 //! The reverse sweep: vector-Jacobian products of every op.
 
 use super::tape::{contiguous, shape_err, Op, Tape, Var};
+use crate::nn::dense::matmul::gemm_batched;
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{ArrayD, Axis, IxDyn, Zip};
@@ -113,20 +114,7 @@ impl<T: Real> Tape<T> {
                 if self.wants(*w) {
                     // dW = dY X^T
                     let xv = contiguous(self.val(*x));
-                    let mut dw = vec![T::zero(); cout * cin];
-                    T::gemm(
-                        cout,
-                        cin,
-                        nn,
-                        T::one(),
-                        &gs,
-                        false,
-                        &xv,
-                        true,
-                        false,
-                        &mut dw,
-                        true,
-                    );
+                    let dw = gemm_batched(1, cout, cin, nn, T::one(), &gs, false, &xv, true);
                     let dw = ArrayD::from_shape_vec(IxDyn(&ws), dw).map_err(shape_err("linear"))?;
                     accumulate(grads, *w, dw);
                 }
@@ -144,20 +132,7 @@ impl<T: Real> Tape<T> {
                 if self.wants(*x) {
                     // dX = W^T dY
                     let wv = contiguous(self.val(*w));
-                    let mut dx = vec![T::zero(); cin * nn];
-                    T::gemm(
-                        cin,
-                        nn,
-                        cout,
-                        T::one(),
-                        &wv,
-                        true,
-                        &gs,
-                        false,
-                        false,
-                        &mut dx,
-                        true,
-                    );
+                    let dx = gemm_batched(1, cin, nn, cout, T::one(), &wv, true, &gs, false);
                     let dx = ArrayD::from_shape_vec(IxDyn(&[cin, nn]), dx)
                         .map_err(shape_err("linear"))?;
                     accumulate(grads, *x, dx);
@@ -185,36 +160,24 @@ impl<T: Real> Tape<T> {
                 let av = contiguous(self.val(*a));
                 let bv = contiguous(self.val(*b));
                 if self.wants(*a) {
-                    let mut da = vec![T::zero(); batch * m * k];
-                    for h in 0..batch {
-                        let gh = &gs[h * m * nn..(h + 1) * m * nn];
-                        let bh = &bv[h * k * nn..(h + 1) * k * nn];
-                        let dh = &mut da[h * m * k..(h + 1) * m * k];
-                        if ta {
-                            // A^T is m x k, A is k x m: dA = alpha op(B) dC^T
-                            T::gemm(k, m, nn, alpha, bh, tb, gh, true, false, dh, true);
-                        } else {
-                            // dA = alpha dC op(B)^T
-                            T::gemm(m, k, nn, alpha, gh, false, bh, !tb, false, dh, true);
-                        }
-                    }
+                    let da = if ta {
+                        // A^T is m x k, A is k x m: dA = alpha op(B) dC^T
+                        gemm_batched(batch, k, m, nn, alpha, &bv, tb, &gs, true)
+                    } else {
+                        // dA = alpha dC op(B)^T
+                        gemm_batched(batch, m, k, nn, alpha, &gs, false, &bv, !tb)
+                    };
                     let da = ArrayD::from_shape_vec(IxDyn(&sa), da).map_err(shape_err("matmul"))?;
                     accumulate(grads, *a, da);
                 }
                 if self.wants(*b) {
-                    let mut db = vec![T::zero(); batch * k * nn];
-                    for h in 0..batch {
-                        let gh = &gs[h * m * nn..(h + 1) * m * nn];
-                        let ah = &av[h * m * k..(h + 1) * m * k];
-                        let dh = &mut db[h * k * nn..(h + 1) * k * nn];
-                        if tb {
-                            // B is n x k: dB = alpha dC^T op(A)
-                            T::gemm(nn, k, m, alpha, gh, true, ah, ta, false, dh, true);
-                        } else {
-                            // dB = alpha op(A)^T dC
-                            T::gemm(k, nn, m, alpha, ah, !ta, gh, false, false, dh, true);
-                        }
-                    }
+                    let db = if tb {
+                        // B is n x k: dB = alpha dC^T op(A)
+                        gemm_batched(batch, nn, k, m, alpha, &gs, true, &av, ta)
+                    } else {
+                        // dB = alpha op(A)^T dC
+                        gemm_batched(batch, k, nn, m, alpha, &av, !ta, &gs, false)
+                    };
                     let db = ArrayD::from_shape_vec(IxDyn(&sb), db).map_err(shape_err("matmul"))?;
                     accumulate(grads, *b, db);
                 }

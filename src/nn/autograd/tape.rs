@@ -1,6 +1,7 @@
 //! The tape and the forward half of every differentiable op.
 
 use super::params::ParamStore;
+use crate::nn::dense::matmul::gemm_batched;
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{ArrayD, Axis, IxDyn, Zip};
@@ -228,24 +229,10 @@ impl<T: Real> Tape<T> {
                 return Err(Self::mismatch("linear", self.shape(b), &[cout], "bias"));
             }
         }
-        let mut out = vec![T::zero(); cout * n];
-        {
-            let wv = contiguous(self.value(w));
-            let xv = contiguous(self.value(x));
-            T::gemm(
-                cout,
-                n,
-                cin,
-                T::one(),
-                &wv,
-                false,
-                &xv,
-                false,
-                false,
-                &mut out,
-                true,
-            );
-        }
+        let mut out = {
+            let (wv, xv) = (contiguous(self.value(w)), contiguous(self.value(x)));
+            gemm_batched(1, cout, n, cin, T::one(), &wv, false, &xv, false)
+        };
         if let Some(b) = b {
             let bv = contiguous(self.value(b)).into_owned();
             out.par_chunks_mut(n.max(1))
@@ -287,26 +274,10 @@ impl<T: Real> Tape<T> {
                 "inner dimensions differ",
             ));
         }
-        let mut out = vec![T::zero(); batch * m * n];
-        {
-            let av = contiguous(self.value(a));
-            let bv = contiguous(self.value(b));
-            for h in 0..batch {
-                T::gemm(
-                    m,
-                    n,
-                    k,
-                    T::of(alpha),
-                    &av[h * m * k..(h + 1) * m * k],
-                    ta,
-                    &bv[h * k * n..(h + 1) * k * n],
-                    tb,
-                    false,
-                    &mut out[h * m * n..(h + 1) * m * n],
-                    true,
-                );
-            }
-        }
+        let out = {
+            let (av, bv) = (contiguous(self.value(a)), contiguous(self.value(b)));
+            gemm_batched(batch, m, n, k, T::of(alpha), &av, ta, &bv, tb)
+        };
         let shape: Vec<usize> = if r == 3 {
             vec![batch, m, n]
         } else {

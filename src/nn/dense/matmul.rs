@@ -28,25 +28,43 @@ pub fn batched_matmul<T: Real>(
             detail: format!("trans_a={trans_a}, trans_b={trans_b}"),
         });
     }
-    let av = contiguous(&a);
-    let bv = contiguous(&b);
-    let mut c = vec![T::zero(); ba * m * n];
-    for i in 0..ba {
+    let (av, bv) = (contiguous(&a), contiguous(&b));
+    let c = gemm_batched(ba, m, n, ka, T::one(), &av, trans_a, &bv, trans_b);
+    Ok(Array3::from_shape_vec((ba, m, n), c).expect("b*m*n elements"))
+}
+
+/// `C_i = alpha op(A_i) op(B_i)` for `batch` row-major matrices stored one after the other in
+/// `a` (each `m x k` after `op`), `b` (`k x n`) and the result (`m x n`): one parallel
+/// [`Real::gemm`] per matrix, in order (`batch = 1`: one product into a fresh matrix).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_batched<T: Real>(
+    batch: usize,
+    m: usize,
+    n: usize,
+    k: usize,
+    alpha: T,
+    a: &[T],
+    trans_a: bool,
+    b: &[T],
+    trans_b: bool,
+) -> Vec<T> {
+    let mut c = vec![T::zero(); batch * m * n];
+    for i in 0..batch {
         T::gemm(
             m,
             n,
-            ka,
-            T::one(),
-            &av[i * m * ka..(i + 1) * m * ka],
+            k,
+            alpha,
+            &a[i * m * k..(i + 1) * m * k],
             trans_a,
-            &bv[i * ka * n..(i + 1) * ka * n],
+            &b[i * k * n..(i + 1) * k * n],
             trans_b,
             false,
             &mut c[i * m * n..(i + 1) * m * n],
             true,
         );
     }
-    Ok(Array3::from_shape_vec((ba, m, n), c).expect("b*m*n elements"))
+    c
 }
 
 #[cfg(test)]
