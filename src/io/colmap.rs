@@ -7,6 +7,7 @@
 //! writers add the 0.5 back. Camera parameters in [`ColmapCamera::params`] stay exactly as in the
 //! file. Image poses are camera-from-world (`x_cam = R(q) x_world + t`), as in the file.
 
+use super::TextFileError;
 use crate::geometry::camera::Camera;
 use crate::geometry::pose::CamFromWorld;
 use crate::geometry::quaternion::Quat;
@@ -19,17 +20,8 @@ use std::path::{Path, PathBuf};
 /// Errors of the COLMAP reader and writer, naming the file (and line for text files).
 #[derive(Debug, thiserror::Error)]
 pub enum ColmapError {
-    #[error("{path}: {cause}")]
-    Io {
-        path: PathBuf,
-        cause: std::io::Error,
-    },
-    #[error("{path}:{line}: {why}")]
-    Parse {
-        path: PathBuf,
-        line: usize,
-        why: String,
-    },
+    #[error(transparent)]
+    File(#[from] TextFileError),
     #[error("{path}: truncated or corrupt binary file at byte {offset}: {why}")]
     Binary {
         path: PathBuf,
@@ -148,23 +140,27 @@ fn parse_field<T: std::str::FromStr>(
     path: &Path,
     line: usize,
 ) -> Result<T, ColmapError> {
-    let s = s.ok_or_else(|| ColmapError::Parse {
+    let s = s.ok_or_else(|| TextFileError::Parse {
         path: path.to_path_buf(),
         line,
         why: format!("missing {what}"),
     })?;
-    s.parse().map_err(|_| ColmapError::Parse {
-        path: path.to_path_buf(),
-        line,
-        why: format!("{what} '{s}' is not valid"),
+    s.parse().map_err(|_| {
+        TextFileError::Parse {
+            path: path.to_path_buf(),
+            line,
+            why: format!("{what} '{s}' is not valid"),
+        }
+        .into()
     })
 }
 
 fn read_text_file(path: &Path) -> Result<String, ColmapError> {
-    std::fs::read_to_string(path).map_err(|cause| ColmapError::Io {
+    let text = std::fs::read_to_string(path).map_err(|cause| TextFileError::Io {
         path: path.to_path_buf(),
         cause,
-    })
+    })?;
+    Ok(text)
 }
 
 /// Parses `cameras.txt`.
@@ -177,7 +173,7 @@ pub fn parse_cameras_txt(
         let mut f = l.split_whitespace();
         let id: u32 = parse_field(f.next(), "CAMERA_ID", path, line)?;
         let model: String = parse_field(f.next(), "MODEL", path, line)?;
-        let (_, _, np) = model_by_name(&model).ok_or_else(|| ColmapError::Parse {
+        let (_, _, np) = model_by_name(&model).ok_or_else(|| TextFileError::Parse {
             path: path.to_path_buf(),
             line,
             why: format!("unknown camera model '{model}'"),
@@ -188,11 +184,12 @@ pub fn parse_cameras_txt(
             .map(|s| parse_field(Some(s), "PARAM", path, line))
             .collect::<Result<_, _>>()?;
         if params.len() != np {
-            return Err(ColmapError::Parse {
+            return Err(TextFileError::Parse {
                 path: path.to_path_buf(),
                 line,
                 why: format!("{model} takes {np} parameters, found {}", params.len()),
-            });
+            }
+            .into());
         }
         out.insert(
             id,
@@ -236,7 +233,7 @@ pub fn parse_images_txt(
         let camera_id: u32 = parse_field(f.next(), "CAMERA_ID", path, line)?;
         let name: String = parse_field(f.next(), "NAME", path, line)?;
         let qvec = [v[0], v[1], v[2], v[3]];
-        let pose = pose_from(qvec, [v[4], v[5], v[6]]).map_err(|why| ColmapError::Parse {
+        let pose = pose_from(qvec, [v[4], v[5], v[6]]).map_err(|why| TextFileError::Parse {
             path: path.to_path_buf(),
             line,
             why,
@@ -245,14 +242,15 @@ pub fn parse_images_txt(
         i += 1;
         let toks: Vec<&str> = pts_line.split_whitespace().collect();
         if !toks.len().is_multiple_of(3) {
-            return Err(ColmapError::Parse {
+            return Err(TextFileError::Parse {
                 path: path.to_path_buf(),
                 line: line + 1,
                 why: format!(
                     "expected X Y POINT3D_ID triples, found {} values",
                     toks.len()
                 ),
-            });
+            }
+            .into());
         }
         let mut points2d = Vec::with_capacity(toks.len() / 3);
         for c in toks.chunks(3) {
@@ -299,11 +297,12 @@ pub fn parse_points3d_txt(
         let error = parse_field(f.next(), "ERROR", path, line)?;
         let rest: Vec<&str> = f.collect();
         if !rest.len().is_multiple_of(2) {
-            return Err(ColmapError::Parse {
+            return Err(TextFileError::Parse {
                 path: path.to_path_buf(),
                 line,
                 why: "track must be IMAGE_ID POINT2D_IDX pairs".into(),
-            });
+            }
+            .into());
         }
         let track = rest
             .chunks(2)
@@ -346,7 +345,7 @@ pub fn read_text_model(dir: &Path) -> Result<ColmapModel, ColmapError> {
 pub fn write_text_model(dir: &Path, m: &ColmapModel) -> Result<(), ColmapError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
-        move |cause| ColmapError::Io { path, cause }
+        move |cause| ColmapError::from(TextFileError::Io { path, cause })
     };
     let p = dir.join("cameras.txt");
     write_atomic_with(&p, |w| {
@@ -524,10 +523,11 @@ fn read_table<K: Ord, V>(
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, ColmapError> {
-    std::fs::read(path).map_err(|cause| ColmapError::Io {
+    let bytes = std::fs::read(path).map_err(|cause| TextFileError::Io {
         path: path.to_path_buf(),
         cause,
-    })
+    })?;
+    Ok(bytes)
 }
 
 /// Parses `cameras.bin`.
@@ -664,7 +664,7 @@ pub fn read_model(dir: &Path) -> Result<ColmapModel, ColmapError> {
 pub fn write_binary_model(dir: &Path, m: &ColmapModel) -> Result<(), ColmapError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
-        move |cause| ColmapError::Io { path, cause }
+        move |cause| ColmapError::from(TextFileError::Io { path, cause })
     };
     let mut b = Vec::new();
     b.extend((m.cameras.len() as u64).to_le_bytes());
@@ -691,10 +691,11 @@ pub fn write_binary_model(dir: &Path, m: &ColmapModel) -> Result<(), ColmapError
     b.extend((m.images.len() as u64).to_le_bytes());
     for im in m.images.values() {
         if im.name.as_bytes().contains(&0) {
-            return Err(ColmapError::Io {
+            return Err(TextFileError::Io {
                 path: dir.join("images.bin"),
                 cause: std::io::Error::other(format!("image {} name contains NUL", im.id)),
-            });
+            }
+            .into());
         }
         b.extend(im.id.to_le_bytes());
         im.qvec.iter().for_each(|v| b.extend(v.to_le_bytes()));

@@ -5,6 +5,7 @@
 //! Quaternions must be finite and of unit norm within [`UNIT_TOLERANCE`] (files print 6 to 17
 //! digits); within that tolerance they are normalised, beyond it the line is an error.
 
+use super::TextFileError;
 use crate::geometry::pose::CamFromWorld;
 use crate::geometry::quaternion::Quat;
 use crate::util::atomic::write_atomic_with;
@@ -18,17 +19,8 @@ pub const UNIT_TOLERANCE: f64 = 1e-4;
 /// Errors of pose-list reading and writing, with file and 1-based line number.
 #[derive(Debug, thiserror::Error)]
 pub enum PoseListError {
-    #[error("{path}: {cause}")]
-    Io {
-        path: PathBuf,
-        cause: std::io::Error,
-    },
-    #[error("{path}:{line}: {why}")]
-    Parse {
-        path: PathBuf,
-        line: usize,
-        why: String,
-    },
+    #[error(transparent)]
+    File(#[from] TextFileError),
     #[error("{path}: no poses")]
     Empty { path: PathBuf },
 }
@@ -69,10 +61,13 @@ pub fn parse_pose_list(text: &str, path: &Path) -> Result<Vec<PoseEntry>, PoseLi
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let err = |why: String| PoseListError::Parse {
-            path: path.to_path_buf(),
-            line: i + 1,
-            why,
+        let err = |why: String| -> PoseListError {
+            TextFileError::Parse {
+                path: path.to_path_buf(),
+                line: i + 1,
+                why,
+            }
+            .into()
         };
         let fields: Vec<&str> = line.split_whitespace().collect();
         if fields.len() != 8 && fields.len() != 9 {
@@ -110,7 +105,7 @@ pub fn parse_pose_list(text: &str, path: &Path) -> Result<Vec<PoseEntry>, PoseLi
 
 /// Reads a pose list file; an empty list is an error.
 pub fn read_pose_list(path: &Path) -> Result<Vec<PoseEntry>, PoseListError> {
-    let text = std::fs::read_to_string(path).map_err(|cause| PoseListError::Io {
+    let text = std::fs::read_to_string(path).map_err(|cause| TextFileError::Io {
         path: path.to_path_buf(),
         cause,
     })?;
@@ -141,11 +136,12 @@ pub fn format_entry(e: &PoseEntry) -> String {
 pub fn write_pose_list(path: &Path, entries: &[PoseEntry]) -> Result<(), PoseListError> {
     for (i, e) in entries.iter().enumerate() {
         if e.name.is_empty() || e.name.chars().any(char::is_whitespace) {
-            return Err(PoseListError::Parse {
+            return Err(TextFileError::Parse {
                 path: path.to_path_buf(),
                 line: i + 1,
                 why: format!("name '{}' is empty or contains white space", e.name),
-            });
+            }
+            .into());
         }
     }
     write_atomic_with(path, |w| {
@@ -154,10 +150,11 @@ pub fn write_pose_list(path: &Path, entries: &[PoseEntry]) -> Result<(), PoseLis
         }
         Ok(())
     })
-    .map_err(|cause| PoseListError::Io {
+    .map_err(|cause| TextFileError::Io {
         path: path.to_path_buf(),
         cause,
-    })
+    })?;
+    Ok(())
 }
 
 #[cfg(test)]
