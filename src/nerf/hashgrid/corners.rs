@@ -22,6 +22,30 @@ pub struct Corners<T> {
 /// The coherent prime hash's multipliers (tcnn `coherent_prime_hash`, nerfstudio `hash_fn`).
 pub(super) const PRIMES: [u64; 3] = [1, 2_654_435_761, 805_459_861];
 
+/// Corner `idx` of a cell (bit `d` of `idx` picks `upper[d]` over `lower[d]`), its per-axis
+/// trilinear factors (`1 - frac[d]` or `frac[d]`) and its weight `((1 fac_x) fac_y) fac_z`.
+#[inline(always)]
+fn cell_corner<T: Real, P: Copy>(
+    idx: usize,
+    frac: &[T; 3],
+    lower: &[P; 3],
+    upper: &[P; 3],
+) -> ([P; 3], [T; 3], T) {
+    let mut w = T::one();
+    let mut pos = *lower;
+    let mut fac = [T::zero(); 3];
+    for d in 0..3 {
+        if idx & (1 << d) == 0 {
+            fac[d] = T::one() - frac[d];
+        } else {
+            fac[d] = frac[d];
+            pos[d] = upper[d];
+        }
+        w *= fac[d];
+    }
+    (pos, fac, w)
+}
+
 impl<T: Real> HashGrid<T> {
     /// Corner rows, weights and weight derivatives of point `x` at level `l`.
     #[inline]
@@ -46,20 +70,9 @@ impl<T: Real> HashGrid<T> {
                     grid[d] = fl.to_f64_lossless() as i64 as i32 as u32;
                 }
                 let res = lv.resolution;
+                let upper = grid.map(|g| g.wrapping_add(1));
                 for idx in 0..8 {
-                    let mut w = T::one();
-                    let mut pos = [0u32; 3];
-                    let mut fac = [T::zero(); 3];
-                    for d in 0..3 {
-                        if idx & (1 << d) == 0 {
-                            fac[d] = T::one() - frac[d];
-                            pos[d] = grid[d];
-                        } else {
-                            fac[d] = frac[d];
-                            pos[d] = grid[d].wrapping_add(1);
-                        }
-                        w *= fac[d];
-                    }
+                    let (pos, fac, w) = cell_corner(idx, &frac, &grid, &upper);
                     let local = if lv.dense {
                         pos[0]
                             .wrapping_add(pos[1].wrapping_mul(res))
@@ -88,19 +101,7 @@ impl<T: Real> HashGrid<T> {
                 }
                 let size = lv.size as i64;
                 for idx in 0..8 {
-                    let mut w = T::one();
-                    let mut pos = [0i64; 3];
-                    let mut fac = [T::zero(); 3];
-                    for d in 0..3 {
-                        if idx & (1 << d) == 0 {
-                            fac[d] = T::one() - off[d];
-                            pos[d] = fl[d];
-                        } else {
-                            fac[d] = off[d];
-                            pos[d] = ce[d];
-                        }
-                        w *= fac[d];
-                    }
+                    let (pos, fac, w) = cell_corner(idx, &off, &fl, &ce);
                     let h = (pos[0].wrapping_mul(PRIMES[0] as i64))
                         ^ (pos[1].wrapping_mul(PRIMES[1] as i64))
                         ^ (pos[2].wrapping_mul(PRIMES[2] as i64));
