@@ -14,6 +14,23 @@ use super::exact::{ceil_exact, floor_exact, fma_exact, int_bits};
 use super::{HashGrid, HashVariant};
 use crate::Real;
 
+/// `$grid.$kernel::<HW>(args)` in the build [`build`] picks: the AVX2 + FMA one (`x86::$avx2`,
+/// the same body compiled with those features), the hardware forms or the software forms.
+macro_rules! in_build {
+    ($grid:expr, $avx2:ident, $kernel:ident($($arg:expr),*)) => {
+        match build() {
+            #[cfg(target_arch = "x86_64")]
+            Build::Avx2 => {
+                // SAFETY: `build()` returned Avx2 only after detecting avx2 and fma on this CPU,
+                // the only requirement of the `#[target_feature]` function beyond its signature.
+                unsafe { x86::$avx2($grid, $($arg),*) }
+            }
+            Build::Hw => $grid.$kernel::<true>($($arg),*),
+            Build::Soft => $grid.$kernel::<false>($($arg),*),
+        }
+    };
+}
+
 impl<T: Real> HashGrid<T> {
     /// Corner rows, weights (and, with `DW`, weight derivatives) of the points of `pos` (at most
     /// [`LANES`]) at level `l`, in structure-of-arrays form so that the arithmetic runs on vector
@@ -171,16 +188,11 @@ impl<T: Real> HashGrid<T> {
         stride: usize,
         off: usize,
     ) {
-        match build() {
-            #[cfg(target_arch = "x86_64")]
-            Build::Avx2 => {
-                // SAFETY: `build()` returned Avx2 only after detecting avx2 and fma on this CPU, the
-                // only requirement of the `#[target_feature]` function beyond its signature.
-                unsafe { x86::forward_level_avx2(self, l, pos, out, stride, off) }
-            }
-            Build::Hw => self.forward_level_impl::<true>(l, pos, out, stride, off),
-            Build::Soft => self.forward_level_impl::<false>(l, pos, out, stride, off),
-        }
+        in_build!(
+            self,
+            forward_level_avx2,
+            forward_level_impl(l, pos, out, stride, off)
+        )
     }
 
     #[inline(always)]
@@ -330,15 +342,11 @@ impl<T: Real> HashGrid<T> {
         off: usize,
         gp: &mut [T],
     ) {
-        match build() {
-            #[cfg(target_arch = "x86_64")]
-            Build::Avx2 => {
-                // SAFETY: as in `forward_level`.
-                unsafe { x86::backward_positions_level_avx2(self, l, pos, g, stride, off, gp) }
-            }
-            Build::Hw => self.backward_positions_level_impl::<true>(l, pos, g, stride, off, gp),
-            Build::Soft => self.backward_positions_level_impl::<false>(l, pos, g, stride, off, gp),
-        }
+        in_build!(
+            self,
+            backward_positions_level_avx2,
+            backward_positions_level_impl(l, pos, g, stride, off, gp)
+        )
     }
 
     #[inline(always)]
@@ -392,15 +400,11 @@ impl<T: Real> HashGrid<T> {
         gt: &mut [T],
         tm: Option<(&mut Vec<u32>, &mut [bool])>,
     ) {
-        match build() {
-            #[cfg(target_arch = "x86_64")]
-            Build::Avx2 => {
-                // SAFETY: as in `forward_level`.
-                unsafe { x86::backward_table_level_avx2(self, l, pos, g, gt, tm) }
-            }
-            Build::Hw => self.backward_table_level_impl::<true>(l, pos, g, gt, tm),
-            Build::Soft => self.backward_table_level_impl::<false>(l, pos, g, gt, tm),
-        }
+        in_build!(
+            self,
+            backward_table_level_avx2,
+            backward_table_level_impl(l, pos, g, gt, tm)
+        )
     }
 
     #[inline(always)]
