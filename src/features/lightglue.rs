@@ -903,20 +903,26 @@ impl<T: Real> LightGlue<T> {
                         .filter(|&p| sigmoid_scalar(z[p]) > wc || tok.is_some_and(|t| t[p] <= thr))
                         .collect())
                 };
-                let keep0 = keep_of(&desc0, tokens.as_ref().map(|t| &t.0))?;
-                ind0 = keep0.iter().map(|&p| ind0[p]).collect();
-                desc0 = desc0.select(Axis(0), &keep0);
-                enc0 = enc0.select(&keep0);
-                for &p in &ind0 {
-                    prune0[p] += 1;
-                }
-                let keep1 = keep_of(&desc1, tokens.as_ref().map(|t| &t.1))?;
-                ind1 = keep1.iter().map(|&p| ind1[p]).collect();
-                desc1 = desc1.select(Axis(0), &keep1);
-                enc1 = enc1.select(&keep1);
-                for &p in &ind1 {
-                    prune1[p] += 1;
-                }
+                // one image's points: keep the rows `keep_of` names, count the layers they reach
+                let prune_side = |desc: &mut Array2<T>,
+                                  enc: &mut RotaryEncoding<T>,
+                                  ind: &mut Vec<usize>,
+                                  pruned: &mut [usize],
+                                  tok: Option<&Vec<T>>|
+                 -> NnResult<()> {
+                    let keep = keep_of(desc, tok)?;
+                    *ind = keep.iter().map(|&p| ind[p]).collect();
+                    *desc = desc.select(Axis(0), &keep);
+                    *enc = enc.select(&keep);
+                    for &p in ind.iter() {
+                        pruned[p] += 1;
+                    }
+                    Ok(())
+                };
+                let tok0 = tokens.as_ref().map(|t| &t.0);
+                prune_side(&mut desc0, &mut enc0, &mut ind0, &mut prune0, tok0)?;
+                let tok1 = tokens.as_ref().map(|t| &t.1);
+                prune_side(&mut desc1, &mut enc1, &mut ind1, &mut prune1, tok1)?;
             }
         }
         let stop = last + 1;
@@ -977,23 +983,16 @@ impl<T: Real> LightGlue<T> {
 
 impl<T: Real> Matcher<T> for LightGlue<T> {
     fn match_pair(&self, a: &KeypointSet<T>, b: &KeypointSet<T>) -> NnResult<Matches<T>> {
-        let size =
-            |k: &KeypointSet<T>| [T::of(k.image_size.0 as f64), T::of(k.image_size.1 as f64)];
-        let in0 = GlueInput {
-            keypoints: a.keypoints.view(),
-            descriptors: a.descriptors.view(),
-            image_size: size(a),
-            scales_oris: None,
-            f32_keypoints: T::NAME == "f32",
-        };
-        let in1 = GlueInput {
-            keypoints: b.keypoints.view(),
-            descriptors: b.descriptors.view(),
-            image_size: size(b),
-            scales_oris: None,
-            f32_keypoints: T::NAME == "f32",
-        };
-        Ok(self.forward(&in0, &in1)?.matches)
+        fn input<T: Real>(k: &KeypointSet<T>) -> GlueInput<'_, T> {
+            GlueInput {
+                keypoints: k.keypoints.view(),
+                descriptors: k.descriptors.view(),
+                image_size: [T::of(k.image_size.0 as f64), T::of(k.image_size.1 as f64)],
+                scales_oris: None,
+                f32_keypoints: T::NAME == "f32",
+            }
+        }
+        Ok(self.forward(&input(a), &input(b))?.matches)
     }
 
     fn name(&self) -> &'static str {
