@@ -11,30 +11,25 @@
 //! -1 = none), `matches1` (1 x N), `matching_scores0` (1 x M), `matching_scores1` (1 x N) and
 //! `stop` (1, int64, the layers run). Float outputs are float64 whatever the working precision.
 
-use super::{OracleError, Precision};
+use super::OracleError;
 use crate::features::lightglue::{GlueInput, GlueOutput, LightGlue, LightGlueConfig};
 use crate::io::npz::{NdArray, Npz};
 use crate::io::weights::Weights;
 use crate::Real;
 use ndarray::Array2;
 
-/// Runs LightGlue built from `weights` (upstream state-dict names) with `config` on the two
-/// keypoint sets of `input`, in `precision`: keypoints normalised by `max(w, h) / 2` around the
-/// image centre, rotary positional encoding, `config.n_layers` self- and cross-attention layers,
-/// the log assignment `log_softmax` rows and columns of `s_ij` plus the matchability terms
-/// `log sigma(z)`, and mutual-nearest matches above `config.filter_threshold`
-/// ([`LightGlue::forward`]).
-///
-/// Errors: a missing or wrongly shaped weight or array (named), an `image_size` of neither shape,
-/// `scales{i}` and `oris{i}` of different lengths.
-pub fn run_oracle(
-    weights: &Weights,
-    config: LightGlueConfig,
-    input: &Npz,
-    precision: Precision,
-) -> Result<Npz, OracleError> {
-    super::by_precision!(precision, run_t(weights, config, input))
-}
+super::network_contract!(
+    /// Runs LightGlue built from `weights` (upstream state-dict names) with `config` on the two
+    /// keypoint sets of `input`, in `precision`: keypoints normalised by `max(w, h) / 2` around the
+    /// image centre, rotary positional encoding, `config.n_layers` self- and cross-attention
+    /// layers, the log assignment `log_softmax` rows and columns of `s_ij` plus the matchability
+    /// terms `log sigma(z)`, and mutual-nearest matches above `config.filter_threshold`
+    /// ([`LightGlue::forward`]).
+    ///
+    /// Errors: a missing or wrongly shaped weight or array (named), an `image_size` of neither
+    /// shape, `scales{i}` and `oris{i}` of different lengths.
+    LightGlueConfig
+);
 
 /// A `K x cols` matrix from an array of shape `1 x K x cols` or `K x cols`.
 fn matrix<T: Real>(z: &Npz, name: &str, cols: usize) -> Result<Array2<T>, OracleError> {

@@ -69,6 +69,24 @@ macro_rules! by_precision {
 }
 pub(crate) use by_precision;
 
+/// Defines `pub fn run_oracle(weights, config, input, precision)`, the entry point of a network's
+/// contract: the module's generic `run_t::<T>(weights, config, input)` in the precision's type.
+/// The doc comment goes first: `network_contract!(/** doc */ ConfigType);`.
+macro_rules! network_contract {
+    ($(#[$doc:meta])* $config:ty) => {
+        $(#[$doc])*
+        pub fn run_oracle(
+            weights: &$crate::io::weights::Weights,
+            config: $config,
+            input: &$crate::io::npz::Npz,
+            precision: $crate::oracle::Precision,
+        ) -> Result<$crate::io::npz::Npz, $crate::oracle::OracleError> {
+            $crate::oracle::by_precision!(precision, run_t(weights, config, input))
+        }
+    };
+}
+pub(crate) use network_contract;
+
 /// A bad input of an oracle contract.
 #[derive(Debug, thiserror::Error)]
 pub enum OracleError {

@@ -6,29 +6,24 @@
 //! precision: `keypoints` (1 x K x 2, x then y in pixels), `keypoint_scores` (1 x K) and
 //! `descriptors` (1 x K x 256, unit length), K the keypoints kept by the detector.
 
-use super::{real_array, OracleError, Precision};
+use super::{real_array, OracleError};
 use crate::features::superpoint::{SuperPoint, SuperPointConfig};
 use crate::features::KeypointSet;
 use crate::io::npz::Npz;
 use crate::io::weights::Weights;
 use crate::Real;
 
-/// Runs SuperPoint built from `weights` (names of `superpoint_v1.pth`) with the detection settings
-/// `config` on the `image` of `input`, in `precision`: the score map `softmax(convPb)` without its
-/// dustbin, reshaped to full resolution, `simple_nms` with radius `config.nms_radius`, border
-/// removal, threshold and top-k, then the descriptors `normalize(grid_sample(convDb))` at the kept
-/// keypoints ([`SuperPoint::detect`]).
-///
-/// Errors: a missing, wrongly named or wrongly shaped weight, an `image` not 1 x 1 x H x W, a
-/// non-finite pixel.
-pub fn run_oracle(
-    weights: &Weights,
-    config: SuperPointConfig,
-    input: &Npz,
-    precision: Precision,
-) -> Result<Npz, OracleError> {
-    super::by_precision!(precision, run_t(weights, config, input))
-}
+super::network_contract!(
+    /// Runs SuperPoint built from `weights` (names of `superpoint_v1.pth`) with the detection
+    /// settings `config` on the `image` of `input`, in `precision`: the score map `softmax(convPb)`
+    /// without its dustbin, reshaped to full resolution, `simple_nms` with radius
+    /// `config.nms_radius`, border removal, threshold and top-k, then the descriptors
+    /// `normalize(grid_sample(convDb))` at the kept keypoints ([`SuperPoint::detect`]).
+    ///
+    /// Errors: a missing, wrongly named or wrongly shaped weight, an `image` not 1 x 1 x H x W, a
+    /// non-finite pixel.
+    SuperPointConfig
+);
 
 fn run_t<T: Real>(
     weights: &Weights,

@@ -6,28 +6,23 @@
 //! `scores` (K) and `descriptors` (K x 64, unit length).
 
 use super::superpoint::keypoint_arrays;
-use super::{OracleError, Precision};
+use super::OracleError;
 use crate::features::xfeat::{XFeat, XFeatConfig};
 use crate::io::npz::Npz;
 use crate::io::weights::Weights;
 use crate::Real;
 
-/// Runs XFeat built from `weights` (names of upstream's `xfeat.pt`) with `config` on the image of
-/// `input`, in `precision`: the channel mean of the image normalised by instance norm, the
-/// backbone, the keypoint heatmap `softmax(keypoint_head)` reshaped to full resolution, NMS with
-/// `config.detection_threshold`, the top `config.top_k` by `heatmap * reliability`, and
-/// descriptors bicubically sampled and normalised ([`XFeat::detect_and_compute`]).
-///
-/// Errors: a missing, wrongly named or wrongly shaped weight, an image not H x W x 3, a
-/// non-finite threshold.
-pub fn run_oracle(
-    weights: &Weights,
-    config: XFeatConfig,
-    input: &Npz,
-    precision: Precision,
-) -> Result<Npz, OracleError> {
-    super::by_precision!(precision, run_t(weights, config, input))
-}
+super::network_contract!(
+    /// Runs XFeat built from `weights` (names of upstream's `xfeat.pt`) with `config` on the image
+    /// of `input`, in `precision`: the channel mean of the image normalised by instance norm, the
+    /// backbone, the keypoint heatmap `softmax(keypoint_head)` reshaped to full resolution, NMS
+    /// with `config.detection_threshold`, the top `config.top_k` by `heatmap * reliability`, and
+    /// descriptors bicubically sampled and normalised ([`XFeat::detect_and_compute`]).
+    ///
+    /// Errors: a missing, wrongly named or wrongly shaped weight, an image not H x W x 3, a
+    /// non-finite threshold.
+    XFeatConfig
+);
 
 fn run_t<T: Real>(weights: &Weights, config: XFeatConfig, input: &Npz) -> Result<Npz, OracleError> {
     let net = XFeat::<T>::from_weights(weights, config)?;
