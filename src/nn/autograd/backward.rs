@@ -35,6 +35,18 @@ impl<T: Real> Gradients<T> {
     }
 }
 
+/// The upstream gradient `g` combined element by element (in parallel) with the same-shaped `x`
+/// by `f(dg, x_i)`: the backward pass of an element-wise operation.
+fn grad_zip<T: Real>(
+    g: &ArrayD<T>,
+    x: &ArrayD<T>,
+    f: impl Fn(&mut T, T) + Sync + Send,
+) -> ArrayD<T> {
+    let mut d = g.clone();
+    Zip::from(&mut d).and(x).par_for_each(|d, &v| f(d, v));
+    d
+}
+
 fn accumulate<T: Real>(grads: &mut [Option<ArrayD<T>>], v: Var, g: ArrayD<T>) {
     match &mut grads[v.0] {
         Some(acc) => {
@@ -285,8 +297,7 @@ impl<T: Real> Tape<T> {
                 }
             }
             Op::Relu(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx).and(y).par_for_each(|d, &yv| {
+                let dx = grad_zip(g, y, |d, yv| {
                     if yv <= T::zero() {
                         *d = T::zero()
                     }
@@ -294,15 +305,10 @@ impl<T: Real> Tape<T> {
                 accumulate(grads, *x, dx);
             }
             Op::Tanh(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx)
-                    .and(y)
-                    .par_for_each(|d, &yv| *d *= T::one() - yv * yv);
-                accumulate(grads, *x, dx);
+                accumulate(grads, *x, grad_zip(g, y, |d, yv| *d *= T::one() - yv * yv));
             }
             Op::Abs(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx).and(self.val(*x)).par_for_each(|d, &xv| {
+                let dx = grad_zip(g, self.val(*x), |d, xv| {
                     *d = if xv > T::zero() {
                         *d
                     } else if xv < T::zero() {
@@ -315,23 +321,14 @@ impl<T: Real> Tape<T> {
             }
             Op::Recip(x) => {
                 // d(1/x) = -1/x^2 = -y^2
-                let mut dx = g.clone();
-                Zip::from(&mut dx)
-                    .and(y)
-                    .par_for_each(|d, &yv| *d = -*d * yv * yv);
-                accumulate(grads, *x, dx);
+                accumulate(grads, *x, grad_zip(g, y, |d, yv| *d = -*d * yv * yv));
             }
             Op::Sqrt(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx)
-                    .and(y)
-                    .par_for_each(|d, &yv| *d /= yv + yv);
-                accumulate(grads, *x, dx);
+                accumulate(grads, *x, grad_zip(g, y, |d, yv| *d /= yv + yv));
             }
             Op::Clamp { x, lo, hi } => {
                 let (l, h) = (T::of(*lo), T::of(*hi));
-                let mut dx = g.clone();
-                Zip::from(&mut dx).and(self.val(*x)).par_for_each(|d, &xv| {
+                let dx = grad_zip(g, self.val(*x), |d, xv| {
                     if xv < l || xv > h {
                         *d = T::zero()
                     }
@@ -356,27 +353,15 @@ impl<T: Real> Tape<T> {
             }
             Op::Mul(a, b) => {
                 if self.wants(*a) {
-                    let mut da = g.clone();
-                    Zip::from(&mut da)
-                        .and(self.val(*b))
-                        .par_for_each(|d, &bv| *d *= bv);
-                    accumulate(grads, *a, da);
+                    accumulate(grads, *a, grad_zip(g, self.val(*b), |d, bv| *d *= bv));
                 }
                 if self.wants(*b) {
-                    let mut db = g.clone();
-                    Zip::from(&mut db)
-                        .and(self.val(*a))
-                        .par_for_each(|d, &av| *d *= av);
-                    accumulate(grads, *b, db);
+                    accumulate(grads, *b, grad_zip(g, self.val(*a), |d, av| *d *= av));
                 }
             }
             Op::Div(a, b) => {
                 if self.wants(*a) {
-                    let mut da = g.clone();
-                    Zip::from(&mut da)
-                        .and(self.val(*b))
-                        .par_for_each(|d, &bv| *d /= bv);
-                    accumulate(grads, *a, da);
+                    accumulate(grads, *a, grad_zip(g, self.val(*b), |d, bv| *d /= bv));
                 }
                 if self.wants(*b) {
                     // d(a/b)/db = -a/b^2 = -y/b
