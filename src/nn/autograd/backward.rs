@@ -1,6 +1,7 @@
 //! The reverse sweep: vector-Jacobian products of every op.
 
 use super::tape::{contiguous, shape_err, Op, Tape, Var};
+use crate::nn::dense::matmul::gemm_batched;
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{ArrayD, Axis, IxDyn, Zip};
@@ -32,6 +33,18 @@ impl<T: Real> Gradients<T> {
         }
         out
     }
+}
+
+/// The upstream gradient `g` combined element by element (in parallel) with the same-shaped `x`
+/// by `f(dg, x_i)`: the backward pass of an element-wise operation.
+fn grad_zip<T: Real>(
+    g: &ArrayD<T>,
+    x: &ArrayD<T>,
+    f: impl Fn(&mut T, T) + Sync + Send,
+) -> ArrayD<T> {
+    let mut d = g.clone();
+    Zip::from(&mut d).and(x).par_for_each(|d, &v| f(d, v));
+    d
 }
 
 fn accumulate<T: Real>(grads: &mut [Option<ArrayD<T>>], v: Var, g: ArrayD<T>) {
@@ -113,20 +126,7 @@ impl<T: Real> Tape<T> {
                 if self.wants(*w) {
                     // dW = dY X^T
                     let xv = contiguous(self.val(*x));
-                    let mut dw = vec![T::zero(); cout * cin];
-                    T::gemm(
-                        cout,
-                        cin,
-                        nn,
-                        T::one(),
-                        &gs,
-                        false,
-                        &xv,
-                        true,
-                        false,
-                        &mut dw,
-                        true,
-                    );
+                    let dw = gemm_batched(1, cout, cin, nn, T::one(), &gs, false, &xv, true);
                     let dw = ArrayD::from_shape_vec(IxDyn(&ws), dw).map_err(shape_err("linear"))?;
                     accumulate(grads, *w, dw);
                 }
@@ -144,20 +144,7 @@ impl<T: Real> Tape<T> {
                 if self.wants(*x) {
                     // dX = W^T dY
                     let wv = contiguous(self.val(*w));
-                    let mut dx = vec![T::zero(); cin * nn];
-                    T::gemm(
-                        cin,
-                        nn,
-                        cout,
-                        T::one(),
-                        &wv,
-                        true,
-                        &gs,
-                        false,
-                        false,
-                        &mut dx,
-                        true,
-                    );
+                    let dx = gemm_batched(1, cin, nn, cout, T::one(), &wv, true, &gs, false);
                     let dx = ArrayD::from_shape_vec(IxDyn(&[cin, nn]), dx)
                         .map_err(shape_err("linear"))?;
                     accumulate(grads, *x, dx);
@@ -185,36 +172,24 @@ impl<T: Real> Tape<T> {
                 let av = contiguous(self.val(*a));
                 let bv = contiguous(self.val(*b));
                 if self.wants(*a) {
-                    let mut da = vec![T::zero(); batch * m * k];
-                    for h in 0..batch {
-                        let gh = &gs[h * m * nn..(h + 1) * m * nn];
-                        let bh = &bv[h * k * nn..(h + 1) * k * nn];
-                        let dh = &mut da[h * m * k..(h + 1) * m * k];
-                        if ta {
-                            // A^T is m x k, A is k x m: dA = alpha op(B) dC^T
-                            T::gemm(k, m, nn, alpha, bh, tb, gh, true, false, dh, true);
-                        } else {
-                            // dA = alpha dC op(B)^T
-                            T::gemm(m, k, nn, alpha, gh, false, bh, !tb, false, dh, true);
-                        }
-                    }
+                    let da = if ta {
+                        // A^T is m x k, A is k x m: dA = alpha op(B) dC^T
+                        gemm_batched(batch, k, m, nn, alpha, &bv, tb, &gs, true)
+                    } else {
+                        // dA = alpha dC op(B)^T
+                        gemm_batched(batch, m, k, nn, alpha, &gs, false, &bv, !tb)
+                    };
                     let da = ArrayD::from_shape_vec(IxDyn(&sa), da).map_err(shape_err("matmul"))?;
                     accumulate(grads, *a, da);
                 }
                 if self.wants(*b) {
-                    let mut db = vec![T::zero(); batch * k * nn];
-                    for h in 0..batch {
-                        let gh = &gs[h * m * nn..(h + 1) * m * nn];
-                        let ah = &av[h * m * k..(h + 1) * m * k];
-                        let dh = &mut db[h * k * nn..(h + 1) * k * nn];
-                        if tb {
-                            // B is n x k: dB = alpha dC^T op(A)
-                            T::gemm(nn, k, m, alpha, gh, true, ah, ta, false, dh, true);
-                        } else {
-                            // dB = alpha op(A)^T dC
-                            T::gemm(k, nn, m, alpha, ah, !ta, gh, false, false, dh, true);
-                        }
-                    }
+                    let db = if tb {
+                        // B is n x k: dB = alpha dC^T op(A)
+                        gemm_batched(batch, nn, k, m, alpha, &gs, true, &av, ta)
+                    } else {
+                        // dB = alpha op(A)^T dC
+                        gemm_batched(batch, k, nn, m, alpha, &av, !ta, &gs, false)
+                    };
                     let db = ArrayD::from_shape_vec(IxDyn(&sb), db).map_err(shape_err("matmul"))?;
                     accumulate(grads, *b, db);
                 }
@@ -322,8 +297,7 @@ impl<T: Real> Tape<T> {
                 }
             }
             Op::Relu(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx).and(y).par_for_each(|d, &yv| {
+                let dx = grad_zip(g, y, |d, yv| {
                     if yv <= T::zero() {
                         *d = T::zero()
                     }
@@ -331,15 +305,10 @@ impl<T: Real> Tape<T> {
                 accumulate(grads, *x, dx);
             }
             Op::Tanh(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx)
-                    .and(y)
-                    .par_for_each(|d, &yv| *d *= T::one() - yv * yv);
-                accumulate(grads, *x, dx);
+                accumulate(grads, *x, grad_zip(g, y, |d, yv| *d *= T::one() - yv * yv));
             }
             Op::Abs(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx).and(self.val(*x)).par_for_each(|d, &xv| {
+                let dx = grad_zip(g, self.val(*x), |d, xv| {
                     *d = if xv > T::zero() {
                         *d
                     } else if xv < T::zero() {
@@ -352,23 +321,14 @@ impl<T: Real> Tape<T> {
             }
             Op::Recip(x) => {
                 // d(1/x) = -1/x^2 = -y^2
-                let mut dx = g.clone();
-                Zip::from(&mut dx)
-                    .and(y)
-                    .par_for_each(|d, &yv| *d = -*d * yv * yv);
-                accumulate(grads, *x, dx);
+                accumulate(grads, *x, grad_zip(g, y, |d, yv| *d = -*d * yv * yv));
             }
             Op::Sqrt(x) => {
-                let mut dx = g.clone();
-                Zip::from(&mut dx)
-                    .and(y)
-                    .par_for_each(|d, &yv| *d /= yv + yv);
-                accumulate(grads, *x, dx);
+                accumulate(grads, *x, grad_zip(g, y, |d, yv| *d /= yv + yv));
             }
             Op::Clamp { x, lo, hi } => {
                 let (l, h) = (T::of(*lo), T::of(*hi));
-                let mut dx = g.clone();
-                Zip::from(&mut dx).and(self.val(*x)).par_for_each(|d, &xv| {
+                let dx = grad_zip(g, self.val(*x), |d, xv| {
                     if xv < l || xv > h {
                         *d = T::zero()
                     }
@@ -393,27 +353,15 @@ impl<T: Real> Tape<T> {
             }
             Op::Mul(a, b) => {
                 if self.wants(*a) {
-                    let mut da = g.clone();
-                    Zip::from(&mut da)
-                        .and(self.val(*b))
-                        .par_for_each(|d, &bv| *d *= bv);
-                    accumulate(grads, *a, da);
+                    accumulate(grads, *a, grad_zip(g, self.val(*b), |d, bv| *d *= bv));
                 }
                 if self.wants(*b) {
-                    let mut db = g.clone();
-                    Zip::from(&mut db)
-                        .and(self.val(*a))
-                        .par_for_each(|d, &av| *d *= av);
-                    accumulate(grads, *b, db);
+                    accumulate(grads, *b, grad_zip(g, self.val(*a), |d, av| *d *= av));
                 }
             }
             Op::Div(a, b) => {
                 if self.wants(*a) {
-                    let mut da = g.clone();
-                    Zip::from(&mut da)
-                        .and(self.val(*b))
-                        .par_for_each(|d, &bv| *d /= bv);
-                    accumulate(grads, *a, da);
+                    accumulate(grads, *a, grad_zip(g, self.val(*b), |d, bv| *d /= bv));
                 }
                 if self.wants(*b) {
                     // d(a/b)/db = -a/b^2 = -y/b
