@@ -613,20 +613,9 @@ mod tests {
                     .map(|(a, b)| a * b)
                     .sum::<f64>()
             };
-            let h = 1e-6;
-            for k in 0..3 * n {
-                let (mut a, mut b) = (dirs.clone(), dirs.clone());
-                a[k] += h;
-                b[k] -= h;
-                let fd = (loss(&a) - loss(&b)) / (2.0 * h);
-                assert!(
-                    (fd - gd[k]).abs() < 1e-6 * (1.0 + fd.abs()),
-                    "degree {deg}: {fd} vs {}",
-                    gd[k]
-                );
-                if deg == 1 {
-                    assert_eq!(gd[k], 0.0);
-                }
+            crate::util::assert_gradient(&format!("degree {deg}"), &dirs, &gd, 1e-6, 1e-6, loss);
+            if deg == 1 {
+                assert!(gd.iter().all(|&g| g == 0.0), "{gd:?}");
             }
         }
     }
