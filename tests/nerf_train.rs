@@ -590,19 +590,14 @@ fn mean_render_background_is_the_training_pixels_mean_colour() {
     let mut n = 0.0;
     for v in &vs {
         for p in v.image.pixels() {
-            for c in 0..3 {
-                want[c] += p.0[c] as f64 / 255.0;
+            for (w, &c) in want.iter_mut().zip(&p.0) {
+                *w += c as f64 / 255.0;
             }
             n += 1.0;
         }
     }
-    for c in 0..3 {
-        let got = model.meta().background[c];
-        assert!(
-            (got - want[c] / n).abs() < 1e-12,
-            "{got} vs {}",
-            want[c] / n
-        );
+    for (&got, w) in model.meta().background.iter().zip(want) {
+        assert!((got - w / n).abs() < 1e-12, "{got} vs {}", w / n);
         assert!(got > 0.05, "the room is not black: {got}");
     }
 }

@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 #[derive(Subcommand, Debug)]
 pub enum Cmd {
     /// Train on the listed frames of a scene; writes model.json, model.npz, train_report.json.
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Render colour PNG, depth PNG (mm) and depth .npy (m) for every pose of a pose list.
     Render(RenderArgs),
     /// PSNR / SSIM on held-out frames with side-by-side PNGs (rendered | real | error).
@@ -242,7 +242,7 @@ fn parse_supersample(s: &str) -> Result<usize, String> {
 /// Runs `descsynth nerf`.
 pub fn run(cmd: Cmd) -> anyhow::Result<()> {
     match cmd {
-        Cmd::Train(a) => train(a),
+        Cmd::Train(a) => train(*a),
         Cmd::Render(a) => render(a),
         Cmd::Eval(a) => eval(a),
     }

@@ -73,7 +73,7 @@ pub fn fit_similarity(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Option<Simi
     // sort is not guaranteed by nalgebra: the two largest must carry the structure
     let mut sorted = [sv[0], sv[1], sv[2]];
     sorted.sort_by(|a, b| b.total_cmp(a));
-    if !(var_s > 0.0) || sorted[1] <= 1e-9 * sorted[0].max(f64::MIN_POSITIVE) {
+    if var_s.is_nan() || var_s <= 0.0 || sorted[1] <= 1e-9 * sorted[0].max(f64::MIN_POSITIVE) {
         return None;
     }
     let mut s_diag = Vector3::new(1.0, 1.0, 1.0);

@@ -563,7 +563,7 @@ mod tests {
         let ids: Vec<u32> = (0..n as u32).map(|i| i % 3).collect();
         let base = tiny(&mut rng);
         let with_degree = |deg: usize| {
-            let mut cfg = base.config().clone();
+            let mut cfg = *base.config();
             cfg.sh_degree = deg;
             let mut f = NerfField::<f64>::new(cfg, &mut Rng::new(23)).unwrap();
             f.grid.table.clone_from(&base.grid.table);
@@ -583,7 +583,7 @@ mod tests {
         assert!(NerfField::<f64>::new(
             FieldConfig {
                 sh_degree: 5,
-                ..base.config().clone()
+                ..*base.config()
             },
             &mut rng
         )
