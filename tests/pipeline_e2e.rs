@@ -224,3 +224,57 @@ fn nerf_renderer_stage_runs() {
     assert!(rep.baseline.is_some() && rep.synthesis.is_some());
     std::fs::remove_dir_all(&out).ok();
 }
+
+/// `scene_poses`: the frames stage takes a pose file's poses, mapped into the scene's frame. A
+/// file with the room's own poses in another frame and scale (x_file = 2 R x + t) gives back the
+/// room's poses; a file that misses a frame is a clear error; and the stage key changes, so the
+/// run does not reuse stages made on other poses.
+#[test]
+fn frames_stage_takes_a_pose_file_in_another_frame() {
+    use descsynth::geometry::pose::WorldFromCam;
+    use descsynth::io::poselist::{write_pose_list, PoseEntry};
+    use nalgebra::{Rotation3, Vector3};
+    descsynth::util::progress::set_quiet(true);
+    let root = std::env::temp_dir().join(format!("descsynth-e2e-poses-{}", std::process::id()));
+    let o = tiny_options();
+    let own = descsynth::pipeline::frames::run(&o, &root.join("own")).unwrap();
+    let r = *Rotation3::from_scaled_axis(Vector3::new(0.3, -1.2, 0.7)).matrix();
+    let t = Vector3::new(1.0, -2.0, 0.5);
+    let entries: Vec<PoseEntry> = own
+        .dataset
+        .frames()
+        .iter()
+        .map(|f| PoseEntry {
+            name: f.name.clone(),
+            pose: WorldFromCam::new(r * f.pose.rotation, 2.0 * (r * f.pose.translation) + t)
+                .inverse(),
+            focal: None,
+        })
+        .collect();
+    let file = root.join("poses.txt");
+    write_pose_list(&file, &entries).unwrap();
+    let mut op = o.clone();
+    op.scene_poses = Some(file.clone());
+    let mapped = descsynth::pipeline::frames::run(&op, &root.join("mapped")).unwrap();
+    assert_ne!(mapped.key, own.key);
+    assert_eq!(mapped.train.len(), own.train.len());
+    for (a, b) in mapped.train.iter().zip(&own.train) {
+        assert!(
+            (a.pose.rotation - b.pose.rotation).abs().max() < 1e-6,
+            "{}",
+            a.name
+        );
+        assert!((a.pose.translation - b.pose.translation).abs().max() < 1e-6);
+    }
+    write_pose_list(&file, &entries[1..]).unwrap();
+    let e = match descsynth::pipeline::frames::run(&op, &root.join("missing")) {
+        Err(e) => format!("{e:#}"),
+        Ok(_) => panic!("a pose file without frame 0 was accepted"),
+    };
+    assert!(
+        e.contains("--scene-poses")
+            && e.contains(&format!("no pose for frame {}", entries[0].name)),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&root).ok();
+}

@@ -424,6 +424,12 @@ pub fn write_all(
     }
     let stage_seconds: f64 = rep.stages.iter().map(|s| s.seconds).sum();
     md += &format!("Stage time {stage_seconds:.1} s in all (the sum of the stages' own times, also when they ran in earlier, resumed invocations; this invocation {:.1} s). Options in `options.json`, machine-readable figures in `report.json`.\n\n", rep.seconds);
+    if let Some(file) = &rep.options.scene_poses {
+        md += &format!(
+            "Poses of every stage (NeRF training, 3D labels from depth, the test frames' ground truth): `{}`, mapped into the scene's frame (`--scene-poses`), not the scene's own.\n\n",
+            file.display()
+        );
+    }
     md += "## Data (Table I)\n\n| training frames | synthesised poses | kept views (eta) | labelled real keypoints | labelled synthetic keypoints | test frames |\n|---|---|---|---|---|---|\n";
     md += &format!(
         "| {} | {} | {} ({}) | {} | {} | {} |\n\n",
