@@ -70,14 +70,7 @@ impl SceneFrames {
             let fit = ds
                 .use_pose_file(&f)
                 .with_context(|| format!("--scene-poses {}", f.display()))?;
-            progress::status(&format!(
-                "poses from {}: {} frames, scale {:.4} to the scene's, camera centres {:.1} cm from the scene's (median; largest {:.1} cm)",
-                f.display(),
-                fit.frames,
-                fit.scale,
-                100.0 * fit.centre_residual_median_m,
-                100.0 * fit.centre_residual_max_m
-            ));
+            progress::status(&fit.describe(&f));
         }
         Ok((ds, read_frame_names(&self.frames)?))
     }

@@ -45,6 +45,20 @@ pub struct PoseFileFit {
     pub centre_residual_max_m: f64,
 }
 
+impl PoseFileFit {
+    /// One line for a status message: the file, the frames, the scale and the centre residuals.
+    pub fn describe(&self, file: &std::path::Path) -> String {
+        format!(
+            "poses from {}: {} frames, scale {:.4} to the scene's, camera centres {:.1} cm from the scene's (median; largest {:.1} cm)",
+            file.display(),
+            self.frames,
+            self.scale,
+            100.0 * self.centre_residual_median_m,
+            100.0 * self.centre_residual_max_m
+        )
+    }
+}
+
 /// The least-squares similarity with `dst_i ~ s R src_i + t` (Umeyama 1991, eqs. 40-42: the SVD of
 /// the cross-covariance `Sigma = 1/n sum (dst_i - mu_d)(src_i - mu_s)^T = U D V^T`, `R = U S V^T`
 /// with `S = diag(1, 1, det(U) det(V))`, `s = tr(D S) / sigma_s^2`, `t = mu_d - s R mu_s`). `None`

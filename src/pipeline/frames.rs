@@ -105,13 +105,7 @@ pub fn run(o: &PipelineOptions, out: &Path) -> Result<Frames> {
         let fit = dataset
             .use_pose_file(file)
             .with_context(|| format!("--scene-poses {}", file.display()))?;
-        progress::status(&format!(
-            "frames: poses from {} ({} frames, scale {:.4} to the scene's, camera centres {:.1} cm from the scene's, median)",
-            file.display(),
-            fit.frames,
-            fit.scale,
-            100.0 * fit.centre_residual_median_m
-        ));
+        progress::status(&format!("frames: {}", fit.describe(file)));
     }
     let (train_idx, test_idx) = select_frames(&dataset, o)?;
     let mut key = serde_json::json!({
