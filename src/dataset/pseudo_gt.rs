@@ -83,18 +83,15 @@ pub fn fit_similarity(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Option<Simi
     var_s /= nf;
     let svd = cov.svd(true, true);
     let (u, v_t) = (svd.u?, svd.v_t?);
+    // nalgebra's `svd` returns the singular values in descending order
     let mut sv = svd.singular_values;
-    // sort is not guaranteed by nalgebra: the two largest must carry the structure
-    let mut sorted = [sv[0], sv[1], sv[2]];
-    sorted.sort_by(|a, b| b.total_cmp(a));
-    if var_s.is_nan() || var_s <= 0.0 || sorted[1] <= 1e-9 * sorted[0].max(f64::MIN_POSITIVE) {
+    if var_s.is_nan() || var_s <= 0.0 || sv[1] <= 1e-9 * sv[0].max(f64::MIN_POSITIVE) {
         return None;
     }
+    // Umeyama's S: flip the axis of the smallest singular value when U V^T is a reflection
     let mut s_diag = Vector3::new(1.0, 1.0, 1.0);
     if u.determinant() * v_t.determinant() < 0.0 {
-        // flip the axis of the smallest singular value
-        let k = (0..3).min_by(|&a, &b| sv[a].total_cmp(&sv[b])).unwrap_or(2);
-        s_diag[k] = -1.0;
+        s_diag[2] = -1.0;
     }
     let rotation = u * Matrix3::from_diagonal(&s_diag) * v_t;
     sv.component_mul_assign(&s_diag);
