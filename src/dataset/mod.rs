@@ -133,7 +133,7 @@ impl Dataset {
         if let Some(i) = self.index_of(name) {
             return Ok(i);
         }
-        let want = frame_stem(name.strip_prefix("./").unwrap_or(name));
+        let want = frame_key(name);
         self.frames
             .iter()
             .position(|f| frame_stem(&f.name) == want)
@@ -222,14 +222,12 @@ impl Dataset {
                 path: path.to_path_buf(),
                 why: e.to_string(),
             })?;
-        let by_stem: std::collections::HashMap<&str, &crate::io::poselist::PoseEntry> = entries
-            .iter()
-            .map(|e| (frame_stem(e.name.strip_prefix("./").unwrap_or(&e.name)), e))
-            .collect();
+        let by_stem: std::collections::HashMap<&str, &crate::io::poselist::PoseEntry> =
+            entries.iter().map(|e| (frame_key(&e.name), e)).collect();
         let mut file_poses = Vec::with_capacity(self.frames.len());
         for f in &self.frames {
             let e = by_stem
-                .get(frame_stem(&f.name))
+                .get(frame_key(&f.name))
                 .ok_or_else(|| DatasetError::Format {
                     path: path.to_path_buf(),
                     why: format!("no pose for frame {} of the dataset", f.name),
@@ -274,6 +272,12 @@ impl Dataset {
 }
 
 /// A frame name without its `.color.png` / `.color.jpg` suffix.
+/// What two names of one frame share ([`Dataset::resolve`]): the name without a leading `./` and
+/// without its `.color.*` suffix.
+fn frame_key(name: &str) -> &str {
+    frame_stem(name.strip_prefix("./").unwrap_or(name))
+}
+
 fn frame_stem(name: &str) -> &str {
     name.strip_suffix(".color.png")
         .or_else(|| name.strip_suffix(".color.jpg"))
