@@ -51,6 +51,15 @@ pub struct SceneFrames {
 pub const SFM_POSE_FILE: &str = "pgt_sfm.txt";
 
 impl SceneFrames {
+    /// Whether the scene holds real Kinect frames (no `intrinsics.txt`, which generated rooms
+    /// carry): they get the real-data defaults and the scene's SfM poses.
+    fn is_real_data(&self) -> bool {
+        !self
+            .scene
+            .join(descsynth::dataset::sevenscenes::INTRINSICS_FILE)
+            .exists()
+    }
+
     /// The scene (with the chosen poses) and the names of the listed frames.
     fn open(&self) -> anyhow::Result<(Dataset, Vec<String>)> {
         let mut ds = open_7scenes(&self.scene, &SevenScenesOptions::default())?;
@@ -58,12 +67,8 @@ impl SceneFrames {
             Some("dataset") => None,
             Some(f) => Some(PathBuf::from(f)),
             None => {
-                let real = !self
-                    .scene
-                    .join(descsynth::dataset::sevenscenes::INTRINSICS_FILE)
-                    .exists();
                 let f = self.scene.join(SFM_POSE_FILE);
-                (real && f.exists()).then_some(f)
+                (self.is_real_data() && f.exists()).then_some(f)
             }
         };
         if let Some(f) = file {
@@ -350,12 +355,7 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
     opts.pixel_jitter |= a.pixel_jitter;
     opts.eval_supersample = a.eval_supersample;
     opts.train_supersample = a.train_supersample;
-    let real_data = !a
-        .data
-        .scene
-        .join(descsynth::dataset::sevenscenes::INTRINSICS_FILE)
-        .exists();
-    if real_data {
+    if a.data.is_real_data() {
         opts.apply_real_data_defaults();
     }
     if let Some(d) = a.appearance_dim {
