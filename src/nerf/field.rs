@@ -311,6 +311,115 @@ impl<T: Real> NerfField<T> {
         rgb[..n * 3].copy_from_slice(&cache.color_acts[cache.color_acts.len() - 1]);
     }
 
+    /// The geometry features of sample `i` of the last density pass on `cache` (the density
+    /// network's outputs `h_1..h_15`, what the colour network sees besides the direction and the
+    /// embedding).
+    pub fn geometry_features<'a>(&self, cache: &'a FieldCache<T>, i: usize) -> &'a [T] {
+        let dout = self.density_mlp.out_dim();
+        let h = &cache.density_acts[cache.density_acts.len() - 1];
+        &h[i * dout + 1..i * dout + 1 + self.config.geo_features]
+    }
+
+    /// The part of the colour network's first pre-activation that is constant along a ray, one
+    /// row of `hidden` values per direction in `dirs` (written to `out`).
+    ///
+    /// With the first layer's weights split by input block, `W_1 = [W_s | W_g | W_a]`,
+    /// `z_1 = [SH(d), g, a] W_1^T = g W_g^T + (SH(d) W_s^T + a W_a^T)`. Along one ray of a render
+    /// the direction `d` and the embedding `a` are fixed, so the bracket is computed once per ray
+    /// here and [`NerfField::colors_from_geometry`] adds it to the per-sample product (the same
+    /// sum as [`NerfField::forward_encoded_with`] in another order: equal up to rounding).
+    /// `novel` is the embedding (`None` or a wrong length: the mean embedding).
+    pub fn color_ray_terms(&self, dirs: &[[f64; 3]], novel: Option<&[T]>, out: &mut Vec<T>) {
+        let hidden = self.color_mlp.dims[1];
+        let cin = self.color_mlp.in_dim();
+        let geo = self.config.geo_features;
+        let ad = self.config.appearance_dim;
+        let sh_used = self.config.sh_degree * self.config.sh_degree;
+        let w1 = &self.color_mlp.weights[0];
+        let mut app_term = vec![T::zero(); hidden];
+        if ad > 0 {
+            let app = match novel {
+                Some(a) if a.len() == ad => a.to_vec(),
+                _ => self.mean_appearance(),
+            };
+            for j in 0..hidden {
+                let row = &w1[j * cin + SH_DIM + geo..(j + 1) * cin];
+                app_term[j] = row
+                    .iter()
+                    .zip(&app)
+                    .fold(T::zero(), |s, (w, a)| s + *w * *a);
+            }
+        }
+        out.resize(dirs.len() * hidden, T::zero());
+        let mut shv = [T::zero(); SH_DIM];
+        for (r, d) in dirs.iter().enumerate() {
+            sh::encode(
+                self.config.sh,
+                &[T::of(d[0]), T::of(d[1]), T::of(d[2])],
+                &mut shv,
+            );
+            let o = &mut out[r * hidden..(r + 1) * hidden];
+            for j in 0..hidden {
+                let row = &w1[j * cin..j * cin + sh_used];
+                o[j] = row
+                    .iter()
+                    .zip(&shv[..sh_used])
+                    .fold(app_term[j], |s, (w, v)| s + *w * *v);
+            }
+        }
+    }
+
+    /// Colours (`k x 3`, into `rgb`) of `k` samples from their geometry features `geo`
+    /// (`k x geo_features`, [`NerfField::geometry_features`]) and the per-ray terms of
+    /// [`NerfField::color_ray_terms`] (`ray_of[i]`: the row of sample `i`):
+    /// `rgb = MLP_head(relu(g W_g^T + term_ray))` from the second layer on.
+    pub fn colors_from_geometry(
+        &self,
+        geo: &[T],
+        ray_of: &[usize],
+        ray_terms: &[T],
+        cache: &mut FieldCache<T>,
+        rgb: &mut [T],
+    ) {
+        let k = ray_of.len();
+        let hidden = self.color_mlp.dims[1];
+        let cin = self.color_mlp.in_dim();
+        let gd = self.config.geo_features;
+        let w1 = &self.color_mlp.weights[0];
+        let w_geo = &mut cache.scratch_a;
+        w_geo.clear();
+        for j in 0..hidden {
+            w_geo.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
+        }
+        cache
+            .color_acts
+            .resize_with(self.color_mlp.weights.len(), Vec::new);
+        let z = &mut cache.color_acts[0];
+        z.resize(k * hidden, T::zero());
+        T::gemm(
+            k,
+            hidden,
+            gd,
+            T::one(),
+            geo,
+            false,
+            w_geo,
+            true,
+            false,
+            z,
+            false,
+        );
+        for (i, &r) in ray_of.iter().enumerate() {
+            let zi = &mut z[i * hidden..(i + 1) * hidden];
+            for (a, b) in zi.iter_mut().zip(&ray_terms[r * hidden..(r + 1) * hidden]) {
+                *a += *b;
+            }
+        }
+        self.color_mlp
+            .forward_from_first_preactivation(k, &mut cache.color_acts);
+        rgb[..3 * k].copy_from_slice(&cache.color_acts[cache.color_acts.len() - 1][..3 * k]);
+    }
+
     /// The mean appearance embedding (used for novel views).
     pub fn mean_appearance(&self) -> Vec<T> {
         let ad = self.config.appearance_dim;
@@ -479,6 +588,68 @@ mod tests {
             table_init: 0.5,
         };
         NerfField::new(cfg, rng).unwrap()
+    }
+
+    /// The render's colour path (per-ray first-layer terms plus the per-sample product of the
+    /// geometry features) gives the colours of the full forward, for each SH degree and for the
+    /// mean and a given embedding.
+    #[test]
+    fn colors_from_geometry_equal_the_full_forward() {
+        let mut rng = Rng::new(5);
+        for degree in [1, 2, 4] {
+            let mut f = tiny(&mut rng);
+            f.config.sh_degree = degree;
+            let rays = 4;
+            let per_ray = 3;
+            let n = rays * per_ray;
+            let pos: Vec<f64> = (0..3 * n).map(|_| rng.uniform()).collect();
+            let ray_dirs: Vec<[f64; 3]> = (0..rays)
+                .map(|_| {
+                    let v = [rng.normal(), rng.normal(), rng.normal()];
+                    let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                    [v[0] / r, v[1] / r, v[2] / r]
+                })
+                .collect();
+            let ray_of: Vec<usize> = (0..n).map(|i| i / per_ray).collect();
+            let dirs: Vec<f64> = ray_of.iter().flat_map(|&r| ray_dirs[r]).collect();
+            let novel = [0.3, -0.7];
+            for emb in [None, Some(&novel[..])] {
+                let mut cache = FieldCache::default();
+                let (mut sig, mut rgb) = (vec![0.0; n], vec![0.0; 3 * n]);
+                f.forward_encoded_with_check(&pos, &dirs, emb, &mut cache, &mut sig, &mut rgb);
+                let mut c2 = FieldCache::default();
+                let mut dens = vec![0.0; n];
+                f.density_only(&pos, &mut c2, &mut dens);
+                let geo: Vec<f64> = (0..n)
+                    .flat_map(|i| f.geometry_features(&c2, i).to_vec())
+                    .collect();
+                let mut terms = Vec::new();
+                f.color_ray_terms(&ray_dirs, emb, &mut terms);
+                let mut rgb2 = vec![0.0; 3 * n];
+                f.colors_from_geometry(&geo, &ray_of, &terms, &mut c2, &mut rgb2);
+                for (a, b) in rgb.iter().zip(&rgb2) {
+                    assert!((a - b).abs() < 1e-14, "degree {degree}: {a} vs {b}");
+                }
+                assert_eq!(sig, dens);
+            }
+        }
+    }
+
+    impl NerfField<f64> {
+        /// The full forward of novel-view samples (encode, density MLP, colour MLP on the whole
+        /// input row).
+        fn forward_encoded_with_check(
+            &self,
+            pos: &[f64],
+            dirs: &[f64],
+            novel: Option<&[f64]>,
+            cache: &mut FieldCache<f64>,
+            sig: &mut [f64],
+            rgb: &mut [f64],
+        ) {
+            self.encode(pos, cache);
+            self.forward_encoded_with(dirs, None, novel, cache, sig, rgb);
+        }
     }
 
     #[test]

@@ -120,30 +120,58 @@ impl<T: Real> Mlp<T> {
     /// Forward over `n` rows of `x` (`n x in`). `acts` receives the activations of every layer
     /// (reused between calls); the output is `acts.last()`.
     pub fn forward(&self, x: &[T], n: usize, acts: &mut Vec<Vec<T>>) {
+        acts.resize_with(self.weights.len(), Vec::new);
+        let dout = self.dims[1];
+        let out = &mut acts[0];
+        out.resize(n * dout, T::zero());
+        T::gemm(
+            n,
+            dout,
+            self.dims[0],
+            T::one(),
+            x,
+            false,
+            &self.weights[0],
+            true,
+            false,
+            out,
+            false,
+        );
+        self.forward_from_first_preactivation(n, acts);
+    }
+
+    /// The forward pass after the first product: on entry `acts[0]` holds the first layer's
+    /// pre-activation `z_1 = x W_1^T` of `n` rows (computed by the caller, e.g. as a sum of
+    /// partial products over column blocks of `W_1`); applies its activation and the remaining
+    /// layers, as [`Mlp::forward`] does.
+    pub fn forward_from_first_preactivation(&self, n: usize, acts: &mut Vec<Vec<T>>) {
         let nl = self.weights.len();
         acts.resize_with(nl, Vec::new);
         for l in 0..nl {
             let (din, dout) = (self.dims[l], self.dims[l + 1]);
-            let (prev, rest) = acts.split_at_mut(l);
-            let input: &[T] = if l == 0 { x } else { &prev[l - 1] };
-            let out = &mut rest[0];
-            out.resize(n * dout, T::zero());
-            T::gemm(
-                n,
-                dout,
-                din,
-                T::one(),
-                input,
-                false,
-                &self.weights[l],
-                true,
-                false,
-                out,
-                false,
-            );
+            if l > 0 {
+                let (prev, rest) = acts.split_at_mut(l);
+                let out = &mut rest[0];
+                out.resize(n * dout, T::zero());
+                T::gemm(
+                    n,
+                    dout,
+                    din,
+                    T::one(),
+                    &prev[l - 1],
+                    false,
+                    &self.weights[l],
+                    true,
+                    false,
+                    out,
+                    false,
+                );
+            }
             let a = self.act(l);
             if a != Activation::None {
-                out.iter_mut().for_each(|v| *v = a.apply(*v));
+                acts[l][..n * dout]
+                    .iter_mut()
+                    .for_each(|v| *v = a.apply(*v));
             }
         }
     }

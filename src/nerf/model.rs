@@ -139,6 +139,8 @@ impl RenderCounts {
 
 /// Rays rendered per parallel work item.
 const RENDER_CHUNK: usize = 512;
+/// Samples per call of the colour network in a render (its activations stay in cache).
+const COLOR_BATCH: usize = 2048;
 /// Samples whose weight is below this skip the colour network when rendering.
 const COLOR_WEIGHT_EPS: f64 = 1e-4;
 /// Rendering stops marching a ray once its transmittance is below this (instant-ngp, nerfacc).
@@ -297,10 +299,10 @@ impl<T: Real> NerfModel<T> {
         let n = origins.len();
         let parts: Vec<RenderedRays> = (0..n.div_ceil(RENDER_CHUNK))
             .into_par_iter()
-            .map(|ch| {
+            .map_init(FieldCache::default, |cache, ch| {
                 let lo = ch * RENDER_CHUNK;
                 let hi = (lo + RENDER_CHUNK).min(n);
-                self.render_chunk(&origins[lo..hi], &dirs[lo..hi], appearance)
+                self.render_chunk(&origins[lo..hi], &dirs[lo..hi], appearance, cache)
             })
             .collect();
         let (mut c, mut d, mut a) = (
@@ -339,6 +341,7 @@ impl<T: Real> NerfModel<T> {
         origins: &[[f64; 3]],
         dirs: &[[f64; 3]],
         appearance: Option<&[T]>,
+        cache: &mut FieldCache<T>,
     ) -> RenderedRays {
         let n = origins.len();
         let mut counts = RenderCounts {
@@ -348,7 +351,6 @@ impl<T: Real> NerfModel<T> {
         let scene = &self.meta.scene;
         let cfg = &self.meta.sampler;
         let dt = cfg.render_dt(scene);
-        let dim = self.field.grid.config.out_dim();
         // per ray: next t, exit t, optical depth so far, alive, weight sum, sum w t, lo, hi
         let mut t_next = vec![0.0f64; n];
         let mut t_exit = vec![0.0f64; n];
@@ -366,14 +368,13 @@ impl<T: Real> NerfModel<T> {
         let mut wt = vec![0.0f64; n];
         let mut lo = vec![f64::INFINITY; n];
         let mut hi = vec![f64::NEG_INFINITY; n];
-        let mut cache = FieldCache::default();
         let (mut pos, mut ts, mut ray_of) = (Vec::new(), Vec::new(), Vec::new());
         let mut sigma: Vec<T> = Vec::new();
-        // samples that get the colour network: ray, weight, encoding row
+        // samples that get the colour network: ray, weight, geometry features
+        let geo = self.field.config.geo_features;
         let mut col_ray: Vec<usize> = Vec::new();
         let mut col_w: Vec<f64> = Vec::new();
-        let mut col_enc: Vec<T> = Vec::new();
-        let mut col_dir: Vec<T> = Vec::new();
+        let mut col_geo: Vec<T> = Vec::new();
         let mut round = 0usize;
         loop {
             let window = if round == 0 {
@@ -413,7 +414,7 @@ impl<T: Real> NerfModel<T> {
             }
             counts.density_samples += ts.len();
             sigma.resize(ts.len(), T::zero());
-            self.field.density_only(&pos, &mut cache, &mut sigma);
+            self.field.density_only(&pos, cache, &mut sigma);
             let mut stopped = usize::MAX;
             for i in 0..ts.len() {
                 let r = ray_of[i];
@@ -432,8 +433,7 @@ impl<T: Real> NerfModel<T> {
                 if wi > COLOR_WEIGHT_EPS {
                     col_ray.push(r);
                     col_w.push(wi);
-                    col_enc.extend_from_slice(&cache.enc[i * dim..(i + 1) * dim]);
-                    col_dir.extend(dirs[r].iter().map(|v| T::of(*v)));
+                    col_geo.extend_from_slice(self.field.geometry_features(&*cache, i));
                 }
                 if trans[r] < RENDER_EARLY_STOP || !trans[r].is_finite() {
                     alive[r] = false;
@@ -444,16 +444,25 @@ impl<T: Real> NerfModel<T> {
         let mut color = vec![0.0; 3 * n];
         counts.color_samples += col_ray.len();
         if !col_ray.is_empty() {
-            let k = col_ray.len();
-            cache.enc = col_enc;
-            let mut ksig = vec![T::zero(); k];
-            let mut krgb = vec![T::zero(); 3 * k];
-            self.field
-                .forward_encoded_with(&col_dir, None, appearance, &mut cache, &mut ksig, &mut krgb);
-            for i in 0..k {
-                let r = col_ray[i];
-                for c in 0..3 {
-                    color[3 * r + c] += col_w[i] * krgb[3 * i + c].to_f64_lossless();
+            let mut terms = Vec::new();
+            self.field.color_ray_terms(dirs, appearance, &mut terms);
+            let mut krgb = vec![T::zero(); 3 * COLOR_BATCH];
+            // in batches that keep the colour network's activations in cache
+            for lo in (0..col_ray.len()).step_by(COLOR_BATCH) {
+                let hi = (lo + COLOR_BATCH).min(col_ray.len());
+                let k = hi - lo;
+                self.field.colors_from_geometry(
+                    &col_geo[lo * geo..hi * geo],
+                    &col_ray[lo..hi],
+                    &terms,
+                    cache,
+                    &mut krgb[..3 * k],
+                );
+                for i in 0..k {
+                    let r = col_ray[lo + i];
+                    for c in 0..3 {
+                        color[3 * r + c] += col_w[lo + i] * krgb[3 * i + c].to_f64_lossless();
+                    }
                 }
             }
         }
