@@ -105,6 +105,48 @@ pub struct FieldCache<T> {
     grad_color_in: Vec<T>,
 }
 
+/// Field caches kept for reuse between evaluations (one per task that is running), so that
+/// the activation buffers of a chunk are neither allocated nor zero-filled again for every chunk
+/// and step. What a cache holds never reaches a result: every evaluation writes the rows it reads.
+/// Cloning gives an empty pool.
+#[derive(Debug, Default)]
+pub struct CachePool<T>(std::sync::Mutex<Vec<FieldCache<T>>>);
+
+impl<T> CachePool<T> {
+    /// A cache from the pool (an empty one when none is free).
+    pub fn take(&self) -> FieldCache<T> {
+        let mut free = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        free.pop().unwrap_or_else(|| FieldCache {
+            enc: Vec::new(),
+            density_acts: Vec::new(),
+            color_in: Vec::new(),
+            color_acts: Vec::new(),
+            scratch_a: Vec::new(),
+            scratch_b: Vec::new(),
+            grad_color_in: Vec::new(),
+        })
+    }
+
+    /// Returns a cache to the pool.
+    pub fn put(&self, cache: FieldCache<T>) {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).push(cache);
+    }
+
+    /// Runs `f` with a cache of the pool and returns the cache afterwards.
+    pub fn with<R>(&self, f: impl FnOnce(&mut FieldCache<T>) -> R) -> R {
+        let mut c = self.take();
+        let r = f(&mut c);
+        self.put(c);
+        r
+    }
+}
+
+impl<T> Clone for CachePool<T> {
+    fn clone(&self) -> Self {
+        CachePool(std::sync::Mutex::new(Vec::new()))
+    }
+}
+
 /// Gradients of the dense (non-table) parameters.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DenseGrads<T> {
@@ -272,6 +314,23 @@ impl<T: Real> NerfField<T> {
         debug_assert_eq!(cache.enc.len(), n * self.grid.config.out_dim());
         self.density_mlp
             .forward(&cache.enc, n, &mut cache.density_acts);
+        self.forward_from_density(dirs, images, novel, cache, density, rgb);
+    }
+
+    /// [`NerfField::forward_encoded_with`] after its density network: `cache.density_acts` already
+    /// holds the density network's activations of the `n` samples (one per direction in `dirs`), as
+    /// a density-only pass over these samples left them (compacted to the kept rows, as the
+    /// trainer's early ray termination does). Writes densities and colours.
+    pub fn forward_from_density(
+        &self,
+        dirs: &[T],
+        images: Option<&[u32]>,
+        novel: Option<&[T]>,
+        cache: &mut FieldCache<T>,
+        density: &mut [T],
+        rgb: &mut [T],
+    ) {
+        let n = dirs.len() / 3;
         let dout = self.density_mlp.out_dim();
         let geo = self.config.geo_features;
         let ad = self.config.appearance_dim;

@@ -10,7 +10,7 @@ use crate::geometry::camera::Camera;
 use crate::geometry::pose::CamFromWorld;
 use crate::io::npz::{NdArray, Npz};
 use crate::nerf::camera_opt::CameraOptConfig;
-use crate::nerf::field::{FieldCache, FieldConfig, FieldParamsMut, NerfField};
+use crate::nerf::field::{CachePool, FieldCache, FieldConfig, FieldParamsMut, NerfField};
 use crate::nerf::occupancy::OccupancyGrid;
 use crate::nerf::render;
 use crate::nerf::sampler::{SamplerConfig, SceneBox};
@@ -84,6 +84,8 @@ pub struct NerfModel<T: Real = f32> {
     /// Pose corrections of the training views, `n_images x 6` (`t`, then `w`: nerfstudio's
     /// `pose_adjustment`; empty without pose refinement).
     pub(in crate::nerf) camera_adjust: Vec<T>,
+    /// Scratch buffers of the field's evaluations (not part of the model's state).
+    pub(in crate::nerf) caches: CachePool<T>,
 }
 
 /// The parameter values of a [`NerfModel`] for in-place changes (shapes fixed).
@@ -299,10 +301,12 @@ impl<T: Real> NerfModel<T> {
         let n = origins.len();
         let parts: Vec<RenderedRays> = (0..n.div_ceil(RENDER_CHUNK))
             .into_par_iter()
-            .map_init(FieldCache::default, |cache, ch| {
+            .map(|ch| {
                 let lo = ch * RENDER_CHUNK;
                 let hi = (lo + RENDER_CHUNK).min(n);
-                self.render_chunk(&origins[lo..hi], &dirs[lo..hi], appearance, cache)
+                self.caches.with(|cache| {
+                    self.render_chunk(&origins[lo..hi], &dirs[lo..hi], appearance, cache)
+                })
             })
             .collect();
         let (mut c, mut d, mut a) = (
@@ -788,6 +792,7 @@ impl<T: Real> NerfModel<T> {
             field,
             occupancy,
             camera_adjust,
+            caches: CachePool::default(),
         })
     }
 }

@@ -139,7 +139,7 @@ pub(super) fn evaluate_chunk<T: Real>(
         }
     }
     let mut offsets = cs.offsets.clone();
-    let mut cache = FieldCache::default();
+    let mut cache = model.caches.take();
     let pruned = opts.early_stop_eps > 0.0 && !st.is_empty();
     if pruned {
         early_stop(
@@ -160,7 +160,7 @@ pub(super) fn evaluate_chunk<T: Real>(
     let mut rgb = vec![T::zero(); 3 * m];
     if m > 0 {
         if pruned {
-            field.forward_encoded(&dirs, Some(&ids), &mut cache, &mut sigma, &mut rgb);
+            field.forward_from_density(&dirs, Some(&ids), None, &mut cache, &mut sigma, &mut rgb);
         } else {
             field.forward(&pos, &dirs, Some(&ids), &mut cache, &mut sigma, &mut rgb);
         }
@@ -270,6 +270,7 @@ pub(super) fn evaluate_chunk<T: Real>(
                 pose_chunk_gradient(model, cs, &offsets, &pos, &dirs, &ts, &grad_enc, &mut cache);
         }
     }
+    model.caches.put(cache);
     ChunkOut {
         sq,
         depth_l1: dl1,
@@ -391,8 +392,9 @@ pub(super) fn sum_chunks<T: Real>(
 /// `early_stop_eps`, as instant-ngp): a density-only pass over all candidate samples of the chunk,
 /// then each ray keeps its samples up to the first one whose transmittance before it,
 /// `T_i = exp(-sum_{j<i} delta_j sigma_j)`, is below `eps`. The kept samples are compacted in place
-/// (with their rows of `cache.enc`, so the full forward does not re-encode them); the loss and its
-/// gradient are then exactly those of the kept samples.
+/// (with their rows of `cache.enc` and of the density network's activations, so the full forward
+/// neither re-encodes them nor runs the density network again); the loss and its gradient are
+/// then exactly those of the kept samples.
 pub(super) fn early_stop<T: Real>(
     field: &NerfField<T>,
     eps: f64,
@@ -409,6 +411,7 @@ pub(super) fn early_stop<T: Real>(
     let dim = field.grid.config.out_dim();
     let mut sig = vec![T::zero(); m];
     field.density_only(pos, cache, &mut sig);
+    let widths = field.density_mlp.dims()[1..].to_vec();
     let mut w = 0usize;
     let mut kept = Vec::with_capacity(offsets.len());
     kept.push(0usize);
@@ -427,6 +430,9 @@ pub(super) fn early_stop<T: Real>(
                 en[w] = en[i];
                 ts[w] = ts[i];
                 cache.enc.copy_within(i * dim..(i + 1) * dim, w * dim);
+                for (a, &width) in cache.density_acts.iter_mut().zip(&widths) {
+                    a.copy_within(i * width..(i + 1) * width, w * width);
+                }
             }
             w += 1;
         }
@@ -439,5 +445,8 @@ pub(super) fn early_stop<T: Real>(
     en.truncate(w);
     ts.truncate(w);
     cache.enc.truncate(w * dim);
+    for (a, &width) in cache.density_acts.iter_mut().zip(&widths) {
+        a.truncate(w * width);
+    }
     *offsets = kept;
 }

@@ -123,6 +123,7 @@ pub fn init_model<T: Real>(
         occupancy,
         field,
         camera_adjust,
+        caches: Default::default(),
     };
     Ok(model)
 }
