@@ -103,6 +103,11 @@ pub struct FieldCache<T> {
     scratch_a: Vec<T>,
     scratch_b: Vec<T>,
     grad_color_in: Vec<T>,
+    /// [`NerfField::forward_rays`]: geometry features (`n x geo`), per-ray SH values
+    /// (`rays x 16`) and per-ray first-layer terms (`rays x hidden`).
+    geo: Vec<T>,
+    ray_sh: Vec<T>,
+    ray_terms: Vec<T>,
 }
 
 /// Field caches kept for reuse between evaluations (one per task that is running), so that
@@ -124,6 +129,9 @@ impl<T> CachePool<T> {
             scratch_a: Vec::new(),
             scratch_b: Vec::new(),
             grad_color_in: Vec::new(),
+            geo: Vec::new(),
+            ray_sh: Vec::new(),
+            ray_terms: Vec::new(),
         })
     }
 
@@ -145,6 +153,15 @@ impl<T> Clone for CachePool<T> {
     fn clone(&self) -> Self {
         CachePool(std::sync::Mutex::new(Vec::new()))
     }
+}
+
+/// The samples of a chunk grouped by ray: samples `offsets[r]..offsets[r + 1]` lie on ray `r`,
+/// whose unit direction is `dirs[r]` and whose training image is `images[r]`.
+#[derive(Clone, Copy, Debug)]
+pub struct RayGroups<'a> {
+    pub offsets: &'a [usize],
+    pub dirs: &'a [[f64; 3]],
+    pub images: &'a [u32],
 }
 
 /// Gradients of the dense (non-table) parameters.
@@ -479,6 +496,303 @@ impl<T: Real> NerfField<T> {
         rgb[..3 * k].copy_from_slice(&cache.color_acts[cache.color_acts.len() - 1][..3 * k]);
     }
 
+    /// The density network over the encodings in `cache.enc` (`n` rows): its activations go to
+    /// `cache.density_acts`.
+    pub fn density_network(&self, n: usize, cache: &mut FieldCache<T>) {
+        self.density_mlp
+            .forward(&cache.enc, n, &mut cache.density_acts);
+    }
+
+    /// [`NerfField::forward_from_density`] for samples grouped by ray (training): the same
+    /// densities and colours, with the first colour layer split as in
+    /// [`NerfField::color_ray_terms`], `z_1 = g W_g^T + (SH(d_r) W_s^T + a_{image(r)} W_a^T)`, so
+    /// that the direction and embedding blocks are multiplied once per ray instead of once per
+    /// sample (equal up to rounding). `cache.density_acts` must hold the density network's
+    /// activations of the samples. Keeps what [`NerfField::backward_rays`] needs.
+    pub fn forward_rays(
+        &self,
+        rays: &RayGroups,
+        cache: &mut FieldCache<T>,
+        density: &mut [T],
+        rgb: &mut [T],
+    ) {
+        let n = rays.offsets.last().copied().unwrap_or(0);
+        let nr = rays.dirs.len();
+        let dout = self.density_mlp.out_dim();
+        let gd = self.config.geo_features;
+        let ad = self.config.appearance_dim;
+        let hidden = self.color_mlp.dims[1];
+        let cin = self.color_mlp.in_dim();
+        let sh_used = self.config.sh_degree * self.config.sh_degree;
+        let w1 = &self.color_mlp.weights[0];
+        {
+            let h = &cache.density_acts[cache.density_acts.len() - 1];
+            cache.geo.resize(n * gd, T::zero());
+            for i in 0..n {
+                density[i] = h[i * dout].exp();
+                cache.geo[i * gd..(i + 1) * gd]
+                    .copy_from_slice(&h[i * dout + 1..i * dout + 1 + gd]);
+            }
+        }
+        // per ray [SH(d_r) | a_image(r)], times the matching columns of W_1
+        let ri = SH_DIM + ad;
+        cache.ray_sh.resize(nr * ri, T::zero());
+        for r in 0..nr {
+            let d = rays.dirs[r];
+            let row = &mut cache.ray_sh[r * ri..(r + 1) * ri];
+            sh::encode(
+                self.config.sh,
+                &[T::of(d[0]), T::of(d[1]), T::of(d[2])],
+                &mut row[..SH_DIM],
+            );
+            row[sh_used..SH_DIM].fill(T::zero());
+            let id = rays.images[r] as usize;
+            row[SH_DIM..].copy_from_slice(&self.appearance[id * ad..(id + 1) * ad]);
+        }
+        self.ray_block_weights(&mut cache.grad_color_in);
+        cache.ray_terms.resize(nr * hidden, T::zero());
+        T::gemm(
+            nr,
+            hidden,
+            ri,
+            T::one(),
+            &cache.ray_sh,
+            false,
+            &cache.grad_color_in,
+            true,
+            false,
+            &mut cache.ray_terms,
+            false,
+        );
+        let w_geo = &mut cache.scratch_a;
+        w_geo.clear();
+        for j in 0..hidden {
+            w_geo.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
+        }
+        cache
+            .color_acts
+            .resize_with(self.color_mlp.weights.len(), Vec::new);
+        let z = &mut cache.color_acts[0];
+        z.resize(n * hidden, T::zero());
+        T::gemm(
+            n,
+            hidden,
+            gd,
+            T::one(),
+            &cache.geo,
+            false,
+            w_geo,
+            true,
+            false,
+            z,
+            false,
+        );
+        for r in 0..nr {
+            let t = &cache.ray_terms[r * hidden..(r + 1) * hidden];
+            for i in rays.offsets[r]..rays.offsets[r + 1] {
+                for (a, b) in z[i * hidden..(i + 1) * hidden].iter_mut().zip(t) {
+                    *a += *b;
+                }
+            }
+        }
+        self.color_mlp
+            .forward_from_first_preactivation(n, &mut cache.color_acts);
+        rgb[..3 * n].copy_from_slice(&cache.color_acts[cache.color_acts.len() - 1][..3 * n]);
+    }
+
+    /// The columns of the first colour layer that multiply the direction and the embedding,
+    /// `[W_s | W_a]` (`hidden x (16 + appearance_dim)`, row-major), into `out`.
+    fn ray_block_weights(&self, out: &mut Vec<T>) {
+        let hidden = self.color_mlp.dims[1];
+        let cin = self.color_mlp.in_dim();
+        let gd = self.config.geo_features;
+        let w1 = &self.color_mlp.weights[0];
+        out.clear();
+        for j in 0..hidden {
+            out.extend_from_slice(&w1[j * cin..j * cin + SH_DIM]);
+            out.extend_from_slice(&w1[j * cin + SH_DIM + gd..(j + 1) * cin]);
+        }
+    }
+
+    /// Backward of [`NerfField::forward_rays`] (the same gradients as [`NerfField::backward`] up
+    /// to rounding): with `dz_1` the gradient of the first colour pre-activation and
+    /// `S_r = sum_{s in r} dz_1,s`, `dW_g = dz_1^T g`, `dW_s = S_r^T SH(d_r)`, `dW_a = S_r^T a`,
+    /// `dL/da_image += S_r W_a`, `dL/dg = dz_1 W_g`; the density network's backward as in
+    /// [`NerfField::backward`]. `grad_dirs` (`rays x 3`), when given, receives `dL/dd_r` through
+    /// the SH encoding (for the pose refinement).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward_rays(
+        &self,
+        rays: &RayGroups,
+        cache: &mut FieldCache<T>,
+        grad_density: &[T],
+        grad_rgb: &[T],
+        grads: &mut DenseGrads<T>,
+        grad_enc: &mut [T],
+        grad_dirs: Option<&mut [T]>,
+    ) {
+        let n = rays.offsets.last().copied().unwrap_or(0);
+        let nr = rays.dirs.len();
+        let dout = self.density_mlp.out_dim();
+        let gd = self.config.geo_features;
+        let ad = self.config.appearance_dim;
+        let hidden = self.color_mlp.dims[1];
+        let cin = self.color_mlp.in_dim();
+        let sh_used = self.config.sh_degree * self.config.sh_degree;
+        let w1 = &self.color_mlp.weights[0];
+        let mut g = std::mem::take(&mut cache.scratch_a);
+        g.clear();
+        g.extend_from_slice(&grad_rgb[..n * 3]);
+        self.color_mlp.backward_to_first_preactivation(
+            n,
+            &cache.color_acts,
+            &mut g,
+            &mut cache.scratch_b,
+            &mut grads.color_mlp,
+        );
+        // g = dz_1 (n x hidden). dW_g into a block, then into its columns of dW_1
+        let mut block = std::mem::take(&mut cache.grad_color_in);
+        block.clear();
+        block.resize(hidden * gd, T::zero());
+        T::gemm(
+            hidden,
+            gd,
+            n,
+            T::one(),
+            &g,
+            true,
+            &cache.geo,
+            false,
+            false,
+            &mut block,
+            false,
+        );
+        let gw1 = &mut grads.color_mlp[0];
+        for j in 0..hidden {
+            for k in 0..gd {
+                gw1[j * cin + SH_DIM + k] += block[j * gd + k];
+            }
+        }
+        // S_r = sum of dz_1 over the ray's samples; dW_[s|a] = S^T [SH | a], d[SH | a] = S W_[s|a]
+        let ri = SH_DIM + ad;
+        let mut sums = std::mem::take(&mut cache.ray_terms);
+        sums.clear();
+        sums.resize(nr * hidden, T::zero());
+        for r in 0..nr {
+            let acc = &mut sums[r * hidden..(r + 1) * hidden];
+            for i in rays.offsets[r]..rays.offsets[r + 1] {
+                for (a, b) in acc.iter_mut().zip(&g[i * hidden..(i + 1) * hidden]) {
+                    *a += *b;
+                }
+            }
+        }
+        block.clear();
+        block.resize(hidden * ri, T::zero());
+        T::gemm(
+            hidden,
+            ri,
+            nr,
+            T::one(),
+            &sums,
+            true,
+            &cache.ray_sh,
+            false,
+            false,
+            &mut block,
+            false,
+        );
+        for j in 0..hidden {
+            let row = &mut gw1[j * cin..(j + 1) * cin];
+            for k in 0..SH_DIM {
+                row[k] += block[j * ri + k];
+            }
+            for k in 0..ad {
+                row[SH_DIM + gd + k] += block[j * ri + SH_DIM + k];
+            }
+        }
+        self.ray_block_weights(&mut block);
+        let mut gin = std::mem::take(&mut cache.scratch_b);
+        gin.resize(nr * ri, T::zero());
+        T::gemm(
+            nr,
+            ri,
+            hidden,
+            T::one(),
+            &sums,
+            false,
+            &block,
+            false,
+            false,
+            &mut gin,
+            false,
+        );
+        let mut grad_dirs = grad_dirs;
+        let mut gsh = [T::zero(); SH_DIM];
+        for r in 0..nr {
+            let gr = &gin[r * ri..(r + 1) * ri];
+            let id = rays.images[r] as usize;
+            for k in 0..ad {
+                grads.appearance[id * ad + k] += gr[SH_DIM + k];
+            }
+            if let Some(gdir) = grad_dirs.as_deref_mut() {
+                // the components held at zero do not depend on the direction
+                gsh[..sh_used].copy_from_slice(&gr[..sh_used]);
+                gsh[sh_used..].fill(T::zero());
+                let d = rays.dirs[r];
+                let mut g3 = [T::zero(); 3];
+                sh::backward(
+                    self.config.sh,
+                    &[T::of(d[0]), T::of(d[1]), T::of(d[2])],
+                    &gsh,
+                    &mut g3,
+                );
+                gdir[3 * r..3 * r + 3].copy_from_slice(&g3);
+            }
+        }
+        cache.scratch_b = gin;
+        cache.ray_terms = sums;
+        // dL/dg = dz_1 W_g, into the density network's output gradient
+        block.clear();
+        for j in 0..hidden {
+            block.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
+        }
+        let mut dg = std::mem::take(&mut cache.color_in);
+        dg.resize(n * gd, T::zero());
+        T::gemm(
+            n,
+            gd,
+            hidden,
+            T::one(),
+            &g,
+            false,
+            &block,
+            false,
+            false,
+            &mut dg,
+            false,
+        );
+        g.clear();
+        g.resize(n * dout, T::zero());
+        let clamp = T::of(TRUNC_EXP_MAX);
+        let h = &cache.density_acts[cache.density_acts.len() - 1];
+        for i in 0..n {
+            g[i * dout] = grad_density[i] * h[i * dout].min(clamp).exp();
+            g[i * dout + 1..i * dout + 1 + gd].copy_from_slice(&dg[i * gd..(i + 1) * gd]);
+        }
+        self.density_mlp.backward(
+            &cache.enc,
+            n,
+            &cache.density_acts,
+            &mut g,
+            &mut cache.scratch_b,
+            &mut grads.density_mlp,
+            Some(grad_enc),
+        );
+        cache.scratch_a = g;
+        cache.grad_color_in = block;
+        cache.color_in = dg;
+    }
+
     /// The mean appearance embedding (used for novel views).
     pub fn mean_appearance(&self) -> Vec<T> {
         let ad = self.config.appearance_dim;
@@ -691,6 +1005,105 @@ mod tests {
                 }
                 assert_eq!(sig, dens);
             }
+        }
+    }
+
+    /// The training path grouped by ray gives the per-sample path's densities, colours, dense
+    /// gradients, encoding gradients and (summed over each ray's samples) direction gradients.
+    #[test]
+    fn ray_grouped_forward_and_backward_equal_the_per_sample_path() {
+        let mut rng = Rng::new(9);
+        for degree in [1, 4] {
+            let mut f = tiny(&mut rng);
+            f.config.sh_degree = degree;
+            let counts = [2usize, 0, 3, 1];
+            let mut offsets = vec![0usize];
+            for c in counts {
+                offsets.push(offsets.last().unwrap() + c);
+            }
+            let n = offsets[counts.len()];
+            let ray_dirs: Vec<[f64; 3]> = counts
+                .iter()
+                .map(|_| {
+                    let v = [rng.normal(), rng.normal(), rng.normal()];
+                    let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                    [v[0] / r, v[1] / r, v[2] / r]
+                })
+                .collect();
+            let images: Vec<u32> = vec![2, 0, 1, 2];
+            let pos: Vec<f64> = (0..3 * n).map(|_| rng.uniform()).collect();
+            let mut dirs = Vec::new();
+            let mut ids = Vec::new();
+            for r in 0..counts.len() {
+                for _ in offsets[r]..offsets[r + 1] {
+                    dirs.extend(ray_dirs[r]);
+                    ids.push(images[r]);
+                }
+            }
+            let gsig: Vec<f64> = (0..n).map(|_| rng.normal()).collect();
+            let grgb: Vec<f64> = (0..3 * n).map(|_| rng.normal()).collect();
+            let dim = f.grid.config.out_dim();
+            // per sample
+            let mut c1 = FieldCache::default();
+            let (mut s1, mut rgb1) = (vec![0.0; n], vec![0.0; 3 * n]);
+            f.forward(&pos, &dirs, Some(&ids), &mut c1, &mut s1, &mut rgb1);
+            let mut g1 = DenseGrads::zeros(&f);
+            let mut e1 = vec![0.0; n * dim];
+            f.backward(Some(&ids), &mut c1, &s1, &gsig, &grgb, &mut g1, &mut e1);
+            let mut d1 = vec![0.0; 3 * n];
+            f.backward_directions(&dirs, &c1, &mut d1);
+            // per ray
+            let groups = RayGroups {
+                offsets: &offsets,
+                dirs: &ray_dirs,
+                images: &images,
+            };
+            let mut c2 = FieldCache::default();
+            f.encode(&pos, &mut c2);
+            f.density_network(n, &mut c2);
+            let (mut s2, mut rgb2) = (vec![0.0; n], vec![0.0; 3 * n]);
+            f.forward_rays(&groups, &mut c2, &mut s2, &mut rgb2);
+            let mut g2 = DenseGrads::zeros(&f);
+            let mut e2 = vec![0.0; n * dim];
+            let mut d2 = vec![0.0; 3 * counts.len()];
+            f.backward_rays(
+                &groups,
+                &mut c2,
+                &gsig,
+                &grgb,
+                &mut g2,
+                &mut e2,
+                Some(&mut d2),
+            );
+            let close = |a: &[f64], b: &[f64], what: &str| {
+                assert_eq!(a.len(), b.len(), "{what}");
+                for (x, y) in a.iter().zip(b) {
+                    assert!(
+                        (x - y).abs() < 1e-12 * (1.0 + x.abs()),
+                        "{what}: {x} vs {y}"
+                    );
+                }
+            };
+            close(&s1, &s2, "density");
+            close(&rgb1, &rgb2, "rgb");
+            for l in 0..g1.color_mlp.len() {
+                close(&g1.color_mlp[l], &g2.color_mlp[l], "colour weights");
+            }
+            for l in 0..g1.density_mlp.len() {
+                close(&g1.density_mlp[l], &g2.density_mlp[l], "density weights");
+            }
+            close(&g1.appearance, &g2.appearance, "appearance");
+            close(&e1, &e2, "encoding");
+            let mut d1r = vec![0.0; 3 * counts.len()];
+            for r in 0..counts.len() {
+                for i in offsets[r]..offsets[r + 1] {
+                    for a in 0..3 {
+                        d1r[3 * r + a] += d1[3 * i + a];
+                    }
+                }
+            }
+            close(&d1r, &d2, "directions");
+            assert!(g2.appearance.iter().any(|v| *v != 0.0));
         }
     }
 

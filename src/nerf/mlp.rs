@@ -188,8 +188,51 @@ impl<T: Real> Mlp<T> {
         grad_w: &mut [Vec<T>],
         grad_in: Option<&mut [T]>,
     ) {
+        self.backward_to_first_preactivation(n, acts, grad_out, scratch, grad_w);
+        let (din, dout) = (self.dims[0], self.dims[1]);
+        // dW_1 = dz_1^T x: (dout x n) (n x din)
+        T::gemm(
+            dout,
+            din,
+            n,
+            T::one(),
+            grad_out,
+            true,
+            x,
+            false,
+            true,
+            &mut grad_w[0],
+            false,
+        );
+        if let Some(gi) = grad_in {
+            T::gemm(
+                n,
+                din,
+                dout,
+                T::one(),
+                grad_out,
+                false,
+                &self.weights[0],
+                false,
+                false,
+                gi,
+                false,
+            );
+        }
+    }
+
+    /// The backward pass down to the first layer's pre-activation: adds the weight gradients of
+    /// layers 2.. into `grad_w` and leaves `dL/dz_1` (`n x dims[1]`) in `grad_out`, for a caller
+    /// that forms the first layer's products itself ([`Mlp::forward_from_first_preactivation`]).
+    pub fn backward_to_first_preactivation(
+        &self,
+        n: usize,
+        acts: &[Vec<T>],
+        grad_out: &mut Vec<T>,
+        scratch: &mut Vec<T>,
+        grad_w: &mut [Vec<T>],
+    ) {
         let nl = self.weights.len();
-        let mut grad_in = grad_in;
         for l in (0..nl).rev() {
             let (din, dout) = (self.dims[l], self.dims[l + 1]);
             let a = self.act(l);
@@ -198,7 +241,9 @@ impl<T: Real> Mlp<T> {
                     *g *= a.grad_from_output(*o);
                 }
             }
-            let input: &[T] = if l == 0 { x } else { &acts[l - 1] };
+            if l == 0 {
+                break;
+            }
             // dW = dz^T a_{l-1}: (dout x n) (n x din)
             T::gemm(
                 dout,
@@ -207,35 +252,27 @@ impl<T: Real> Mlp<T> {
                 T::one(),
                 grad_out,
                 true,
-                input,
+                &acts[l - 1],
                 false,
                 true,
                 &mut grad_w[l],
                 false,
             );
-            if l > 0 || grad_in.is_some() {
-                scratch.resize(n * din, T::zero());
-                T::gemm(
-                    n,
-                    din,
-                    dout,
-                    T::one(),
-                    grad_out,
-                    false,
-                    &self.weights[l],
-                    false,
-                    false,
-                    scratch,
-                    false,
-                );
-                if l == 0 {
-                    if let Some(gi) = grad_in.take() {
-                        gi.copy_from_slice(scratch);
-                    }
-                } else {
-                    std::mem::swap(grad_out, scratch);
-                }
-            }
+            scratch.resize(n * din, T::zero());
+            T::gemm(
+                n,
+                din,
+                dout,
+                T::one(),
+                grad_out,
+                false,
+                &self.weights[l],
+                false,
+                false,
+                scratch,
+                false,
+            );
+            std::mem::swap(grad_out, scratch);
         }
     }
 }

@@ -19,6 +19,7 @@ use crate::nerf::camera_opt::PoseCorrection;
 use crate::nerf::field::DenseGrads;
 use crate::nerf::field::FieldCache;
 use crate::nerf::field::NerfField;
+use crate::nerf::field::RayGroups;
 use crate::nerf::model::NerfModel;
 use crate::nerf::render;
 use crate::nerf::render::RayGrad;
@@ -116,8 +117,7 @@ pub(super) fn evaluate_chunk<T: Real>(
     let pose_on = !corrections.is_empty();
     let n_all = cs.t.len();
     let mut pos = Vec::with_capacity(3 * n_all);
-    let mut dirs = Vec::with_capacity(3 * n_all);
-    let mut ids = Vec::with_capacity(n_all);
+    let mut ray_dirs = Vec::with_capacity(cs.image.len());
     let mut st = Vec::with_capacity(n_all);
     let mut en = Vec::with_capacity(n_all);
     let mut ts = Vec::with_capacity(n_all);
@@ -126,13 +126,12 @@ pub(super) fn evaluate_chunk<T: Real>(
             Some(c) => c.apply(&cs.origin[r], &cs.dir[r]),
             None => (cs.origin[r], cs.dir[r]),
         };
+        ray_dirs.push(d);
         for i in cs.offsets[r]..cs.offsets[r + 1] {
             let t = cs.t[i];
             let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
             let q = model.meta.scene.normalise(&p);
             pos.extend(q.iter().map(|v| T::of(*v)));
-            dirs.extend(d.iter().map(|v| T::of(*v)));
-            ids.push(cs.image[r]);
             st.push(T::of(cs.starts[i]));
             en.push(T::of(cs.ends[i]));
             ts.push(t);
@@ -146,8 +145,6 @@ pub(super) fn evaluate_chunk<T: Real>(
             field,
             opts.early_stop_eps,
             &mut pos,
-            &mut dirs,
-            &mut ids,
             &mut st,
             &mut en,
             &mut ts,
@@ -158,12 +155,17 @@ pub(super) fn evaluate_chunk<T: Real>(
     let m = st.len();
     let mut sigma = vec![T::zero(); m];
     let mut rgb = vec![T::zero(); 3 * m];
+    let groups = RayGroups {
+        offsets: &offsets,
+        dirs: &ray_dirs,
+        images: &cs.image,
+    };
     if m > 0 {
-        if pruned {
-            field.forward_from_density(&dirs, Some(&ids), None, &mut cache, &mut sigma, &mut rgb);
-        } else {
-            field.forward(&pos, &dirs, Some(&ids), &mut cache, &mut sigma, &mut rgb);
+        if !pruned {
+            field.encode(&pos, &mut cache);
+            field.density_network(m, &mut cache);
         }
+        field.forward_rays(&groups, &mut cache, &mut sigma, &mut rgb);
     }
     let fixed_bg = [
         T::of(opts.background[0]),
@@ -256,18 +258,18 @@ pub(super) fn evaluate_chunk<T: Real>(
     let mut grad_enc = vec![T::zero(); m * field.grid.config.out_dim()];
     let mut pose = Vec::new();
     if m > 0 {
-        field.backward(
-            Some(&ids),
+        let mut gdir = vec![T::zero(); if pose_on { 3 * ray_dirs.len() } else { 0 }];
+        field.backward_rays(
+            &groups,
             &mut cache,
-            &sigma,
             &gsig,
             &grgb,
             &mut dense,
             &mut grad_enc,
+            pose_on.then_some(&mut gdir[..]),
         );
         if pose_on {
-            pose =
-                pose_chunk_gradient(model, cs, &offsets, &pos, &dirs, &ts, &grad_enc, &mut cache);
+            pose = pose_chunk_gradient(model, cs, &offsets, &pos, &ts, &grad_enc, &gdir);
         }
     }
     model.caches.put(cache);
@@ -292,17 +294,14 @@ pub(super) fn pose_chunk_gradient<T: Real>(
     cs: &ChunkSamples,
     offsets: &[usize],
     pos: &[T],
-    dirs: &[T],
     ts: &[f64],
     grad_enc: &[T],
-    cache: &mut FieldCache<T>,
+    gdir: &[T],
 ) -> Vec<f64> {
     let field = &model.field;
     let m = ts.len();
     let mut gpos = vec![T::zero(); 3 * m];
     field.grid.backward_positions(pos, grad_enc, &mut gpos);
-    let mut gdir = vec![T::zero(); 3 * m];
-    field.backward_directions(dirs, cache, &mut gdir);
     let inv_size = 1.0 / model.meta.scene.size;
     let mut out = vec![0.0f64; 12 * (model.camera_adjust.len() / 6)];
     for r in 0..cs.image.len() {
@@ -311,8 +310,11 @@ pub(super) fn pose_chunk_gradient<T: Real>(
             for a in 0..3 {
                 let gp = gpos[3 * s + a].to_f64_lossless() * inv_size;
                 go[a] += gp;
-                gd[a] += ts[s] * gp + gdir[3 * s + a].to_f64_lossless();
+                gd[a] += ts[s] * gp;
             }
+        }
+        for a in 0..3 {
+            gd[a] += gdir[3 * r + a].to_f64_lossless();
         }
         let acc = &mut out[12 * cs.image[r] as usize..12 * (cs.image[r] as usize + 1)];
         let d = cs.dir[r];
@@ -399,8 +401,6 @@ pub(super) fn early_stop<T: Real>(
     field: &NerfField<T>,
     eps: f64,
     pos: &mut Vec<T>,
-    dirs: &mut Vec<T>,
-    ids: &mut Vec<u32>,
     st: &mut Vec<T>,
     en: &mut Vec<T>,
     ts: &mut Vec<f64>,
@@ -424,8 +424,6 @@ pub(super) fn early_stop<T: Real>(
             acc += (en[i] - st[i]).to_f64_lossless() * sig[i].to_f64_lossless();
             if w != i {
                 pos.copy_within(3 * i..3 * i + 3, 3 * w);
-                dirs.copy_within(3 * i..3 * i + 3, 3 * w);
-                ids[w] = ids[i];
                 st[w] = st[i];
                 en[w] = en[i];
                 ts[w] = ts[i];
@@ -439,8 +437,6 @@ pub(super) fn early_stop<T: Real>(
         kept.push(w);
     }
     pos.truncate(3 * w);
-    dirs.truncate(3 * w);
-    ids.truncate(w);
     st.truncate(w);
     en.truncate(w);
     ts.truncate(w);

@@ -301,6 +301,9 @@ pub fn train_with_eval<T: Real>(
             .enumerate()
             .for_each(|(l, (((((p, g), m), v), list), mark))| {
                 let local = |row: &u32| *row as usize - l * block;
+                // each row is listed once, so the order does not change the result; in
+                // ascending order the four arrays are walked forward instead of at random
+                list.sort_unstable();
                 c.update_rows(p, g, m, v, list.iter().map(local), nf);
                 for row in list.iter() {
                     mark[local(row)] = false;
