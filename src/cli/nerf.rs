@@ -177,6 +177,9 @@ pub struct TrainArgs {
     /// log2 of the hash table size per level (overrides the preset's; laptop 16, quality 19).
     #[arg(long)]
     pub grid_log2_table: Option<u32>,
+    /// Rays per training step (overrides the preset's; laptop 2048, quality 4096, nerfacto 4096).
+    #[arg(long)]
+    pub rays_per_batch: Option<usize>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -387,6 +390,12 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
             bail!("--grid-log2-table must be in 4..=24, got {t}");
         }
         opts.field.grid.log2_table = t;
+    }
+    if let Some(r) = a.rays_per_batch {
+        if !(1..=1 << 20).contains(&r) {
+            bail!("--rays-per-batch must be in 1..=1048576, got {r}");
+        }
+        opts.rays_per_batch = r;
     }
     if let Some(m) = &a.camera_opt {
         opts.camera_opt.mode = match m.as_str() {
