@@ -450,7 +450,7 @@ impl<T: Real> NerfModel<T> {
         if !col_ray.is_empty() {
             let mut terms = Vec::new();
             self.field.color_ray_terms(dirs, appearance, &mut terms);
-            let mut krgb = vec![T::zero(); 3 * COLOR_BATCH];
+            let mut krgb = [T::zero(); 3 * COLOR_BATCH];
             // in batches that keep the colour network's activations in cache
             for lo in (0..col_ray.len()).step_by(COLOR_BATCH) {
                 let hi = (lo + COLOR_BATCH).min(col_ray.len());
