@@ -117,22 +117,11 @@ pub struct FieldCache<T> {
 #[derive(Debug, Default)]
 pub struct CachePool<T>(std::sync::Mutex<Vec<FieldCache<T>>>);
 
-impl<T> CachePool<T> {
+impl<T: Default> CachePool<T> {
     /// A cache from the pool (an empty one when none is free).
     pub fn take(&self) -> FieldCache<T> {
         let mut free = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        free.pop().unwrap_or_else(|| FieldCache {
-            enc: Vec::new(),
-            density_acts: Vec::new(),
-            color_in: Vec::new(),
-            color_acts: Vec::new(),
-            scratch_a: Vec::new(),
-            scratch_b: Vec::new(),
-            grad_color_in: Vec::new(),
-            geo: Vec::new(),
-            ray_sh: Vec::new(),
-            ray_terms: Vec::new(),
-        })
+        free.pop().unwrap_or_default()
     }
 
     /// Returns a cache to the pool.
@@ -331,23 +320,6 @@ impl<T: Real> NerfField<T> {
         debug_assert_eq!(cache.enc.len(), n * self.grid.config.out_dim());
         self.density_mlp
             .forward(&cache.enc, n, &mut cache.density_acts);
-        self.forward_from_density(dirs, images, novel, cache, density, rgb);
-    }
-
-    /// [`NerfField::forward_encoded_with`] after its density network: `cache.density_acts` already
-    /// holds the density network's activations of the `n` samples (one per direction in `dirs`), as
-    /// a density-only pass over these samples left them (compacted to the kept rows, as the
-    /// trainer's early ray termination does). Writes densities and colours.
-    pub fn forward_from_density(
-        &self,
-        dirs: &[T],
-        images: Option<&[u32]>,
-        novel: Option<&[T]>,
-        cache: &mut FieldCache<T>,
-        density: &mut [T],
-        rgb: &mut [T],
-    ) {
-        let n = dirs.len() / 3;
         let dout = self.density_mlp.out_dim();
         let geo = self.config.geo_features;
         let ad = self.config.appearance_dim;
@@ -459,23 +431,29 @@ impl<T: Real> NerfField<T> {
     ) {
         let k = ray_of.len();
         let hidden = self.color_mlp.dims[1];
-        let cin = self.color_mlp.in_dim();
-        let gd = self.config.geo_features;
-        let w1 = &self.color_mlp.weights[0];
-        let w_geo = &mut cache.scratch_a;
-        w_geo.clear();
-        for j in 0..hidden {
-            w_geo.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
-        }
-        cache
-            .color_acts
-            .resize_with(self.color_mlp.weights.len(), Vec::new);
+        self.geometry_product(geo, k, &mut cache.scratch_a, &mut cache.color_acts);
         let z = &mut cache.color_acts[0];
-        z.resize(k * hidden, T::zero());
+        for (i, &r) in ray_of.iter().enumerate() {
+            let zi = &mut z[i * hidden..(i + 1) * hidden];
+            for (a, b) in zi.iter_mut().zip(&ray_terms[r * hidden..(r + 1) * hidden]) {
+                *a += *b;
+            }
+        }
+        self.color_tail(k, &mut cache.color_acts, rgb);
+    }
+
+    /// The per-sample part of the first colour pre-activation, `g W_g^T` for the `n` rows of
+    /// `geo`, into `acts[0]` (sized for the colour network's layers); `w_geo` is scratch for `W_g`.
+    fn geometry_product(&self, geo: &[T], n: usize, w_geo: &mut Vec<T>, acts: &mut Vec<Vec<T>>) {
+        let hidden = self.color_mlp.dims[1];
+        self.geometry_block_weights(w_geo);
+        acts.resize_with(self.color_mlp.weights.len(), Vec::new);
+        let z = &mut acts[0];
+        z.resize(n * hidden, T::zero());
         T::gemm(
-            k,
+            n,
             hidden,
-            gd,
+            self.config.geo_features,
             T::one(),
             geo,
             false,
@@ -485,15 +463,26 @@ impl<T: Real> NerfField<T> {
             z,
             false,
         );
-        for (i, &r) in ray_of.iter().enumerate() {
-            let zi = &mut z[i * hidden..(i + 1) * hidden];
-            for (a, b) in zi.iter_mut().zip(&ray_terms[r * hidden..(r + 1) * hidden]) {
-                *a += *b;
-            }
+    }
+
+    /// The colour network from its first pre-activation in `acts[0]` on: the colours of the `n`
+    /// rows into `rgb`.
+    fn color_tail(&self, n: usize, acts: &mut Vec<Vec<T>>, rgb: &mut [T]) {
+        self.color_mlp.forward_from_first_preactivation(n, acts);
+        rgb[..3 * n].copy_from_slice(&acts[acts.len() - 1][..3 * n]);
+    }
+
+    /// The columns of the first colour layer that multiply the geometry features, `W_g`
+    /// (`hidden x geo_features`, row-major), into `out`.
+    fn geometry_block_weights(&self, out: &mut Vec<T>) {
+        let hidden = self.color_mlp.dims[1];
+        let cin = self.color_mlp.in_dim();
+        let gd = self.config.geo_features;
+        let w1 = &self.color_mlp.weights[0];
+        out.clear();
+        for j in 0..hidden {
+            out.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
         }
-        self.color_mlp
-            .forward_from_first_preactivation(k, &mut cache.color_acts);
-        rgb[..3 * k].copy_from_slice(&cache.color_acts[cache.color_acts.len() - 1][..3 * k]);
     }
 
     /// The density network over the encodings in `cache.enc` (`n` rows): its activations go to
@@ -522,9 +511,7 @@ impl<T: Real> NerfField<T> {
         let gd = self.config.geo_features;
         let ad = self.config.appearance_dim;
         let hidden = self.color_mlp.dims[1];
-        let cin = self.color_mlp.in_dim();
         let sh_used = self.config.sh_degree * self.config.sh_degree;
-        let w1 = &self.color_mlp.weights[0];
         {
             let h = &cache.density_acts[cache.density_acts.len() - 1];
             cache.geo.resize(n * gd, T::zero());
@@ -564,29 +551,8 @@ impl<T: Real> NerfField<T> {
             &mut cache.ray_terms,
             false,
         );
-        let w_geo = &mut cache.scratch_a;
-        w_geo.clear();
-        for j in 0..hidden {
-            w_geo.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
-        }
-        cache
-            .color_acts
-            .resize_with(self.color_mlp.weights.len(), Vec::new);
+        self.geometry_product(&cache.geo, n, &mut cache.scratch_a, &mut cache.color_acts);
         let z = &mut cache.color_acts[0];
-        z.resize(n * hidden, T::zero());
-        T::gemm(
-            n,
-            hidden,
-            gd,
-            T::one(),
-            &cache.geo,
-            false,
-            w_geo,
-            true,
-            false,
-            z,
-            false,
-        );
         for r in 0..nr {
             let t = &cache.ray_terms[r * hidden..(r + 1) * hidden];
             for i in rays.offsets[r]..rays.offsets[r + 1] {
@@ -595,9 +561,7 @@ impl<T: Real> NerfField<T> {
                 }
             }
         }
-        self.color_mlp
-            .forward_from_first_preactivation(n, &mut cache.color_acts);
-        rgb[..3 * n].copy_from_slice(&cache.color_acts[cache.color_acts.len() - 1][..3 * n]);
+        self.color_tail(n, &mut cache.color_acts, rgb);
     }
 
     /// The columns of the first colour layer that multiply the direction and the embedding,
@@ -629,7 +593,7 @@ impl<T: Real> NerfField<T> {
         grad_rgb: &[T],
         grads: &mut DenseGrads<T>,
         grad_enc: &mut [T],
-        grad_dirs: Option<&mut [T]>,
+        mut grad_dirs: Option<&mut [T]>,
     ) {
         let n = rays.offsets.last().copied().unwrap_or(0);
         let nr = rays.dirs.len();
@@ -639,7 +603,6 @@ impl<T: Real> NerfField<T> {
         let hidden = self.color_mlp.dims[1];
         let cin = self.color_mlp.in_dim();
         let sh_used = self.config.sh_degree * self.config.sh_degree;
-        let w1 = &self.color_mlp.weights[0];
         let mut g = std::mem::take(&mut cache.scratch_a);
         g.clear();
         g.extend_from_slice(&grad_rgb[..n * 3]);
@@ -726,7 +689,6 @@ impl<T: Real> NerfField<T> {
             &mut gin,
             false,
         );
-        let mut grad_dirs = grad_dirs;
         let mut gsh = [T::zero(); SH_DIM];
         for r in 0..nr {
             let gr = &gin[r * ri..(r + 1) * ri];
@@ -752,10 +714,7 @@ impl<T: Real> NerfField<T> {
         cache.scratch_b = gin;
         cache.ray_terms = sums;
         // dL/dg = dz_1 W_g, into the density network's output gradient
-        block.clear();
-        for j in 0..hidden {
-            block.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
-        }
+        self.geometry_block_weights(&mut block);
         let mut dg = std::mem::take(&mut cache.color_in);
         dg.resize(n * gd, T::zero());
         T::gemm(

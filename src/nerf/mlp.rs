@@ -121,22 +121,7 @@ impl<T: Real> Mlp<T> {
     /// (reused between calls); the output is `acts.last()`.
     pub fn forward(&self, x: &[T], n: usize, acts: &mut Vec<Vec<T>>) {
         acts.resize_with(self.weights.len(), Vec::new);
-        let dout = self.dims[1];
-        let out = &mut acts[0];
-        out.resize(n * dout, T::zero());
-        T::gemm(
-            n,
-            dout,
-            self.dims[0],
-            T::one(),
-            x,
-            false,
-            &self.weights[0],
-            true,
-            false,
-            out,
-            false,
-        );
+        self.layer_product(0, n, x, &mut acts[0]);
         self.forward_from_first_preactivation(n, acts);
     }
 
@@ -148,32 +133,37 @@ impl<T: Real> Mlp<T> {
         let nl = self.weights.len();
         acts.resize_with(nl, Vec::new);
         for l in 0..nl {
-            let (din, dout) = (self.dims[l], self.dims[l + 1]);
             if l > 0 {
                 let (prev, rest) = acts.split_at_mut(l);
-                let out = &mut rest[0];
-                out.resize(n * dout, T::zero());
-                T::gemm(
-                    n,
-                    dout,
-                    din,
-                    T::one(),
-                    &prev[l - 1],
-                    false,
-                    &self.weights[l],
-                    true,
-                    false,
-                    out,
-                    false,
-                );
+                self.layer_product(l, n, &prev[l - 1], &mut rest[0]);
             }
             let a = self.act(l);
             if a != Activation::None {
-                acts[l][..n * dout]
+                acts[l][..n * self.dims[l + 1]]
                     .iter_mut()
                     .for_each(|v| *v = a.apply(*v));
             }
         }
+    }
+
+    /// Layer `l`'s pre-activation `z = a W^T` of the `n` rows of `input` into `out` (resized to
+    /// `n x out`).
+    fn layer_product(&self, l: usize, n: usize, input: &[T], out: &mut Vec<T>) {
+        let dout = self.dims[l + 1];
+        out.resize(n * dout, T::zero());
+        T::gemm(
+            n,
+            dout,
+            self.dims[l],
+            T::one(),
+            input,
+            false,
+            &self.weights[l],
+            true,
+            false,
+            out,
+            false,
+        );
     }
 
     /// Backward from `grad_out` (`n x out`, consumed as scratch). Adds the weight gradients into
@@ -189,35 +179,9 @@ impl<T: Real> Mlp<T> {
         grad_in: Option<&mut [T]>,
     ) {
         self.backward_to_first_preactivation(n, acts, grad_out, scratch, grad_w);
-        let (din, dout) = (self.dims[0], self.dims[1]);
-        // dW_1 = dz_1^T x: (dout x n) (n x din)
-        T::gemm(
-            dout,
-            din,
-            n,
-            T::one(),
-            grad_out,
-            true,
-            x,
-            false,
-            true,
-            &mut grad_w[0],
-            false,
-        );
+        self.weight_gradient(0, n, grad_out, x, &mut grad_w[0]);
         if let Some(gi) = grad_in {
-            T::gemm(
-                n,
-                din,
-                dout,
-                T::one(),
-                grad_out,
-                false,
-                &self.weights[0],
-                false,
-                false,
-                gi,
-                false,
-            );
+            self.input_gradient(0, n, grad_out, gi);
         }
     }
 
@@ -232,9 +196,7 @@ impl<T: Real> Mlp<T> {
         scratch: &mut Vec<T>,
         grad_w: &mut [Vec<T>],
     ) {
-        let nl = self.weights.len();
-        for l in (0..nl).rev() {
-            let (din, dout) = (self.dims[l], self.dims[l + 1]);
+        for l in (0..self.weights.len()).rev() {
             let a = self.act(l);
             if a != Activation::None {
                 for (g, o) in grad_out.iter_mut().zip(&acts[l]) {
@@ -244,36 +206,46 @@ impl<T: Real> Mlp<T> {
             if l == 0 {
                 break;
             }
-            // dW = dz^T a_{l-1}: (dout x n) (n x din)
-            T::gemm(
-                dout,
-                din,
-                n,
-                T::one(),
-                grad_out,
-                true,
-                &acts[l - 1],
-                false,
-                true,
-                &mut grad_w[l],
-                false,
-            );
-            scratch.resize(n * din, T::zero());
-            T::gemm(
-                n,
-                din,
-                dout,
-                T::one(),
-                grad_out,
-                false,
-                &self.weights[l],
-                false,
-                false,
-                scratch,
-                false,
-            );
+            self.weight_gradient(l, n, grad_out, &acts[l - 1], &mut grad_w[l]);
+            scratch.resize(n * self.dims[l], T::zero());
+            self.input_gradient(l, n, grad_out, scratch);
             std::mem::swap(grad_out, scratch);
         }
+    }
+
+    /// Layer `l`'s `dW += dz^T a` from its pre-activation gradient `dz` (`n x out`) and input `a`
+    /// (`n x in`): `(out x n) (n x in)`.
+    fn weight_gradient(&self, l: usize, n: usize, dz: &[T], input: &[T], grad_w: &mut [T]) {
+        T::gemm(
+            self.dims[l + 1],
+            self.dims[l],
+            n,
+            T::one(),
+            dz,
+            true,
+            input,
+            false,
+            true,
+            grad_w,
+            false,
+        );
+    }
+
+    /// Layer `l`'s input gradient `dz W` (`n x in`) into `out`.
+    fn input_gradient(&self, l: usize, n: usize, dz: &[T], out: &mut [T]) {
+        T::gemm(
+            n,
+            self.dims[l],
+            self.dims[l + 1],
+            T::one(),
+            dz,
+            false,
+            &self.weights[l],
+            false,
+            false,
+            out,
+            false,
+        );
     }
 }
 
