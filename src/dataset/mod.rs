@@ -271,13 +271,13 @@ impl Dataset {
     }
 }
 
-/// A frame name without its `.color.png` / `.color.jpg` suffix.
 /// What two names of one frame share ([`Dataset::resolve`]): the name without a leading `./` and
 /// without its `.color.*` suffix.
 fn frame_key(name: &str) -> &str {
     frame_stem(name.strip_prefix("./").unwrap_or(name))
 }
 
+/// A frame name without its `.color.png` / `.color.jpg` suffix.
 fn frame_stem(name: &str) -> &str {
     name.strip_suffix(".color.png")
         .or_else(|| name.strip_suffix(".color.jpg"))
