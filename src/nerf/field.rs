@@ -492,8 +492,8 @@ impl<T: Real> NerfField<T> {
             .forward(&cache.enc, n, &mut cache.density_acts);
     }
 
-    /// [`NerfField::forward_encoded_with`] after the density network, for samples grouped by ray (training): the same
-    /// densities and colours, with the first colour layer split as in
+    /// [`NerfField::forward_encoded_with`] after the density network, for samples grouped by ray
+    /// (training): the same densities and colours, with the first colour layer split as in
     /// [`NerfField::color_ray_terms`], `z_1 = g W_g^T + (SH(d_r) W_s^T + a_{image(r)} W_a^T)`, so
     /// that the direction and embedding blocks are multiplied once per ray instead of once per
     /// sample (equal up to rounding). `cache.density_acts` must hold the density network's
