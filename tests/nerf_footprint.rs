@@ -183,6 +183,40 @@ fn supersample_one_is_the_centre_render_bit_for_bit_and_bad_factors_are_errors()
     );
 }
 
+/// A view is rendered in tiles of pixels (so that a chunk's rays share hash-grid rows in cache);
+/// every pixel is still the ray through its centre rendered alone: the same bits as
+/// `render_rays` on the rays in image order (40 x 30 has partial tiles in both directions and
+/// spans several render chunks).
+#[test]
+fn tiled_render_is_the_per_ray_render_in_image_order_bit_for_bit() {
+    let (model, vs) = small_model();
+    let cam = vs[1].camera;
+    let pose = vs[1].pose;
+    let (w, h) = (cam.width, cam.height);
+    let r = model.render(&cam, &pose).unwrap();
+    let (mut os, mut ds, mut zs) = (Vec::new(), Vec::new(), Vec::new());
+    for v in 0..h {
+        for u in 0..w {
+            let (o, d, dz) = pixel_ray(&cam, &pose, u as f64, v as f64).unwrap();
+            os.push(o);
+            ds.push(d);
+            zs.push(dz);
+        }
+    }
+    let s = model.render_rays(&os, &ds);
+    let rgb: Vec<f32> = s.color.iter().map(|c| *c as f32).collect();
+    let depth: Vec<f32> = s
+        .distance
+        .iter()
+        .zip(&zs)
+        .map(|(t, z)| (t * z) as f32)
+        .collect();
+    assert_eq!(bits(&r.rgb), bits(&rgb));
+    assert_eq!(bits(&r.depth), bits(&depth));
+    assert_eq!(r.counts, s.counts);
+    assert!(depth.iter().filter(|d| d.is_finite()).count() > w * h / 2);
+}
+
 /// A `k x k` supersampled render against the `k^2` sub-pixel renders done explicitly, one
 /// `render_rays` call per stratum: colour = mean colour, z-depth = accumulation-weighted mean of
 /// the sub-rays' z-depths (NaN where the mean accumulation is not above 1/2).

@@ -608,6 +608,20 @@ impl<T: Real> NerfModel<T> {
         }
     }
 
+    /// The pixels of a `w x h` image in tiles of `TILE.0 x TILE.1`, row-major within a tile and
+    /// tiles row-major: neighbouring rays of a render chunk then look at neighbouring parts of the
+    /// scene in both image directions, so the hash-grid rows they read are shared in cache.
+    fn tile_order(w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
+        const TILE: (usize, usize) = (32, 16);
+        (0..h.div_ceil(TILE.1)).flat_map(move |ty| {
+            (0..w.div_ceil(TILE.0)).flat_map(move |tx| {
+                let (u0, v0) = (tx * TILE.0, ty * TILE.1);
+                (v0..(v0 + TILE.1).min(h))
+                    .flat_map(move |v| (u0..(u0 + TILE.0).min(w)).map(move |u| (u, v)))
+            })
+        })
+    }
+
     /// One ray through each pixel centre (the camera is validated by the caller).
     fn render_centre(
         &self,
@@ -618,23 +632,23 @@ impl<T: Real> NerfModel<T> {
         let mut origins = Vec::with_capacity(w * h);
         let mut dirs = Vec::with_capacity(w * h);
         let mut zs = Vec::with_capacity(w * h);
-        for v in 0..h {
-            for u in 0..w {
-                let (o, d, dz) = pixel_ray(camera, pose, u as f64, v as f64)?;
-                origins.push(o);
-                dirs.push(d);
-                zs.push(dz);
-            }
+        let mut pix = Vec::with_capacity(w * h);
+        for (u, v) in Self::tile_order(w, h) {
+            let (o, d, dz) = pixel_ray(camera, pose, u as f64, v as f64)?;
+            origins.push(o);
+            dirs.push(d);
+            zs.push(dz);
+            pix.push(v * w + u);
         }
         let app = self.novel_appearance_for(pose);
-        let RenderedRays {
-            color: c,
-            distance: d,
-            counts,
-            ..
-        } = self.render_rays_with(&origins, &dirs, app.as_deref());
-        let depth = d.iter().zip(&zs).map(|(t, z)| (t * z) as f32).collect();
-        Ok(self.output(w, h, &c, depth, counts))
+        let r = self.render_rays_with(&origins, &dirs, app.as_deref());
+        let mut c = vec![0.0f64; 3 * w * h];
+        let mut depth = vec![f32::NAN; w * h];
+        for (i, &px) in pix.iter().enumerate() {
+            c[3 * px..3 * px + 3].copy_from_slice(&r.color[3 * i..3 * i + 3]);
+            depth[px] = (r.distance[i] * zs[i]) as f32;
+        }
+        Ok(self.output(w, h, &c, depth, r.counts))
     }
 
     /// The refined pose of training view `i` given its pose as loaded (`pose`): the correction moves
