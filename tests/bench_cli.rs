@@ -148,3 +148,41 @@ fn unknown_or_unsupported_isa_is_a_clear_error() {
         assert!(err.contains("not supported by this CPU"), "{err}");
     }
 }
+
+/// The GEMM-bound layers: one timing per layer shape, each with its rate, and with a vector ISA
+/// the share of the measured FMA peak (the rate over the peak of the cores used).
+#[test]
+fn bench_gemm_reports_each_layer_against_the_measured_peak() {
+    let dir = common::tmp_dir("bench-gemm");
+    let json = dir.join("bench.json");
+    for isa in ["scalar", "avx2"] {
+        if isa == "avx2" && !descsynth::isa::Isa::Avx2.is_supported() {
+            continue;
+        }
+        run_ok(
+            descsynth()
+                .args(["--quiet", "bench", "--component", "gemm", "--repeats", "1"])
+                .args(["--threads", "1", "--isa", isa, "--json"])
+                .arg(&json),
+        );
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        let t = v["timings"].as_array().unwrap();
+        assert_eq!(t.len(), 5, "{v}");
+        let peak = v["fma_peak_gflops_per_core"].as_f64();
+        assert_eq!(peak.is_some(), isa != "scalar", "{v}");
+        for x in t {
+            assert_eq!(x["component"], "gemm");
+            let g = x["gflops"].as_f64().unwrap();
+            assert!(g > 0.0, "{x}");
+            match peak {
+                Some(p) => {
+                    let share = x["peak_share"].as_f64().unwrap();
+                    assert!((share - g / p).abs() <= 1e-9 * share, "{x}");
+                }
+                None => assert!(x.get("peak_share").is_none(), "{x}"),
+            }
+            assert!(x["workload"].as_str().unwrap().contains(" -> "), "{x}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

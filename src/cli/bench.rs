@@ -17,6 +17,7 @@ use descsynth::geometry::camera::Camera;
 use descsynth::io::weights::Weights;
 use descsynth::isa::Isa;
 use descsynth::nerf::hashgrid::HashVariant;
+use descsynth::nn::dense::linear::linear;
 use descsynth::nn::optim::Adam;
 use descsynth::oracle::export::{self, GlueShape, PinholeSpec};
 use descsynth::pnp::{estimate_absolute_pose, RansacOptions};
@@ -46,6 +47,9 @@ pub enum Component {
     Hashgrid,
     /// PnP-RANSAC on 2048 correspondences with 50 % outliers and 1 px noise.
     Pnp,
+    /// GEMM-bound layers (`linear`, x W^T + b) at the shapes LightGlue, D2S and the NeRF run, in
+    /// GFLOP/s and as a share of the measured f32 FMA peak of the cores used.
+    Gemm,
 }
 
 /// Arguments of `descsynth bench`.
@@ -81,6 +85,12 @@ pub struct Timing {
     /// Seconds of each timed run, in order.
     pub seconds: Vec<f64>,
     pub median_seconds: f64,
+    /// Rate of the median run (GEMM-bound layers only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gflops: Option<f64>,
+    /// `gflops` over the measured peak of the cores used (GEMM-bound layers only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub peak_share: Option<f64>,
 }
 
 /// The machine-readable report (`--json`).
@@ -91,10 +101,12 @@ struct Report {
     cpu: String,
     precision: &'static str,
     repeats: usize,
+    /// Measured f32 FMA peak of one core with this ISA's vectors, GFLOP/s (`None` for scalar).
+    fma_peak_gflops_per_core: Option<f64>,
     timings: Vec<Timing>,
 }
 
-const ALL: [Component; 8] = [
+const ALL: [Component; 9] = [
     Component::Superpoint,
     Component::Xfeat,
     Component::Lightglue,
@@ -103,6 +115,16 @@ const ALL: [Component; 8] = [
     Component::D2sStep,
     Component::Hashgrid,
     Component::Pnp,
+    Component::Gemm,
+];
+
+/// The GEMM-bound layers `bench` times: (rows, in, out, what runs it).
+const GEMM_LAYERS: [(usize, usize, usize, &str); 5] = [
+    (2048, 256, 256, "attention projection (LightGlue, D2S)"),
+    (2048, 256, 768, "LightGlue q, k, v together"),
+    (2048, 512, 512, "FFN first layer (LightGlue, D2S)"),
+    (2048, 512, 256, "FFN second layer (LightGlue, D2S)"),
+    (4096, 64, 64, "NeRF MLP hidden layer"),
 ];
 
 /// Runs `descsynth bench`.
@@ -130,17 +152,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     println!("cpu: {cpu}; kernels: {isa} (GEMM: faer's own choice for this CPU)");
     println!("{:<14} {:<52} {:>12}", "component", "workload", "median");
+    let peak = descsynth::util::peak::fma_peak_flops(isa, 20_000_000, 5).map(|f| f * 1e-9);
+    match peak {
+        Some(p) => println!(
+            "f32 peak: {p:.1} GFLOP/s per core, measured ({} independent {isa} FMA chains)",
+            descsynth::util::peak::CHAINS
+        ),
+        None => println!("f32 peak: not measured for the {isa} kernels"),
+    }
     let mut timings = Vec::new();
     for c in components {
-        let t = time_component(c, &args).with_context(|| format!("benchmark {c:?}"))?;
+        let ts = if c == Component::Gemm {
+            time_gemm_layers(args.repeats, peak.map(|p| p * threads as f64))
+                .context("benchmark Gemm")?
+        } else {
+            vec![time_component(c, &args).with_context(|| format!("benchmark {c:?}"))?]
+        };
         let name = clap::ValueEnum::to_possible_value(&c)
             .map(|v| v.get_name().to_string())
             .unwrap_or_default();
-        println!(
-            "{:<14} {:<52} {:>10.3} s",
-            name, t.workload, t.median_seconds
-        );
-        timings.push(t);
+        for t in ts {
+            println!(
+                "{:<14} {:<52} {:>10.3} s",
+                name, t.workload, t.median_seconds
+            );
+            timings.push(t);
+        }
     }
     if let Some(path) = &args.json {
         let rep = Report {
@@ -149,6 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             cpu,
             precision: "f32",
             repeats: args.repeats,
+            fma_peak_gflops_per_core: peak,
             timings,
         };
         let bytes = serde_json::to_vec_pretty(&rep)?;
@@ -180,6 +218,40 @@ fn time_glue(net: &LightGlue<f32>, k: usize, d: usize, repeats: usize) -> anyhow
         std::hint::black_box(net.forward(&in0, &in1)?);
         Ok(())
     })
+}
+
+/// Times each of [`GEMM_LAYERS`] as `nn::dense::linear` runs it (seeded inputs, one faer product
+/// on the rayon pool, bias added) and states its rate against `peak` (GFLOP/s of the cores used).
+fn time_gemm_layers(repeats: usize, peak: Option<f64>) -> anyhow::Result<Vec<Timing>> {
+    let mut rng = Rng::new(0);
+    let mut out = Vec::new();
+    for (n, k, m, what) in GEMM_LAYERS {
+        let mut fill =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| rng.uniform() as f32 - 0.5).collect() };
+        let x = ndarray::Array2::from_shape_vec((n, k), fill(n * k))?;
+        let w = ndarray::Array2::from_shape_vec((m, k), fill(m * k))?;
+        let b = ndarray::Array1::from_vec(fill(m));
+        let seconds = measure(repeats, || {
+            std::hint::black_box(linear(x.view(), w.view(), Some(b.view()))?);
+            Ok(())
+        })?;
+        let median = descsynth::pnp::metrics::median(&seconds).unwrap_or(f64::NAN);
+        let gflops = 2.0 * (n * k * m) as f64 / median * 1e-9;
+        let share = peak.map(|p| gflops / p);
+        let rate = match share {
+            Some(s) => format!("{gflops:.0} GFLOP/s, {:.0} % of peak", 100.0 * s),
+            None => format!("{gflops:.0} GFLOP/s"),
+        };
+        out.push(Timing {
+            component: Component::Gemm,
+            workload: format!("{n} x {k} -> {m}, {what}: {rate}"),
+            median_seconds: median,
+            seconds,
+            gflops: Some(gflops),
+            peak_share: share,
+        });
+    }
+    Ok(out)
 }
 
 fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
@@ -281,6 +353,7 @@ fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
                 s,
             )
         }
+        Component::Gemm => anyhow::bail!("the GEMM layers are timed by time_gemm_layers"),
         Component::Pnp => {
             let spec = PinholeSpec {
                 f: 525.0,
@@ -312,5 +385,7 @@ fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
         workload,
         median_seconds: descsynth::pnp::metrics::median(&seconds).unwrap_or(f64::NAN),
         seconds,
+        gflops: None,
+        peak_share: None,
     })
 }

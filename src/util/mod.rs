@@ -1,7 +1,8 @@
 //! Small shared utilities: a seeded random number generator, atomic file writes, progress bars,
-//! seeded benchmark workloads.
+//! seeded benchmark workloads, the measured float32 peak of a core.
 
 pub mod atomic;
+pub mod peak;
 pub mod progress;
 pub mod rng;
 pub mod workloads;
