@@ -253,12 +253,24 @@ impl<T: Real> HashGrid<T> {
         for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
             self.block_corners::<HW, false>(l, pb, &mut cb);
             let m = pb.len() / 3;
-            for k in 0..8 {
-                for i in 0..m {
-                    let r = cb.rows[k][i] as usize * 2;
-                    let t = &self.table[r..r + 2];
-                    tv[0][k][i] = t[0];
-                    tv[1][k][i] = t[1];
+            if m == LANES {
+                // a full block: a constant trip count, so the lane loop has no exit tests
+                for k in 0..8 {
+                    for i in 0..LANES {
+                        let r = cb.rows[k][i] as usize * 2;
+                        let t = &self.table[r..r + 2];
+                        tv[0][k][i] = t[0];
+                        tv[1][k][i] = t[1];
+                    }
+                }
+            } else {
+                for k in 0..8 {
+                    for i in 0..m {
+                        let r = cb.rows[k][i] as usize * 2;
+                        let t = &self.table[r..r + 2];
+                        tv[0][k][i] = t[0];
+                        tv[1][k][i] = t[1];
+                    }
                 }
             }
             let mut a = [T::zero(); LANES];
