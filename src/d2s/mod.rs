@@ -5,7 +5,7 @@
 //! - [`loss`]: coordinate, reliability and ACE "dyntanh" reprojection losses.
 //! - [`augment`]: DSAC*-style scale / roll / brightness augmentation of labelled images.
 //! - [`data`]: the on-disk training format (one `.npz` per image + `index.json`).
-//! - [`train`]: Adam training with the step schedule, checkpoints and bit-identical resume.
+//! - [`train`](mod@train): Adam training with the step schedule, checkpoints and bit-identical resume.
 
 pub mod augment;
 pub mod data;

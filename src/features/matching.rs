@@ -3,7 +3,7 @@
 //! reference reach `eta` (500 in the paper), and each matched synthetic keypoint is then labelled
 //! with the 3D point of the reference keypoint it matched (done by the pipeline from
 //! [`ReferenceMatches::reference_indices`]). Match counts per view are collected for the box plot
-//! of the paper's Fig. 6 ([`BoxStats`]).
+//! of the paper's Fig. 6 ([`BoxStats`](crate::report::BoxStats)).
 
 use crate::features::{KeypointSet, Matcher};
 use crate::nn::{NnError, NnResult};

@@ -237,7 +237,7 @@ impl<T: Real> SuperPoint<T> {
 /// Channel softmax of `1 x 65 x h x w` logits without the dustbin, depth-to-space 8: the
 /// `H x W` score map (`softmax(scores, 1)[:, :-1]`, then the permute/reshape of upstream).
 ///
-/// The softmax is `exp(x - max) / sum exp(x - max)` over the 65 channels ([`crate::nn::dense::softmax`]).
+/// The softmax is `exp(x - max) / sum exp(x - max)` over the 65 channels ([`crate::nn::dense::softmax`](fn@crate::nn::dense::softmax)).
 pub fn score_map<T: Real>(logits: &Array4<T>) -> NnResult<Array2<T>> {
     let (n, c, _, _) = logits.dim();
     if n != 1 || c != 65 {

@@ -275,7 +275,7 @@ impl<T: Real> NerfField<T> {
         self.grid.forward_batch(pos, &mut cache.enc);
     }
 
-    /// Forward over one chunk of `n` samples: normalised positions (`n x 3`, in [0,1]), unit
+    /// Forward over one chunk of `n` samples: normalised positions (`n x 3`, in `[0, 1]`), unit
     /// directions (`n x 3`), image ids (for the appearance embedding; `None` uses the mean
     /// embedding). Writes densities (`n`) and colours (`n x 3`).
     pub fn forward(

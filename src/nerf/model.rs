@@ -75,7 +75,7 @@ crate::util::from_str_by_name!(NovelAppearance, NerfError, |s| NerfError::Config
 ///
 /// The fields are private: `meta.field` is the field's configuration, the occupancy grid has
 /// `meta.occupancy_res` cells per side and the pose corrections one row per training view, so a
-/// model is made by training ([`crate::nerf::train`]) or [`NerfModel::load`]; the parameter
+/// model is made by training ([`crate::nerf::train`](mod@crate::nerf::train)) or [`NerfModel::load`]; the parameter
 /// values change through [`NerfModel::params_mut`], the free settings through their setters.
 pub struct NerfModel<T: Real = f32> {
     pub(in crate::nerf) meta: ModelMeta,

@@ -159,7 +159,7 @@ impl StepLr {
     }
 }
 
-/// Adam in the form instant-ngp and the NeRF trainer use ([`crate::nerf::train`]), for dense
+/// Adam in the form instant-ngp and the NeRF trainer use ([`crate::nerf::train`](mod@crate::nerf::train)), for dense
 /// parameters and for the rows of a table that a batch touched (instant-ngp's sparse update: rows
 /// the batch did not touch keep their parameters and moments, their moments are not decayed):
 ///

@@ -193,7 +193,7 @@ impl Canvas {
     }
 
     /// Draws `text` with the top of its line at `y` and its pen starting at `x`, in the face of
-    /// `scale` (1: 11 px, 2: 18 px; [`font`](super::font)).
+    /// `scale` (1: 11 px, 2: 18 px; [`font`]).
     pub fn text(&mut self, x: i64, y: i64, text: &str, scale: usize, c: Color) {
         glyph_pixels(text, scale, |pen, gx, gy, a| {
             self.blend(x + pen + gx, y + gy, c, a)

@@ -43,7 +43,7 @@ pub fn draw_rays(views: &[TrainingView], n: usize, seed: u64, step: usize) -> Ve
         .collect()
 }
 
-/// The samples of one chunk of supervised pixels ([`draw_chunk_samples`]): everything the loss of
+/// The samples of one chunk of supervised pixels (`draw_chunk_samples`): everything the loss of
 /// the chunk needs that is not a parameter. Sample distances are constants of the step (no
 /// gradient flows through sampling, as in nerfstudio), so the loss as a function of the
 /// parameters, including the pose corrections, is smooth for fixed samples

@@ -53,7 +53,7 @@ pub struct TrainOptions {
     pub occupancy_from_depth: bool,
     /// With a depth-seeded grid, also open the cells seen through pixels without depth (and not
     /// crossed by a depth ray), so that surfaces the depth camera missed can be learned
-    /// ([`OccupancyGrid::open_depth_holes`]).
+    /// ([`OccupancyGrid::open_depth_holes`](crate::nerf::occupancy::OccupancyGrid::open_depth_holes)).
     #[serde(default)]
     pub occupancy_open_holes: bool,
     /// Padding of the scene cube around the camera centres and depth points, as a fraction of
@@ -112,7 +112,7 @@ pub struct TrainOptions {
     #[serde(default)]
     pub mean_render_background: bool,
     /// Rays per pixel side of the held-out renders of [`train_with_eval`](super::trainer::train_with_eval)
-    /// ([`NerfModel::render_supersampled`]; 1 = one ray through the pixel centre).
+    /// ([`NerfModel::render_supersampled`](crate::nerf::NerfModel::render_supersampled); 1 = one ray through the pixel centre).
     #[serde(default = "one")]
     pub eval_supersample: usize,
     /// Pixel response in training: each supervised pixel's predicted colour is the mean of its

@@ -105,7 +105,7 @@ pub fn depth_points(
 
 /// Normalised rays of every `stride`-th pixel of every view: those without a depth measurement
 /// (origin, unit direction) and those with one (origin, unit direction, distance to the surface),
-/// for [`OccupancyGrid::open_depth_holes`].
+/// for [`OccupancyGrid::open_depth_holes`](crate::nerf::occupancy::OccupancyGrid::open_depth_holes).
 #[allow(clippy::type_complexity)]
 pub fn hole_and_depth_rays(
     views: &[TrainingView],

@@ -241,7 +241,7 @@ fn row_chunks(heads: usize, m: usize) -> usize {
 /// columns, a flash-attention style pass keeps per column a running maximum `c_j`, the sum
 /// `z_j = sum_i e^(s_ij - c_j)` and the accumulator `u_j = sum_i e^(s_ij - c_j) v_a,i` (one
 /// GEMM per block), rescaled by `e^(c_old - c_new)` when a column maximum grows. The rows of a
-/// head are split into a fixed number of chunks ([`row_chunks`], independent of the thread
+/// head are split into a fixed number of chunks (`row_chunks`, independent of the thread
 /// count) that run in parallel; their partial `(c, z, u)` are merged in chunk order, `out_b_j =
 /// sum_c e^(c_cj - c_j) u_cj / sum_c e^(c_cj - c_j) z_cj`, so results are bit-identical for any
 /// number of threads. No `M x N` buffer is allocated.

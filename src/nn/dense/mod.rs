@@ -5,9 +5,9 @@
 //! function is generic over [`crate::Real`]; matrix products go through [`crate::Real::gemm`]. No
 //! function reduces across threads: every output element is computed by one fixed sequence of
 //! operations, so results are bit-identical for any rayon thread count.
-//! - [`linear`]: `y = x W^T + b` (`torch.nn.Linear`).
+//! - [`linear`](mod@linear): `y = x W^T + b` (`torch.nn.Linear`).
 //! - [`activation`]: relu, gelu (erf form), sigmoid, log-sigmoid.
-//! - [`softmax`]: softmax and log-softmax over any axis, max-subtracted.
+//! - [`softmax`](mod@softmax): softmax and log-softmax over any axis, max-subtracted.
 //! - [`norm`]: layer norm with affine parameters.
 //! - [`matmul`]: einsum-style batched matrix products.
 //! - [`attention`]: scaled dot-product multi-head attention with an optional mask, tiled over

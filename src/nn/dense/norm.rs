@@ -69,7 +69,7 @@ fn lane_sum<T: Real>(x: &[T], f: impl Fn(T) -> T) -> T {
 }
 
 /// Layer norm of one row in place: `mean = sum x / C`, `var = sum (x - mean)^2 / C` (both with
-/// [`lane_sum`]), `x <- (x - mean) / sqrt(var + eps) * gamma + beta`.
+/// `lane_sum`), `x <- (x - mean) / sqrt(var + eps) * gamma + beta`.
 #[inline]
 pub fn layer_norm_row<T: Real>(row: &mut [T], gamma: &[T], beta: &[T], eps: T) {
     let inv_c = T::one() / T::of(row.len() as f64);

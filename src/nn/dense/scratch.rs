@@ -71,7 +71,7 @@ pub fn take<T: Real>(len: usize) -> Vec<T> {
 }
 
 /// Gives `v` back for a later [`take`] on this thread (freed instead when it is small or the
-/// thread already keeps [`MAX_BUFFERS`] buffers or [`MAX_BYTES`] bytes).
+/// thread already keeps `MAX_BUFFERS` buffers or `MAX_BYTES` bytes).
 pub fn recycle<T: Real>(v: Vec<T>) {
     let cap_bytes = v.capacity() * std::mem::size_of::<T>();
     if cap_bytes < MIN_BYTES {

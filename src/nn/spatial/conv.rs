@@ -649,7 +649,7 @@ pub type ChainLayer<'a, T> = (&'a Conv2d<T>, Option<&'a BatchNorm<T>>, Activatio
 const CHAIN_TILE: usize = 256;
 
 /// A chain of 1x1 stride-1 unpadded layers `act_L(bn_L(conv_L(... act_1(bn_1(conv_1(x))))))` on
-/// one `1 x C x H x W` image, evaluated tile by tile: every tile of [`CHAIN_TILE`] pixels runs
+/// one `1 x C x H x W` image, evaluated tile by tile: every tile of `CHAIN_TILE` pixels runs
 /// through all layers (sequential GEMMs `co x tile x ci` and the fused epilogues) while it is in
 /// cache, tiles in parallel, instead of one full-image GEMM and pass per layer. Each output is the
 /// same dot product over the input channels as in [`Conv2d::forward_fused`], computed by one

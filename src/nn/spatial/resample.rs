@@ -280,7 +280,7 @@ fn linear_taps<T: Real>(dst: usize, n_in: usize, n_out: usize) -> (usize, usize,
 
 /// `F.interpolate(x, size=(h_out, w_out), mode="bilinear", align_corners=False)`:
 /// `y = l0_h (l0_w x[h0, w0] + l1_w x[h0, w1]) + l1_h (l0_w x[h1, w0] + l1_w x[h1, w1])`
-/// with the taps of [`linear_taps`] per axis.
+/// with the taps of `linear_taps` per axis.
 pub fn interpolate_bilinear<T: Real>(x: &Array4<T>, size: (usize, usize)) -> NnResult<Array4<T>> {
     let (n, c, h, w) = x.dim();
     let (ho, wo) = size;
