@@ -228,83 +228,44 @@ fn max_cols_generic(x: &[f32], acc: &mut [f32]) {
 /// Coefficients of fdlibm's `s_erff.c` (Sun Microsystems, 1993, freely redistributable; the
 /// `libm` crate's `erff` uses the same), grouped by the range they serve.
 mod erf_coef {
+    /// The floats of the bit patterns `b`, in order.
+    const fn bits<const N: usize>(b: [u32; N]) -> [f32; N] {
+        let mut out = [0.0; N];
+        let mut i = 0;
+        while i < N {
+            out[i] = f32::from_bits(b[i]);
+            i += 1;
+        }
+        out
+    }
     pub const ERX: f32 = f32::from_bits(0x3f58560b);
     pub const EFX8: f32 = f32::from_bits(0x3f8375d4);
     // erf on |x| < 0.84375: x + x P(x^2) / Q(x^2)
-    pub const PP: [f32; 5] = [
-        f32::from_bits(0x3e0375d4),
-        f32::from_bits(0xbea66beb),
-        f32::from_bits(0xbce9528f),
-        f32::from_bits(0xbbbd1489),
-        f32::from_bits(0xb7c756b1),
-    ];
-    pub const QQ: [f32; 5] = [
-        f32::from_bits(0x3ecbbbce),
-        f32::from_bits(0x3d852a63),
-        f32::from_bits(0x3ba68116),
-        f32::from_bits(0x390aee49),
-        f32::from_bits(0xb684e21a),
-    ];
+    pub const PP: [f32; 5] = bits([0x3e0375d4, 0xbea66beb, 0xbce9528f, 0xbbbd1489, 0xb7c756b1]);
+    pub const QQ: [f32; 5] = bits([0x3ecbbbce, 0x3d852a63, 0x3ba68116, 0x390aee49, 0xb684e21a]);
     // erf on 0.84375 <= |x| < 1.25: erx + P(|x|-1) / Q(|x|-1)
-    pub const PA: [f32; 7] = [
-        f32::from_bits(0xbb1acdc6),
-        f32::from_bits(0x3ed46805),
-        f32::from_bits(0xbebe9208),
-        f32::from_bits(0x3ea2fe54),
-        f32::from_bits(0xbde31cc2),
-        f32::from_bits(0x3d1151b3),
-        f32::from_bits(0xbb0df9c0),
-    ];
-    pub const QA: [f32; 6] = [
-        f32::from_bits(0x3dd9f331),
-        f32::from_bits(0x3f0a5785),
-        f32::from_bits(0x3d931ae7),
-        f32::from_bits(0x3e013307),
-        f32::from_bits(0x3c5f6e13),
-        f32::from_bits(0x3c445aa3),
-    ];
+    pub const PA: [f32; 7] = bits([
+        0xbb1acdc6, 0x3ed46805, 0xbebe9208, 0x3ea2fe54, 0xbde31cc2, 0x3d1151b3, 0xbb0df9c0,
+    ]);
+    pub const QA: [f32; 6] = bits([
+        0x3dd9f331, 0x3f0a5785, 0x3d931ae7, 0x3e013307, 0x3c5f6e13, 0x3c445aa3,
+    ]);
     // erfc on 1.25 <= |x| < 1/0.35 (RA, SA) and 1/0.35 <= |x| (RB, SB), in 1/x^2; the RB/SB
     // sets are padded with a zero leading coefficient, which leaves Horner's result unchanged
-    pub const RA: [f32; 8] = [
-        f32::from_bits(0xbc21a093),
-        f32::from_bits(0xbf31a0b7),
-        f32::from_bits(0xc128f022),
-        f32::from_bits(0xc2798057),
-        f32::from_bits(0xc322658c),
-        f32::from_bits(0xc3389ae7),
-        f32::from_bits(0xc2a2932b),
-        f32::from_bits(0xc11d077e),
-    ];
-    pub const SA: [f32; 8] = [
-        f32::from_bits(0x419d35ce),
-        f32::from_bits(0x4309a863),
-        f32::from_bits(0x43d9486f),
-        f32::from_bits(0x442158c9),
-        f32::from_bits(0x43d6810b),
-        f32::from_bits(0x42d9451f),
-        f32::from_bits(0x40d23f7c),
-        f32::from_bits(0xbd777f97),
-    ];
-    pub const RB: [f32; 8] = [
-        f32::from_bits(0xbc21a092),
-        f32::from_bits(0xbf4c9dd4),
-        f32::from_bits(0xc18e104b),
-        f32::from_bits(0xc320a2ea),
-        f32::from_bits(0xc41f6441),
-        f32::from_bits(0xc480230b),
-        f32::from_bits(0xc3f1c275),
-        0.0,
-    ];
-    pub const SB: [f32; 8] = [
-        f32::from_bits(0x41f2b459),
-        f32::from_bits(0x43a2e571),
-        f32::from_bits(0x44c01759),
-        f32::from_bits(0x4547fdbb),
-        f32::from_bits(0x451f90ce),
-        f32::from_bits(0x43ed43a7),
-        f32::from_bits(0xc1b38712),
-        0.0,
-    ];
+    pub const RA: [f32; 8] = bits([
+        0xbc21a093, 0xbf31a0b7, 0xc128f022, 0xc2798057, 0xc322658c, 0xc3389ae7, 0xc2a2932b,
+        0xc11d077e,
+    ]);
+    pub const SA: [f32; 8] = bits([
+        0x419d35ce, 0x4309a863, 0x43d9486f, 0x442158c9, 0x43d6810b, 0x42d9451f, 0x40d23f7c,
+        0xbd777f97,
+    ]);
+    pub const RB: [f32; 8] = bits([
+        0xbc21a092, 0xbf4c9dd4, 0xc18e104b, 0xc320a2ea, 0xc41f6441, 0xc480230b, 0xc3f1c275, 0,
+    ]);
+    pub const SB: [f32; 8] = bits([
+        0x41f2b459, 0x43a2e571, 0x44c01759, 0x4547fdbb, 0x451f90ce, 0x43ed43a7, 0xc1b38712, 0,
+    ]);
 }
 
 /// `c[0] + t (c[1] + t (... + t c[n-1]))` with separate multiplies and adds (fdlibm's order).
