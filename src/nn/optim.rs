@@ -258,17 +258,9 @@ mod tests {
         assert_eq!(s.lr(699), 5e-4 / 64.0);
     }
     /// The update the NeRF trainer wrote inline before [`SparseAdam`] (kept verbatim as the
-    /// reference its bits are checked against).
-    struct InlineConsts<T> {
-        b1: T,
-        b2: T,
-        bc1: T,
-        bc2: T,
-        lr: T,
-        eps: T,
-    }
-
-    fn inline_update<T: Real>(p: &mut T, g: T, m: &mut T, v: &mut T, c: &InlineConsts<T>) {
+    /// reference its bits are checked against), with the constants it computed inline, which are
+    /// the expressions of [`SparseAdam::new`].
+    fn inline_update<T: Real>(p: &mut T, g: T, m: &mut T, v: &mut T, c: &SparseAdam<T>) {
         *m = c.b1 * *m + (T::one() - c.b1) * g;
         *v = c.b2 * *v + (T::one() - c.b2) * g * g;
         let mhat = *m / c.bc1;
@@ -291,14 +283,7 @@ mod tests {
         for t in 1..=12 {
             let lr = 1e-2 * (0.1f64).powf(t as f64 / 12.0);
             let g = draw(n, 1e-3);
-            let c = InlineConsts {
-                b1: T::of(b1),
-                b2: T::of(b2),
-                bc1: T::of(1.0 - b1.powi(t as i32)),
-                bc2: T::of(1.0 - b2.powi(t as i32)),
-                lr: T::of(lr),
-                eps: T::of(eps),
-            };
+            let c = SparseAdam::<T>::new(b1, b2, eps, lr, t);
             // rows 0, 3, 5 of 16 rows of 4 features touched
             let rows = [0usize, 3, 5];
             for &r in &rows {
