@@ -17,13 +17,13 @@ use crate::nn::optim::{Adam, AdamConfig, StepLr};
 use crate::nn::NnResult;
 use crate::util::rng::Rng;
 use crate::Real;
+use clap::ValueEnum;
 use ndarray::{Array2, ArrayD, IxDyn};
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Training presets: iteration budgets that fit a CPU, and upstream's.
-#[derive(
-    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 pub enum Preset {
     /// 300 iterations with the CPU-budget recipe (a CI run that lowers the loss).
     Ci,
@@ -34,7 +34,7 @@ pub enum Preset {
 }
 
 /// Everything that determines a training run.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
     pub iterations: u64,
     /// Base learning rate (upstream 5e-4).
@@ -96,17 +96,7 @@ fn is_one_image(b: &usize) -> bool {
 /// keypoints, three orders of magnitude below the ~1 m spread of the labels, and Adam needs many
 /// thousands of steps to grow it (docs/components/d2s.md). He initialisation keeps the variance
 /// through ReLU layers (~10 cm at initialisation).
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    clap::ValueEnum,
-    serde::Serialize,
-    serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 pub enum MappingInit {
     /// torch's default (upstream).
     #[default]
@@ -129,17 +119,7 @@ pub const MAPPING_INIT_STREAM: u64 = 0x6d61_7070;
 /// the scene's mean coordinate to the head's output for this reason; [`OutputInit::LabelMean`]
 /// does the same at initialisation only, so the architecture, the forward pass and the checkpoint
 /// format stay upstream's.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    clap::ValueEnum,
-    serde::Serialize,
-    serde::Deserialize,
-)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 pub enum OutputInit {
     /// torch's default uniform bias (upstream).
     #[default]
@@ -194,7 +174,7 @@ impl Preset {
 }
 
 /// Loss terms of one step.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StepLosses {
     pub coord: f64,
     pub reliability: f64,
@@ -203,7 +183,7 @@ pub struct StepLosses {
 }
 
 /// What a run reports (written as `report.json`).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainReport {
     pub config: TrainConfig,
     pub precision: String,
