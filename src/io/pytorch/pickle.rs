@@ -87,11 +87,27 @@ pub(super) enum Node {
     },
 }
 
-/// The pickle opcodes this reader understands (protocol 0-2 subset plus the protocol-4 framing and
-/// `STACK_GLOBAL` / `MEMOIZE` / `SHORT_BINUNICODE` that newer torch versions may emit).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[repr(u8)]
-pub enum Op {
+/// Declares [`Op`] and its byte lookup from one list of opcode names and bytes.
+macro_rules! opcodes {
+    ($(#[$doc:meta])* $($name:ident = $byte:expr,)*) => {
+        $(#[$doc])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        #[repr(u8)]
+        pub enum Op {
+            $($name = $byte,)*
+        }
+
+        impl Op {
+            fn from_byte(b: u8) -> Option<Op> {
+                [$(Op::$name),*].into_iter().find(|o| *o as u8 == b)
+            }
+        }
+    };
+}
+
+opcodes! {
+    /// The pickle opcodes this reader understands (protocol 0-2 subset plus the protocol-4 framing
+    /// and `STACK_GLOBAL` / `MEMOIZE` / `SHORT_BINUNICODE` that newer torch versions may emit).
     Proto = 0x80,
     Frame = 0x95,
     Stop = b'.',
@@ -136,59 +152,6 @@ pub enum Op {
     Memoize = 0x94,
     BinGet = b'h',
     LongBinGet = b'j',
-}
-
-impl Op {
-    fn from_byte(b: u8) -> Option<Op> {
-        use Op::*;
-        const ALL: [Op; 44] = [
-            Proto,
-            Frame,
-            Stop,
-            Mark,
-            Pop,
-            PopMark,
-            Dup,
-            None,
-            NewTrue,
-            NewFalse,
-            BinInt,
-            BinInt1,
-            BinInt2,
-            Long1,
-            BinFloat,
-            BinUnicode,
-            ShortBinUnicode,
-            BinUnicode8,
-            BinBytes,
-            ShortBinBytes,
-            EmptyTuple,
-            Tuple,
-            Tuple1,
-            Tuple2,
-            Tuple3,
-            EmptyList,
-            List,
-            Append,
-            Appends,
-            EmptyDict,
-            Dict,
-            SetItem,
-            SetItems,
-            Global,
-            StackGlobal,
-            Reduce,
-            Build,
-            NewObj,
-            BinPersId,
-            BinPut,
-            LongBinPut,
-            Memoize,
-            BinGet,
-            LongBinGet,
-        ];
-        ALL.iter().copied().find(|o| *o as u8 == b)
-    }
 }
 
 pub(super) struct Machine<'a> {
