@@ -44,6 +44,18 @@ fn per_ray(c: &descsynth::nerf::model::RenderCounts) -> String {
     )
 }
 
+/// Renders `view`'s pose at 640x480 and prints the time and the field evaluations per ray.
+fn time_big_render(model: &descsynth::nerf::NerfModel<f32>, view: &TrainingView) {
+    let big = view.camera.scaled(640, 480);
+    let t = Instant::now();
+    let r = model.render(&big, &view.pose).unwrap();
+    eprintln!(
+        "640x480 render: {:.2} s, {}",
+        t.elapsed().as_secs_f64(),
+        per_ray(&r.counts)
+    );
+}
+
 fn env<T: std::str::FromStr>(name: &str) -> Option<T> {
     std::env::var(name).ok().and_then(|v| v.parse().ok())
 }
@@ -212,14 +224,7 @@ fn tune_room() {
             heldout_psnr(&model, &views(5, 160, 120, split)).unwrap()
         );
     }
-    let big = test[0].camera.scaled(640, 480);
-    let t = Instant::now();
-    let r = model.render(&big, &test[0].pose).unwrap();
-    eprintln!(
-        "640x480 render: {:.2} s, {}",
-        t.elapsed().as_secs_f64(),
-        per_ray(&r.counts)
-    );
+    time_big_render(&model, &test[0]);
     if let Ok(dir) = std::env::var("NERF_SAVE") {
         let dir = std::path::PathBuf::from(dir);
         std::fs::create_dir_all(&dir).unwrap();
@@ -497,15 +502,8 @@ fn render_speed() {
     };
     let model = descsynth::nerf::model::NerfModel::<f32>::load(std::path::Path::new(&dir)).unwrap();
     let test = views(5, 160, 120, heldout_split());
-    let big = test[0].camera.scaled(640, 480);
     for _ in 0..env("NERF_REPEATS").unwrap_or(2) {
-        let t = Instant::now();
-        let r = model.render(&big, &test[0].pose).unwrap();
-        eprintln!(
-            "640x480 render: {:.2} s, {}",
-            t.elapsed().as_secs_f64(),
-            per_ray(&r.counts)
-        );
+        time_big_render(&model, &test[0]);
     }
 }
 
