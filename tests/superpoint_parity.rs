@@ -5,21 +5,10 @@
 
 mod common;
 
-use common::Source;
+use common::{arr, rel_err, Source};
 use descsynth::features::superpoint::{SuperPoint, SuperPointConfig};
-use descsynth::io::npz::Npz;
 use descsynth::Real;
-use ndarray::{Array4, ArrayD};
-
-fn arr(z: &Npz, name: &str) -> ArrayD<f64> {
-    z.get(name).expect(name).to_ndarray_f64()
-}
-
-/// max |a - b| / max |b|
-fn rel_err<T: Real>(a: impl IntoIterator<Item = T>, b: &ArrayD<f64>) -> f64 {
-    let b: Vec<f64> = b.iter().copied().collect();
-    common::rel_to_max(a.into_iter().map(|x| x.to_f64_lossless()), &b)
-}
+use ndarray::Array4;
 
 /// The source's SuperPoint settings (`config.json`: `superpoint`), and the image size (W, H).
 fn config(src: &Source) -> (SuperPointConfig, (usize, usize)) {
@@ -54,17 +43,12 @@ fn check<T: Real>(src: &Source, dense_tol: f64, out_tol: f64) {
         let img: Array4<T> = img.mapv(T::of).into_dimensionality().unwrap();
         let dense = net.dense(&img).unwrap();
         if i == 0 {
-            for (name, got) in [
+            let maps = [
                 ("dense_conv4b", &dense.conv4b),
                 ("dense_logits", &dense.logits),
                 ("dense_desc_raw", &dense.desc_raw),
-            ] {
-                let want = arr(&z, name);
-                assert_eq!(got.shape(), want.shape(), "{src}: {name}");
-                let e = rel_err(got.iter().copied(), &want);
-                eprintln!("{src}: {} {name}: rel err {e:.3e}", T::NAME);
-                assert!(e <= dense_tol, "{src}: {name}: {e:e}");
-            }
+            ];
+            common::check_dense(src, &z, &maps, dense_tol);
         }
         let kp = net.keypoints_from_dense(&dense, size).unwrap();
         let want_k = arr(&z, "keypoints");

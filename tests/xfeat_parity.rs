@@ -6,23 +6,14 @@
 
 mod common;
 
+use common::arr;
 use descsynth::features::xfeat::{XFeat, XFeatConfig};
 use descsynth::features::XFEAT_WEIGHTS;
 use descsynth::io::npz::Npz;
 use descsynth::io::weights::Weights;
 use descsynth::Real;
-use ndarray::{Array4, ArrayD};
+use ndarray::Array4;
 use std::path::Path;
-
-fn arr(z: &Npz, name: &str) -> ArrayD<f64> {
-    z.get(name).expect(name).to_ndarray_f64()
-}
-
-/// max |a - b| / max |b|
-fn rel_err<T: Real>(a: impl IntoIterator<Item = T>, b: &ArrayD<f64>) -> f64 {
-    let b: Vec<f64> = b.iter().copied().collect();
-    common::rel_to_max(a.into_iter().map(|x| x.to_f64_lossless()), &b)
-}
 
 fn image<T: Real>(z: &Npz) -> Array4<T> {
     let a = arr(z, "image_rgb_u8"); // H x W x 3
@@ -46,17 +37,12 @@ fn check<T: Real>(src: &common::Source, w: &Weights, tol: f64) {
         let (x, rh, rw) = net.preprocess(&img).unwrap();
         let dense = net.dense(&x).unwrap();
         if i == 0 {
-            for (name, got) in [
+            let maps = [
                 ("dense_descriptors_raw", &dense.descriptors_raw),
                 ("keypoint_logits", &dense.keypoint_logits),
                 ("reliability", &dense.reliability),
-            ] {
-                let want = arr(&z, name);
-                assert_eq!(got.shape(), want.shape(), "{src}: {name}");
-                let e = rel_err(got.iter().copied(), &want);
-                eprintln!("{src}: {} {name}: rel err {e:.3e}", T::NAME);
-                assert!(e <= tol, "{src}: {name}: {e:e}");
-            }
+            ];
+            common::check_dense(src, &z, &maps, tol);
         }
         let (h, w) = (img.dim().2, img.dim().3);
         let kp = net

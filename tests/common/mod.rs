@@ -260,6 +260,37 @@ pub fn rel_to_max(a: impl IntoIterator<Item = f64>, b: &[f64]) -> f64 {
     e / scale
 }
 
+/// Array `name` of `z` as float64 (panics naming it when absent).
+pub fn arr(z: &Npz, name: &str) -> ndarray::ArrayD<f64> {
+    z.get(name).expect(name).to_ndarray_f64()
+}
+
+/// [`rel_to_max`] of a result in either precision against float64 reference values.
+pub fn rel_err<T: descsynth::Real>(
+    a: impl IntoIterator<Item = T>,
+    b: &ndarray::ArrayD<f64>,
+) -> f64 {
+    let b: Vec<f64> = b.iter().copied().collect();
+    rel_to_max(a.into_iter().map(|x| x.to_f64_lossless()), &b)
+}
+
+/// Checks each dense map of `got` against the array of the same name in `z`: the same shape and
+/// a [`rel_err`] of at most `tol` (printed).
+pub fn check_dense<T: descsynth::Real>(
+    src: &Source,
+    z: &Npz,
+    got: &[(&str, &ndarray::Array4<T>)],
+    tol: f64,
+) {
+    for &(name, got) in got {
+        let want = arr(z, name);
+        assert_eq!(got.shape(), want.shape(), "{src}: {name}");
+        let e = rel_err(got.iter().copied(), &want);
+        eprintln!("{src}: {} {name}: rel err {e:.3e}", T::NAME);
+        assert!(e <= tol, "{src}: {name}: {e:e}");
+    }
+}
+
 /// Runs `f` inside a fresh rayon pool of `threads` threads (the determinism tests run the same
 /// work under 1 and 2 threads and compare bits).
 pub fn with_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
