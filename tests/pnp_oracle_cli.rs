@@ -109,14 +109,7 @@ fn oracle_pnp_on_the_reference_problems() {
                 .unwrap();
         let problems = meta["problems"].as_array().unwrap();
         assert_eq!(list.len(), problems.len(), "{src}");
-        // poselib's own count of problems within (5 cm, 1 deg)
-        let theirs = problems
-            .iter()
-            .filter(|m| {
-                m["poselib_center_err_m"].as_f64().unwrap() < 0.05
-                    && m["poselib_rot_err_deg"].as_f64().unwrap() < 1.0
-            })
-            .count();
+        let theirs = common::poselib_within_5cm_1deg(problems);
         let npz = Npz::read(&input).unwrap();
         let mut within = 0;
         for e in list {

@@ -52,14 +52,7 @@ fn check(src: &common::Source) {
     let (mut max_dc, mut max_dr) = (0.0f64, 0.0f64);
     let (mut ours_c, mut ours_r, mut theirs_c, mut theirs_r) = (vec![], vec![], vec![], vec![]);
     let count = meta.len();
-    // poselib's own count of problems within (5 cm, 1 deg), as recorded beside its poses
-    let recorded_ok = meta
-        .iter()
-        .filter(|m| {
-            m["poselib_center_err_m"].as_f64().unwrap() < 0.05
-                && m["poselib_rot_err_deg"].as_f64().unwrap() < 1.0
-        })
-        .count();
+    let recorded_ok = common::poselib_within_5cm_1deg(meta);
     for i in 0..count {
         let (p2, _) = npz
             .get_f64(&format!("p{i}_points2D"), &[None, Some(2)])

@@ -291,6 +291,18 @@ pub fn check_dense<T: descsynth::Real>(
     }
 }
 
+/// How many of the PnP reference problems (`pnp_problems.json`'s `problems`) poselib itself
+/// solved within 5 cm and 1 degree, as recorded beside its poses.
+pub fn poselib_within_5cm_1deg(problems: &[serde_json::Value]) -> usize {
+    problems
+        .iter()
+        .filter(|m| {
+            m["poselib_center_err_m"].as_f64().unwrap() < 0.05
+                && m["poselib_rot_err_deg"].as_f64().unwrap() < 1.0
+        })
+        .count()
+}
+
 /// Runs `f` inside a fresh rayon pool of `threads` threads (the determinism tests run the same
 /// work under 1 and 2 threads and compare bits).
 pub fn with_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
