@@ -16,6 +16,21 @@ fn max_abs_diff(a: &Npz, an: &str, b: &Npz, bn: &str) -> f64 {
         .fold(0.0, |m, (p, q)| m.max((p - q).abs()))
 }
 
+/// The keypoints of `got` are upstream's (`want`) exactly, the scores (array `scores`) within
+/// 1e-12 and the descriptors within 1e-9.
+fn assert_upstream_features(got: &Npz, want: &Npz, scores: &str, src: &common::Source) {
+    assert_eq!(
+        max_abs_diff(got, "keypoints", want, "keypoints"),
+        0.0,
+        "{src}"
+    );
+    assert!(max_abs_diff(got, scores, want, scores) < 1e-12, "{src}");
+    assert!(
+        max_abs_diff(got, "descriptors", want, "descriptors") < 1e-9,
+        "{src}"
+    );
+}
+
 /// `descsynth oracle <component> --weights W --input IO --output OUT FLAGS`; returns OUT's arrays.
 fn oracle(component: &str, weights: &std::path::Path, io: &std::path::Path, flags: &[&str]) -> Npz {
     let tmp = common::tmp_dir(&format!("{component}-cli"));
@@ -43,19 +58,7 @@ fn oracle_superpoint_reproduces_reference() {
         let io = src.path("superpoint_io1_f64.npz");
         let got = oracle("superpoint", &weights, &io, &["--max-keypoints", &max]);
         let want = src.npz("superpoint_io1_f64.npz");
-        assert_eq!(
-            max_abs_diff(&got, "keypoints", &want, "keypoints"),
-            0.0,
-            "{src}"
-        );
-        assert!(
-            max_abs_diff(&got, "keypoint_scores", &want, "keypoint_scores") < 1e-12,
-            "{src}"
-        );
-        assert!(
-            max_abs_diff(&got, "descriptors", &want, "descriptors") < 1e-9,
-            "{src}"
-        );
+        assert_upstream_features(&got, &want, "keypoint_scores", &src);
         std::fs::remove_dir_all(&tmp).ok();
     }
 }
@@ -72,19 +75,7 @@ fn oracle_xfeat_reproduces_reference() {
             &["--top-k", &top_k, "--detection-threshold", "0.05"],
         );
         let want = src.npz("xfeat_io1_f64.npz");
-        assert_eq!(
-            max_abs_diff(&got, "keypoints", &want, "keypoints"),
-            0.0,
-            "{src}"
-        );
-        assert!(
-            max_abs_diff(&got, "scores", &want, "scores") < 1e-12,
-            "{src}"
-        );
-        assert!(
-            max_abs_diff(&got, "descriptors", &want, "descriptors") < 1e-9,
-            "{src}"
-        );
+        assert_upstream_features(&got, &want, "scores", &src);
     }
 }
 
