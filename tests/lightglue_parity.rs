@@ -146,59 +146,48 @@ fn run<T: Real>(c: &Case) -> (f64, f64, usize) {
     (err, perr, mismatches)
 }
 
-#[test]
-fn superpoint_lightglue_f64_matches_upstream() {
-    for c in superpoint_cases() {
-        let (err, perr, mis) = run::<f64>(&c);
+/// Runs every case of `cases` in precision `T` and checks the log-assignment error against
+/// `max_err`, the assignment-probability error against `max_perr` (when given) and that the
+/// matches are upstream's; `name` labels the printed figures.
+fn check<T: Real>(cases: Vec<Case>, name: &str, max_err: f64, max_perr: Option<f64>) {
+    for c in cases {
+        let (err, perr, mis) = run::<T>(&c);
         let l = &c.label;
-        eprintln!("{l}: superpoint-lightglue f64: max rel err {err:.3e}, prob err {perr:.3e}, {mis} match mismatches");
-        assert!(err < 1e-7, "{l}: log_assignment error {err}");
+        eprintln!(
+            "{l}: {name} {}: max rel err {err:.3e}, prob err {perr:.3e}, {mis} match mismatches",
+            T::NAME
+        );
+        assert!(err < max_err, "{l}: log_assignment error {err}");
+        if let Some(max_perr) = max_perr {
+            assert!(perr < max_perr, "{l}: assignment probability error {perr}");
+        }
         assert_eq!(mis, 0, "{l}");
     }
+}
+
+#[test]
+fn superpoint_lightglue_f64_matches_upstream() {
+    check::<f64>(superpoint_cases(), "superpoint-lightglue", 1e-7, None);
 }
 
 #[test]
 fn superpoint_lightglue_f32_matches_upstream() {
-    for c in superpoint_cases() {
-        let (err, perr, mis) = run::<f32>(&c);
-        let l = &c.label;
-        eprintln!("{l}: superpoint-lightglue f32: max rel err {err:.3e}, prob err {perr:.3e}, {mis} match mismatches");
-        assert!(err < 1e-4, "{l}: log_assignment error {err}");
-        assert!(perr < 1e-4, "{l}: assignment probability error {perr}");
-        assert_eq!(mis, 0, "{l}");
-    }
+    check::<f32>(superpoint_cases(), "superpoint-lightglue", 1e-4, Some(1e-4));
 }
 
 #[test]
 fn lighterglue_f64_matches_upstream() {
-    for c in lighterglue_cases() {
-        let (err, perr, mis) = run::<f64>(&c);
-        let l = &c.label;
-        eprintln!(
-            "{l}: lighterglue f64: max rel err {err:.3e}, prob err {perr:.3e}, {mis} match mismatches"
-        );
-        assert!(err < 1e-7, "{l}: log_assignment error {err}");
-        assert_eq!(mis, 0, "{l}");
-    }
+    check::<f64>(lighterglue_cases(), "lighterglue", 1e-7, None);
 }
 
 #[test]
 fn lighterglue_f32_matches_upstream() {
-    for c in lighterglue_cases() {
-        let (err, perr, mis) = run::<f32>(&c);
-        let l = &c.label;
-        eprintln!(
-        "{l}: lighterglue f32: max rel err {err:.3e}, prob err {perr:.3e}, {mis} match mismatches"
-    );
-        // The released LighterGlue weights amplify float32 rounding on very unlikely pairs (log values
-        // near -30): kornia's own float32 forward on this input is 5.6e-4 off the float64 reference on
-        // log values and 2.3e-4 on the probabilities exp(S) (measured with torch 2 on this machine).
-        // Ours moves with the rounding path inside the same float32 noise band: 5.0e-4 / 9.6e-5, 6.2e-4 / 8.9e-5 (fused cross attention, lane-summed layer norm), 3.7e-4 /
-        // 2.6e-4 (plus the vectorised erf, within 1 ulp of libm's erff). 1-ulp differences in the
-        // GELUs alone move these figures that much, so the bound is 1.5x upstream's own float32 error; the
-        // matches stay identical.
-        assert!(err < 8.4e-4, "{l}: log_assignment error {err}");
-        assert!(perr < 3.5e-4, "{l}: assignment probability error {perr}");
-        assert_eq!(mis, 0, "{l}");
-    }
+    // The released LighterGlue weights amplify float32 rounding on very unlikely pairs (log values
+    // near -30): kornia's own float32 forward on this input is 5.6e-4 off the float64 reference on
+    // log values and 2.3e-4 on the probabilities exp(S) (measured with torch 2 on this machine).
+    // Ours moves with the rounding path inside the same float32 noise band: 5.0e-4 / 9.6e-5, 6.2e-4 / 8.9e-5 (fused cross attention, lane-summed layer norm), 3.7e-4 /
+    // 2.6e-4 (plus the vectorised erf, within 1 ulp of libm's erff). 1-ulp differences in the
+    // GELUs alone move these figures that much, so the bound is 1.5x upstream's own float32 error; the
+    // matches stay identical.
+    check::<f32>(lighterglue_cases(), "lighterglue", 8.4e-4, Some(3.5e-4));
 }
