@@ -10,6 +10,7 @@ use descsynth::geometry::camera::Camera;
 use descsynth::nerf::camera_opt::CameraOptConfig;
 use descsynth::nerf::field::FieldConfig;
 use descsynth::nerf::hashgrid::{HashGridConfig, HashVariant};
+use descsynth::nerf::model::ModelParamsMut;
 use descsynth::nerf::sh::ShConvention;
 use descsynth::nerf::train::{
     batch_gradients, batch_gradients_with_samples, draw_batch_samples, draw_rays, init_model,
@@ -94,60 +95,57 @@ fn check_training_loss_gradient(train_supersample: usize, random_background: boo
         .grid()
         .backward_table(&g.positions, &g.grad_enc, &mut gt, None);
     let loss = |m: &NerfModel<f64>| batch_gradients(m, &vs, &rays, &opts, 3).unwrap().loss;
-    let h = 1e-6;
-    let close = |fd: f64, an: f64, what: String| {
-        assert!(
-            (fd - an).abs() <= 1e-5 * fd.abs().max(an.abs()) + 1e-9,
-            "{what}: finite difference {fd} vs analytic {an}"
-        );
+    let check = |what: String, an: f64, nudge: &dyn Fn(ModelParamsMut<'_, f64>, f64)| {
+        check_derivative(&what, an, &model, &loss, nudge)
     };
     // the largest table gradients (rows the batch touched) and a spread of MLP weights
     let mut idx: Vec<usize> = (0..gt.len()).collect();
     idx.sort_by(|a, b| gt[*b].abs().partial_cmp(&gt[*a].abs()).unwrap());
     for &i in idx.iter().take(12) {
-        let (mut a, mut b) = (model.clone(), model.clone());
-        a.params_mut().field.table[i] += h;
-        b.params_mut().field.table[i] -= h;
-        close(
-            (loss(&a) - loss(&b)) / (2.0 * h),
-            gt[i],
-            format!("table[{i}]"),
-        );
+        check(format!("table[{i}]"), gt[i], &|p, d| p.field.table[i] += d);
     }
     for l in 0..2 {
         for i in (0..model.field().density_mlp().weights()[l].len()).step_by(11) {
-            let (mut a, mut b) = (model.clone(), model.clone());
-            a.params_mut().field.density_mlp[l][i] += h;
-            b.params_mut().field.density_mlp[l][i] -= h;
-            close(
-                (loss(&a) - loss(&b)) / (2.0 * h),
-                g.dense.density_mlp[l][i],
-                format!("density_mlp.{l}[{i}]"),
-            );
+            let an = g.dense.density_mlp[l][i];
+            check(format!("density_mlp.{l}[{i}]"), an, &|mut p, d| {
+                p.field.density_mlp[l][i] += d
+            });
         }
     }
     for l in 0..3 {
         for i in (0..model.field().color_mlp().weights()[l].len()).step_by(13) {
-            let (mut a, mut b) = (model.clone(), model.clone());
-            a.params_mut().field.color_mlp[l][i] += h;
-            b.params_mut().field.color_mlp[l][i] -= h;
-            close(
-                (loss(&a) - loss(&b)) / (2.0 * h),
-                g.dense.color_mlp[l][i],
-                format!("color_mlp.{l}[{i}]"),
-            );
+            let an = g.dense.color_mlp[l][i];
+            check(format!("color_mlp.{l}[{i}]"), an, &|mut p, d| {
+                p.field.color_mlp[l][i] += d
+            });
         }
     }
     for i in 0..model.field().appearance().len() {
-        let (mut a, mut b) = (model.clone(), model.clone());
-        a.params_mut().field.appearance[i] += h;
-        b.params_mut().field.appearance[i] -= h;
-        close(
-            (loss(&a) - loss(&b)) / (2.0 * h),
-            g.dense.appearance[i],
-            format!("appearance[{i}]"),
-        );
+        let an = g.dense.appearance[i];
+        check(format!("appearance[{i}]"), an, &|p, d| {
+            p.field.appearance[i] += d
+        });
     }
+}
+
+/// Checks the analytic derivative `an` of `loss` along the one parameter `nudge` moves (by its
+/// second argument) against the central difference `(loss(p + h) - loss(p - h)) / 2h`, h = 1e-6.
+fn check_derivative(
+    what: &str,
+    an: f64,
+    model: &NerfModel<f64>,
+    loss: &dyn Fn(&NerfModel<f64>) -> f64,
+    nudge: &dyn Fn(ModelParamsMut<'_, f64>, f64),
+) {
+    let h = 1e-6;
+    let (mut a, mut b) = (model.clone(), model.clone());
+    nudge(a.params_mut(), h);
+    nudge(b.params_mut(), -h);
+    let fd = (loss(&a) - loss(&b)) / (2.0 * h);
+    assert!(
+        (fd - an).abs() <= 1e-5 * fd.abs().max(an.abs()) + 1e-9,
+        "{what}: finite difference {fd} vs analytic {an}"
+    );
 }
 
 /// The gradient of the full loss (photometric + depth + distortion + the pose regulariser) with
@@ -178,19 +176,12 @@ fn pose_correction_gradient_matches_finite_differences_f64() {
     assert_eq!(g.loss.to_bits(), fused.loss.to_bits());
     assert_eq!(g.camera, fused.camera);
     assert!(g.camera.iter().any(|v| v.abs() > 1e-4), "{:?}", g.camera);
-    let h = 1e-6;
+    let loss = |m: &NerfModel<f64>| batch_gradients_with_samples(m, &samples, &opts).loss;
     for i in 0..12 {
-        let (mut a, mut b) = (model.clone(), model.clone());
-        a.params_mut().camera_adjust[i] += h;
-        b.params_mut().camera_adjust[i] -= h;
-        let fd = (batch_gradients_with_samples(&a, &samples, &opts).loss
-            - batch_gradients_with_samples(&b, &samples, &opts).loss)
-            / (2.0 * h);
-        let an = g.camera[i];
-        assert!(
-            (fd - an).abs() <= 1e-5 * fd.abs().max(an.abs()) + 1e-9,
-            "camera_adjust[{i}]: finite difference {fd} vs analytic {an}"
-        );
+        let what = format!("camera_adjust[{i}]");
+        check_derivative(&what, g.camera[i], &model, &loss, &|p, d| {
+            p.camera_adjust[i] += d
+        });
     }
 }
 
