@@ -105,6 +105,18 @@ fn small_config(iterations: u64) -> TrainConfig {
     }
 }
 
+/// [`small_config`] with the reprojection term switched on after the fraction `start_apply` of
+/// the run.
+fn reprojecting_config(iterations: u64, start_apply: f64) -> TrainConfig {
+    TrainConfig {
+        reprojection: descsynth::d2s::ReprojectionConfig {
+            start_apply,
+            ..Default::default()
+        },
+        ..small_config(iterations)
+    }
+}
+
 #[test]
 fn recipe_initialisation_and_schedule() {
     let set = synthetic_set(6, 30, 4, 10);
@@ -333,13 +345,7 @@ fn training_lowers_the_coordinate_error() {
 #[test]
 fn resume_is_bit_identical() {
     let set = synthetic_set(3, 20, 4, 12);
-    let cfg = TrainConfig {
-        reprojection: descsynth::d2s::ReprojectionConfig {
-            start_apply: 0.5,
-            ..Default::default()
-        },
-        ..small_config(20)
-    };
+    let cfg = reprojecting_config(20, 0.5);
     let a = tmpdir("resume-a");
     let (full, _) = train::<f64>(&set, &a, &cfg, false).unwrap();
     let b = tmpdir("resume-b");
@@ -501,13 +507,7 @@ fn fresh_state(cfg: &TrainConfig, set: &TrainingSet) -> TrainState<f64> {
 #[test]
 fn batch_gradient_is_the_mean_of_the_images_gradients() {
     let set = synthetic_set(11, 24, 5, 10);
-    let cfg = TrainConfig {
-        reprojection: descsynth::d2s::ReprojectionConfig {
-            start_apply: 0.0,
-            ..Default::default()
-        },
-        ..small_config(10)
-    };
+    let cfg = reprojecting_config(10, 0.0);
     let st = fresh_state(&cfg, &set);
     let imgs: Vec<&TrainingImage> = [0usize, 3, 1].iter().map(|&i| &set.images[i]).collect();
     let (mean_loss, mean_grad) = batch_gradients(&st.model, &imgs, &cfg, 2).unwrap();
