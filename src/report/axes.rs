@@ -65,6 +65,17 @@ impl Axis {
         }
     }
 
+    /// The x axis of `n` categories (at least one) at x = 0, 1, ..., n - 1, with 0.6 of a
+    /// category's width beside the first and 0.4 beside the last.
+    pub fn categories(n: usize) -> Axis {
+        let n = n.max(1) as f64;
+        Axis {
+            lo: -0.6,
+            hi: n - 0.4,
+            log: false,
+        }
+    }
+
     /// Position of `v` along the axis as a fraction (0 at `lo`, 1 at `hi`).
     pub fn frac(&self, v: f64) -> f64 {
         if self.log {

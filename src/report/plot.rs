@@ -191,10 +191,7 @@ impl LinePlot {
     /// Draws the plot.
     pub fn render(&self) -> Canvas {
         let f = self.frame();
-        let c0 = &self.common;
-        let mut c = c0.canvas(&f, None);
-        let mut legend = Vec::new();
-        for s in &self.series {
+        render_series(&self.common, &f, &self.series, |c, s| {
             let mut prev: Option<(f64, f64)> = None;
             for &(x, y) in &s.points {
                 let ok = x.is_finite() && y.is_finite() && (!self.log_x || x > 0.0);
@@ -204,7 +201,7 @@ impl LinePlot {
                 }
                 let p = (f.px(x), f.py(y));
                 if let Some(q) = prev {
-                    clipped_line(&mut c, &f, q, p, self.line_width, s.color);
+                    clipped_line(c, &f, q, p, self.line_width, s.color);
                 }
                 if let Some(m) = s.marker {
                     if f.inside(p.0, p.1) {
@@ -213,12 +210,36 @@ impl LinePlot {
                 }
                 prev = Some(p);
             }
-            let key = s.marker.map(LegendKey::Marker).unwrap_or(LegendKey::Line);
-            legend.push((s.name.clone(), s.color, key));
-        }
-        f.draw_legend(&mut c, &legend, c0.legend);
-        c
+            s.marker.map(LegendKey::Marker).unwrap_or(LegendKey::Line)
+        })
     }
+}
+
+/// The canvas of a plot of `series` in frame `f`: axes, then each series drawn by `draw` (which
+/// returns the series' legend key), in order, then the legend.
+fn render_series(
+    common: &Common,
+    f: &Frame,
+    series: &[Series],
+    mut draw: impl FnMut(&mut Canvas, &Series) -> LegendKey,
+) -> Canvas {
+    let mut c = common.canvas(f, None);
+    let mut legend = Vec::new();
+    for s in series {
+        let key = draw(&mut c, s);
+        legend.push((s.name.clone(), s.color, key));
+    }
+    f.draw_legend(&mut c, &legend, common.legend);
+    c
+}
+
+/// The x tick labels of categories `names`: the i-th at x = i (see [`Axis::categories`]).
+fn category_labels<'a>(names: impl IntoIterator<Item = &'a String>) -> Vec<(f64, String)> {
+    names
+        .into_iter()
+        .enumerate()
+        .map(|(i, name)| (i as f64, name.clone()))
+        .collect()
 }
 
 /// Draws the part of segment a-b inside the plot area (Liang-Barsky clipping).
@@ -362,10 +383,7 @@ impl ScatterPlot {
     /// Draws the plot.
     pub fn render(&self) -> Canvas {
         let f = self.frame();
-        let c0 = &self.common;
-        let mut c = c0.canvas(&f, None);
-        let mut legend = Vec::new();
-        for s in &self.series {
+        render_series(&self.common, &f, &self.series, |c, s| {
             let m = s.marker.unwrap_or(Marker::Disc);
             for &(x, y) in &s.points {
                 if x.is_finite() && y.is_finite() {
@@ -375,10 +393,8 @@ impl ScatterPlot {
                     }
                 }
             }
-            legend.push((s.name.clone(), s.color, LegendKey::Marker(m)));
-        }
-        f.draw_legend(&mut c, &legend, c0.legend);
-        c
+            LegendKey::Marker(m)
+        })
     }
 }
 
@@ -478,12 +494,7 @@ impl BoxPlot {
 
     /// The frame this plot is drawn in (group i sits at x = i).
     pub fn frame(&self) -> Frame {
-        let n = self.groups.len().max(1) as f64;
-        let x = Axis {
-            lo: -0.6,
-            hi: n - 0.4,
-            log: false,
-        };
+        let x = Axis::categories(self.groups.len());
         let vals = self
             .groups
             .iter()
@@ -497,12 +508,7 @@ impl BoxPlot {
     pub fn render(&self) -> Canvas {
         let f = self.frame();
         let c0 = &self.common;
-        let labels: Vec<(f64, String)> = self
-            .groups
-            .iter()
-            .enumerate()
-            .map(|(i, g)| (i as f64, g.0.clone()))
-            .collect();
+        let labels = category_labels(self.groups.iter().map(|g| &g.0));
         let mut c = c0.canvas(&f, Some(&labels));
         let (l, _, r, _) = f.area;
         let mut legend = Vec::new();
@@ -587,12 +593,7 @@ impl BarPlot {
 
     /// The frame this plot is drawn in (category i at x = i; y always includes 0).
     pub fn frame(&self) -> Frame {
-        let n = self.categories.len().max(1) as f64;
-        let x = Axis {
-            lo: -0.6,
-            hi: n - 0.4,
-            log: false,
-        };
+        let x = Axis::categories(self.categories.len());
         let vals = self
             .series
             .iter()
@@ -611,13 +612,7 @@ impl BarPlot {
     pub fn render(&self) -> Canvas {
         let f = self.frame();
         let c0 = &self.common;
-        let labels: Vec<(f64, String)> = self
-            .categories
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (i as f64, s.clone()))
-            .collect();
-        let mut c = c0.canvas(&f, Some(&labels));
+        let mut c = c0.canvas(&f, Some(&category_labels(&self.categories)));
         let ns = self.series.len().max(1) as f64;
         let group_w = 0.8;
         let bar_w = group_w / ns;
