@@ -188,6 +188,25 @@ fn train_render_eval_on_a_generated_room() {
     assert_eq!(e2["supersample"], 2);
     let p2 = e2["mean_psnr"].as_f64().unwrap();
     assert!(p2 > 5.0 && p2 < 60.0 && p2 != p, "{p2} vs {p}");
+    // fewer rendering steps than the model's: recorded, and a different render
+    let model_steps = e["render_steps"].as_u64().unwrap();
+    assert!(model_steps > 16, "{e}");
+    let e16 = eval(&["--render-steps", "16"], &root.join("eval_rs16"));
+    assert_eq!(e16["render_steps"], 16);
+    assert_ne!(e16["mean_psnr"], e["mean_psnr"]);
+    for bad in ["0", "2.5", "many"] {
+        let out = run_eval(&["--render-steps", bad], &root.join("eval_rs_bad"));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("--render-steps") && err.contains(bad),
+            "{bad}: {err}"
+        );
+        let err = common::run_err(&mut render(
+            &["--render-steps", bad],
+            &root.join("render_bad"),
+        ));
+        assert!(err.contains("--render-steps"), "{bad}: {err}");
+    }
     let side = image::open(ev.join("seq-02/frame-000000.side.png")).unwrap();
     assert_eq!((side.width(), side.height()), (96, 24));
 

@@ -199,6 +199,11 @@ pub struct RenderArgs {
     /// Rays per pixel side (k x k stratified sub-pixel rays averaged, 1..=8; 1 = pixel centre).
     #[arg(long, default_value_t = 1, value_parser = parse_supersample)]
     pub supersample: usize,
+    /// Rendering steps across the scene cube's diagonal, overriding the model's (the real-data
+    /// and laptop presets train with 512): fewer steps render faster and coarser (RedKitchen,
+    /// docs/components/nerf.md: 384 and 320 steps cost about 0.05 and 0.1 dB).
+    #[arg(long, value_parser = parse_render_steps)]
+    pub render_steps: Option<usize>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -228,6 +233,21 @@ pub struct EvalArgs {
     /// Override the model's novel-view appearance (`mean`, `nearest` or `blend`).
     #[arg(long)]
     pub novel_appearance: Option<String>,
+    /// Rendering steps across the scene cube's diagonal, overriding the model's (the real-data
+    /// and laptop presets train with 512): fewer steps render faster and coarser (RedKitchen,
+    /// docs/components/nerf.md: 384 and 320 steps cost about 0.05 and 0.1 dB).
+    #[arg(long, value_parser = parse_render_steps)]
+    pub render_steps: Option<usize>,
+}
+
+/// Parses a number of rendering steps: a whole number of at least 1.
+fn parse_render_steps(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!(
+            "'{s}' is not a whole number of steps of at least 1"
+        )),
+    }
 }
 
 /// Parses a supersampling factor: an integer in `1..=MAX_SUPERSAMPLE`.
@@ -529,7 +549,10 @@ fn stem(name: &str) -> String {
 }
 
 fn render(a: RenderArgs) -> anyhow::Result<()> {
-    let model = NerfModel::<f32>::load(&a.model)?;
+    let mut model = NerfModel::<f32>::load(&a.model)?;
+    if let Some(n) = a.render_steps {
+        model.sampler_mut().render_steps = n;
+    }
     let cam = model_camera(&model, a.size)?;
     let poses = read_pose_list(&a.poses)?;
     let pb = progress::bar(poses.len() as u64, "nerf render");
@@ -628,6 +651,8 @@ struct FrameEval {
 struct EvalReport {
     /// Rays per pixel side of the renders.
     supersample: usize,
+    /// Rendering steps across the cube's diagonal (`None` for `--points-from`).
+    render_steps: Option<usize>,
     frames: Vec<FrameEval>,
     mean_psnr: f64,
     mean_ssim: f64,
@@ -648,6 +673,9 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
             let mut model = NerfModel::<f32>::load(m)?;
             if let Some(na) = &a.novel_appearance {
                 model.set_novel_appearance(na.parse()?);
+            }
+            if let Some(n) = a.render_steps {
+                model.sampler_mut().render_steps = n;
             }
             let cam = model_camera(&model, None)?;
             (Source::Nerf(Box::new(model)), cam)
@@ -753,6 +781,17 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let mean = |f: &dyn Fn(&FrameEval) -> f64| frames.iter().map(f).sum::<f64>() / n;
     let report = EvalReport {
         supersample: a.supersample,
+        render_steps: match &source {
+            Source::Nerf(model) => {
+                let s = &model.meta().sampler;
+                Some(if s.render_steps > 0 {
+                    s.render_steps
+                } else {
+                    s.march_steps
+                })
+            }
+            Source::Points(_) => None,
+        },
         mean_psnr: mean(&|f| f.psnr),
         mean_ssim: mean(&|f| f.ssim),
         mean_psnr_valid_depth: mean(&|f| f.psnr_valid_depth),
