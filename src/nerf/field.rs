@@ -597,7 +597,6 @@ impl<T: Real> NerfField<T> {
     ) {
         let n = rays.offsets.last().copied().unwrap_or(0);
         let nr = rays.dirs.len();
-        let dout = self.density_mlp.out_dim();
         let gd = self.config.geo_features;
         let ad = self.config.appearance_dim;
         let hidden = self.color_mlp.dims[1];
@@ -730,22 +729,13 @@ impl<T: Real> NerfField<T> {
             &mut dg,
             false,
         );
-        g.clear();
-        g.resize(n * dout, T::zero());
-        let clamp = T::of(TRUNC_EXP_MAX);
-        let h = &cache.density_acts[cache.density_acts.len() - 1];
-        for i in 0..n {
-            g[i * dout] = grad_density[i] * h[i * dout].min(clamp).exp();
-            g[i * dout + 1..i * dout + 1 + gd].copy_from_slice(&dg[i * gd..(i + 1) * gd]);
-        }
-        self.density_mlp.backward(
-            &cache.enc,
-            n,
-            &cache.density_acts,
+        self.density_backward(
+            cache,
             &mut g,
-            &mut cache.scratch_b,
-            &mut grads.density_mlp,
-            Some(grad_enc),
+            &grad_density[..n],
+            (&dg, gd, 0),
+            grads,
+            grad_enc,
         );
         cache.scratch_a = g;
         cache.grad_color_in = block;
@@ -780,7 +770,6 @@ impl<T: Real> NerfField<T> {
         grad_enc: &mut [T],
     ) {
         let n = density.len();
-        let dout = self.density_mlp.out_dim();
         let geo = self.config.geo_features;
         let ad = self.config.appearance_dim;
         let cin = self.color_mlp.in_dim();
@@ -798,18 +787,9 @@ impl<T: Real> NerfField<T> {
             &mut grads.color_mlp,
             Some(&mut gin),
         );
-        // gradient w.r.t. the density MLP's output
-        g.clear();
-        g.resize(n * dout, T::zero());
-        let clamp = T::of(TRUNC_EXP_MAX);
-        let h = &cache.density_acts[cache.density_acts.len() - 1];
-        for i in 0..n {
-            let raw = h[i * dout];
-            g[i * dout] = grad_density[i] * raw.min(clamp).exp();
-            g[i * dout + 1..i * dout + 1 + geo]
-                .copy_from_slice(&gin[i * cin + SH_DIM..i * cin + SH_DIM + geo]);
-            if ad > 0 {
-                if let Some(ids) = images {
+        if ad > 0 {
+            if let Some(ids) = images {
+                for i in 0..n {
                     let id = ids[i] as usize;
                     for k in 0..ad {
                         grads.appearance[id * ad + k] += gin[i * cin + SH_DIM + geo + k];
@@ -817,17 +797,56 @@ impl<T: Real> NerfField<T> {
                 }
             }
         }
+        self.density_backward(
+            cache,
+            &mut g,
+            &grad_density[..n],
+            (&gin, cin, SH_DIM),
+            grads,
+            grad_enc,
+        );
+        cache.scratch_a = g;
+        cache.grad_color_in = gin;
+    }
+
+    /// The density network's backward from `dL/d sigma` (`grad_density`, one per sample of the
+    /// chunk) and
+    /// `dL/d g` of the geometry features (`geo = (values, stride, offset)`: sample `i`'s at
+    /// `values[i stride + offset..]`). The gradient at the network's output is
+    /// `[dL/d sigma exp(min(h_0, TRUNC_EXP_MAX)), dL/d g]` (`sigma = trunc_exp(h_0)`), written into
+    /// `g` (`n x out`); adds the weight gradients into `grads` and writes `dL/d encoding` into
+    /// `grad_enc`.
+    fn density_backward(
+        &self,
+        cache: &mut FieldCache<T>,
+        g: &mut Vec<T>,
+        grad_density: &[T],
+        geo: (&[T], usize, usize),
+        grads: &mut DenseGrads<T>,
+        grad_enc: &mut [T],
+    ) {
+        let n = grad_density.len();
+        let dout = self.density_mlp.out_dim();
+        let gd = self.config.geo_features;
+        let (values, stride, offset) = geo;
+        g.clear();
+        g.resize(n * dout, T::zero());
+        let clamp = T::of(TRUNC_EXP_MAX);
+        let h = &cache.density_acts[cache.density_acts.len() - 1];
+        for i in 0..n {
+            g[i * dout] = grad_density[i] * h[i * dout].min(clamp).exp();
+            let at = i * stride + offset;
+            g[i * dout + 1..i * dout + 1 + gd].copy_from_slice(&values[at..at + gd]);
+        }
         self.density_mlp.backward(
             &cache.enc,
             n,
             &cache.density_acts,
-            &mut g,
+            g,
             &mut cache.scratch_b,
             &mut grads.density_mlp,
             Some(grad_enc),
         );
-        cache.scratch_a = g;
-        cache.grad_color_in = gin;
     }
 
     /// `dL/d direction` of each sample of the last [`NerfField::backward`] on this `cache`

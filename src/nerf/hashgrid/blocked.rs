@@ -253,25 +253,11 @@ impl<T: Real> HashGrid<T> {
         for (bi, pb) in pos.chunks(3 * LANES).enumerate() {
             self.block_corners::<HW, false>(l, pb, &mut cb);
             let m = pb.len() / 3;
+            // a full block with a constant trip count, so that its lane loop has no exit tests
             if m == LANES {
-                // a full block: a constant trip count, so the lane loop has no exit tests
-                for k in 0..8 {
-                    for i in 0..LANES {
-                        let r = cb.rows[k][i] as usize * 2;
-                        let t = &self.table[r..r + 2];
-                        tv[0][k][i] = t[0];
-                        tv[1][k][i] = t[1];
-                    }
-                }
+                self.gather_f2::<true>(&cb, m, &mut tv);
             } else {
-                for k in 0..8 {
-                    for i in 0..m {
-                        let r = cb.rows[k][i] as usize * 2;
-                        let t = &self.table[r..r + 2];
-                        tv[0][k][i] = t[0];
-                        tv[1][k][i] = t[1];
-                    }
-                }
+                self.gather_f2::<false>(&cb, m, &mut tv);
             }
             let mut a = [T::zero(); LANES];
             let mut b = [T::zero(); LANES];
@@ -285,6 +271,26 @@ impl<T: Real> HashGrid<T> {
                 let o = (bi * LANES + i) * stride + off;
                 out[o] = a[i];
                 out[o + 1] = b[i];
+            }
+        }
+    }
+
+    /// The two table values of each corner of the first `m` lanes of a block (`FULL`: all
+    /// [`LANES`], as a constant), `tv[f][k][i]`.
+    #[inline(always)]
+    fn gather_f2<const FULL: bool>(
+        &self,
+        cb: &CornerBlock<T>,
+        m: usize,
+        tv: &mut [[[T; LANES]; 8]; 2],
+    ) {
+        let lanes = if FULL { LANES } else { m };
+        for k in 0..8 {
+            for i in 0..lanes {
+                let r = cb.rows[k][i] as usize * 2;
+                let t = &self.table[r..r + 2];
+                tv[0][k][i] = t[0];
+                tv[1][k][i] = t[1];
             }
         }
     }
@@ -316,13 +322,10 @@ impl<T: Real> HashGrid<T> {
                     acc[d][i] = gp[3 * p + d];
                 }
             }
-            for k in 0..8 {
-                for i in 0..m {
-                    let r = cb.rows[k][i] as usize * 2;
-                    let t = &self.table[r..r + 2];
-                    tv[0][k][i] = t[0];
-                    tv[1][k][i] = t[1];
-                }
+            if m == LANES {
+                self.gather_f2::<true>(&cb, m, &mut tv);
+            } else {
+                self.gather_f2::<false>(&cb, m, &mut tv);
             }
             for k in 0..8 {
                 for i in 0..LANES {
