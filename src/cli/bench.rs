@@ -173,8 +173,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .unwrap_or_default();
         for t in ts {
             println!(
-                "{:<14} {:<52} {:>10.3} s",
-                name, t.workload, t.median_seconds
+                "{:<14} {:<52} {:>12}",
+                name,
+                t.workload,
+                seconds_text(t.median_seconds)
             );
             timings.push(t);
         }
@@ -195,6 +197,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// A duration for the table: seconds, or milliseconds below a tenth of a second.
+fn seconds_text(s: f64) -> String {
+    if s < 0.1 {
+        format!("{:.3} ms", s * 1e3)
+    } else {
+        format!("{s:.3} s")
+    }
 }
 
 /// One warm-up call of `f`, then `repeats` timed calls.
