@@ -782,14 +782,7 @@ fn eval(a: EvalArgs) -> anyhow::Result<()> {
     let report = EvalReport {
         supersample: a.supersample,
         render_steps: match &source {
-            Source::Nerf(model) => {
-                let s = &model.meta().sampler;
-                Some(if s.render_steps > 0 {
-                    s.render_steps
-                } else {
-                    s.march_steps
-                })
-            }
+            Source::Nerf(model) => Some(model.meta().sampler.effective_render_steps()),
             Source::Points(_) => None,
         },
         mean_psnr: mean(&|f| f.psnr),

@@ -475,13 +475,21 @@ impl<T: Real> NerfField<T> {
     /// The columns of the first colour layer that multiply the geometry features, `W_g`
     /// (`hidden x geo_features`, row-major), into `out`.
     fn geometry_block_weights(&self, out: &mut Vec<T>) {
+        let gd = self.config.geo_features;
+        self.first_layer_columns(std::slice::from_ref(&(SH_DIM..SH_DIM + gd)), out);
+    }
+
+    /// The columns `ranges` (in order) of every row of the first colour layer's weights
+    /// (`hidden x in`, row-major), one row after the other, into `out`.
+    fn first_layer_columns(&self, ranges: &[std::ops::Range<usize>], out: &mut Vec<T>) {
         let hidden = self.color_mlp.dims[1];
         let cin = self.color_mlp.in_dim();
-        let gd = self.config.geo_features;
         let w1 = &self.color_mlp.weights[0];
         out.clear();
-        for j in 0..hidden {
-            out.extend_from_slice(&w1[j * cin + SH_DIM..j * cin + SH_DIM + gd]);
+        for row in w1.chunks_exact(cin).take(hidden) {
+            for r in ranges {
+                out.extend_from_slice(&row[r.clone()]);
+            }
         }
     }
 
@@ -567,15 +575,9 @@ impl<T: Real> NerfField<T> {
     /// The columns of the first colour layer that multiply the direction and the embedding,
     /// `[W_s | W_a]` (`hidden x (16 + appearance_dim)`, row-major), into `out`.
     fn ray_block_weights(&self, out: &mut Vec<T>) {
-        let hidden = self.color_mlp.dims[1];
         let cin = self.color_mlp.in_dim();
         let gd = self.config.geo_features;
-        let w1 = &self.color_mlp.weights[0];
-        out.clear();
-        for j in 0..hidden {
-            out.extend_from_slice(&w1[j * cin..j * cin + SH_DIM]);
-            out.extend_from_slice(&w1[j * cin + SH_DIM + gd..(j + 1) * cin]);
-        }
+        self.first_layer_columns(&[0..SH_DIM, SH_DIM + gd..cin], out);
     }
 
     /// Backward of [`NerfField::forward_rays`] (the same gradients as [`NerfField::backward`] up

@@ -75,14 +75,19 @@ pub struct SamplerConfig {
 }
 
 impl SamplerConfig {
-    /// The rendering step `dt = sqrt(3) size / render_steps` (`march_steps` when `render_steps` is 0).
-    pub fn render_dt(&self, scene: &SceneBox) -> f64 {
-        let steps = if self.render_steps > 0 {
+    /// The steps across the cube diagonal a render takes: `render_steps`, or `march_steps` when
+    /// `render_steps` is 0.
+    pub fn effective_render_steps(&self) -> usize {
+        if self.render_steps > 0 {
             self.render_steps
         } else {
             self.march_steps
-        };
-        3f64.sqrt() * scene.size / steps.max(1) as f64
+        }
+    }
+
+    /// The rendering step `dt = sqrt(3) size / steps` ([`SamplerConfig::effective_render_steps`]).
+    pub fn render_dt(&self, scene: &SceneBox) -> f64 {
+        3f64.sqrt() * scene.size / self.effective_render_steps().max(1) as f64
     }
 }
 
