@@ -101,7 +101,8 @@ struct Report {
     cpu: String,
     precision: &'static str,
     repeats: usize,
-    /// Measured f32 FMA peak of one core with this ISA's vectors, GFLOP/s (`None` for scalar).
+    /// Measured f32 FMA peak of one core with this ISA's vectors, GFLOP/s (`None` for scalar, or
+    /// when the GEMM layers are not timed).
     fma_peak_gflops_per_core: Option<f64>,
     timings: Vec<Timing>,
 }
@@ -152,22 +153,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     println!("cpu: {cpu}; kernels: {isa} (GEMM: faer's own choice for this CPU)");
     println!("{:<14} {:<52} {:>12}", "component", "workload", "median");
-    let peak = descsynth::util::peak::fma_peak_flops(isa, 20_000_000, 5).map(|f| f * 1e-9);
-    match peak {
-        Some(p) => println!(
-            "f32 peak: {p:.1} GFLOP/s per core, measured ({} independent {isa} FMA chains)",
-            descsynth::util::peak::CHAINS
-        ),
-        None => println!("f32 peak: not measured for the {isa} kernels"),
-    }
+    // measured only for the GEMM layers (the FMA burst is not run ahead of other components)
+    let peak = if components.contains(&Component::Gemm) {
+        let p = descsynth::util::peak::fma_peak_flops(isa, 20_000_000, 5).map(|f| f * 1e-9);
+        match p {
+            Some(p) => println!(
+                "f32 peak: {p:.1} GFLOP/s per core, measured ({} independent {isa} FMA chains)",
+                descsynth::util::peak::CHAINS
+            ),
+            None => println!("f32 peak: not measured for the {isa} kernels"),
+        }
+        p
+    } else {
+        None
+    };
     let mut timings = Vec::new();
     for c in components {
-        let ts = if c == Component::Gemm {
-            time_gemm_layers(args.repeats, peak.map(|p| p * threads as f64))
-                .context("benchmark Gemm")?
-        } else {
-            vec![time_component(c, &args).with_context(|| format!("benchmark {c:?}"))?]
-        };
+        let ts = time_component(c, &args, peak.map(|p| p * threads as f64))
+            .with_context(|| format!("benchmark {c:?}"))?;
         let name = clap::ValueEnum::to_possible_value(&c)
             .map(|v| v.get_name().to_string())
             .unwrap_or_default();
@@ -265,7 +268,9 @@ fn time_gemm_layers(repeats: usize, peak: Option<f64>) -> anyhow::Result<Vec<Tim
     Ok(out)
 }
 
-fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
+/// Times component `c`: one timing, or one per layer for [`Component::Gemm`] (against `peak`,
+/// GFLOP/s of the cores used).
+fn time_component(c: Component, a: &Args, peak: Option<f64>) -> anyhow::Result<Vec<Timing>> {
     let r = a.repeats;
     let k = a.keypoints;
     let (workload, seconds) = match c {
@@ -364,7 +369,7 @@ fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
                 s,
             )
         }
-        Component::Gemm => anyhow::bail!("the GEMM layers are timed by time_gemm_layers"),
+        Component::Gemm => return time_gemm_layers(r, peak),
         Component::Pnp => {
             let spec = PinholeSpec {
                 f: 525.0,
@@ -391,12 +396,12 @@ fn time_component(c: Component, a: &Args) -> anyhow::Result<Timing> {
             )
         }
     };
-    Ok(Timing {
+    Ok(vec![Timing {
         component: c,
         workload,
         median_seconds: descsynth::pnp::metrics::median(&seconds).unwrap_or(f64::NAN),
         seconds,
         gflops: None,
         peak_share: None,
-    })
+    }])
 }
