@@ -8,7 +8,7 @@
 //! (R x 3). Output arrays: `correction_matrices` (C x 3 x 4), `origins`, `directions` (R x 3),
 //! `grad_pose_adjustment` (C x 6), `regularizer` (1, float64), `grad_regularizer` (C x 6).
 
-use super::{check_finite, real_array, to_real, OracleError, Precision};
+use super::{get_finite, real_array, to_real, OracleError, Precision};
 use crate::io::npz::{NdArray, Npz};
 use crate::nerf::camera_opt::{apply_to_rays, CameraOptConfig};
 use crate::Real;
@@ -22,21 +22,19 @@ use crate::Real;
 /// Errors: a missing or mis-shaped array, a non-finite value, a camera index that is not a whole
 /// number in `0..C`.
 pub fn run_oracle(input: &Npz, precision: Precision) -> Result<Npz, OracleError> {
-    let (adj, sh) = input.get_f64("pose_adjustment", &[None, Some(6)])?;
+    super::by_precision!(precision, correct(input))
+}
+
+/// The contract in `T`: the float64 inputs are read and checked, then rounded once to `T`.
+fn correct<T: Real>(input: &Npz) -> Result<Npz, OracleError> {
+    let (adj, sh) = get_finite(input, "pose_adjustment", &[None, Some(6)])?;
     let c = sh[0];
     let (idx, ish) = input.get_f64("camera_indices", &[None])?;
     let r = ish[0];
-    let (o, _) = input.get_f64("origins", &[Some(r), Some(3)])?;
-    let (d, _) = input.get_f64("directions", &[Some(r), Some(3)])?;
-    let (go, _) = input.get_f64("upstream_grad_origins", &[Some(r), Some(3)])?;
-    let (gd, _) = input.get_f64("upstream_grad_directions", &[Some(r), Some(3)])?;
-    check_finite(&[
-        ("pose_adjustment", &adj),
-        ("origins", &o),
-        ("directions", &d),
-        ("upstream_grad_origins", &go),
-        ("upstream_grad_directions", &gd),
-    ])?;
+    let (o, _) = get_finite(input, "origins", &[Some(r), Some(3)])?;
+    let (d, _) = get_finite(input, "directions", &[Some(r), Some(3)])?;
+    let (go, _) = get_finite(input, "upstream_grad_origins", &[Some(r), Some(3)])?;
+    let (gd, _) = get_finite(input, "upstream_grad_directions", &[Some(r), Some(3)])?;
     let mut indices = Vec::with_capacity(r);
     for (i, v) in idx.iter().enumerate() {
         if !(v.is_finite() && *v >= 0.0 && v.fract() == 0.0) {
@@ -46,41 +44,14 @@ pub fn run_oracle(input: &Npz, precision: Precision) -> Result<Npz, OracleError>
         }
         indices.push(*v as usize);
     }
-    let rays = Rays {
-        c,
-        r,
-        adjustment: &adj,
-        indices: &indices,
-        origins: &o,
-        directions: &d,
-        grad_origins: &go,
-        grad_directions: &gd,
-    };
-    super::by_precision!(precision, correct(&rays))
-}
-
-/// The checked float64 inputs.
-struct Rays<'a> {
-    c: usize,
-    r: usize,
-    adjustment: &'a [f64],
-    indices: &'a [usize],
-    origins: &'a [f64],
-    directions: &'a [f64],
-    grad_origins: &'a [f64],
-    grad_directions: &'a [f64],
-}
-
-fn correct<T: Real>(a: &Rays) -> Result<Npz, OracleError> {
-    let (c, r) = (a.c, a.r);
     let res = apply_to_rays::<T>(
-        &to_real(a.adjustment),
+        &to_real(&adj),
         &CameraOptConfig::so3xr3(),
-        a.indices,
-        &to_real(a.origins),
-        &to_real(a.directions),
-        &to_real(a.grad_origins),
-        &to_real(a.grad_directions),
+        &indices,
+        &to_real(&o),
+        &to_real(&d),
+        &to_real(&go),
+        &to_real(&gd),
     )?;
     let mut out = Npz::new();
     out.insert(

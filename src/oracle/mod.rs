@@ -40,7 +40,7 @@ pub mod seeded;
 pub mod superpoint;
 pub mod xfeat;
 
-use crate::io::npz::{NdArray, NpzError};
+use crate::io::npz::{NdArray, Npz, NpzError};
 use crate::Real;
 
 /// Floating-point precision an oracle contract computes in (`--precision f64|f32`); inputs are
@@ -130,6 +130,18 @@ pub(crate) fn check_finite(arrays: &[(&'static str, &[f64])]) -> Result<(), Orac
         }
     }
     Ok(())
+}
+
+/// Array `name` of `input` as float64 values and its shape ([`Npz::get_f64`]), checked finite
+/// ([`OracleError::NonFinite`]).
+pub(crate) fn get_finite(
+    input: &Npz,
+    name: &'static str,
+    shape: &[Option<usize>],
+) -> Result<(Vec<f64>, Vec<usize>), OracleError> {
+    let (v, sh) = input.get_f64(name, shape)?;
+    check_finite(&[(name, &v)])?;
+    Ok((v, sh))
 }
 
 /// float64 values rounded once to `T`.
