@@ -13,8 +13,6 @@ use descsynth::oracle::Precision;
 pub struct Args {
     #[command(flatten)]
     pub net: super::NetworkFiles,
-    #[arg(long, value_enum, default_value = "f64")]
-    pub precision: Precision,
     /// Attention heads (not stored in checkpoints; upstream uses 4).
     #[arg(long, default_value_t = 4)]
     pub heads: usize,
@@ -31,7 +29,7 @@ fn go<T: descsynth::Real>(args: &Args) -> anyhow::Result<()> {
 
 /// Runs `descsynth oracle d2s`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    match args.precision {
+    match args.net.precision {
         Precision::F64 => go::<f64>(&args),
         Precision::F32 => go::<f32>(&args),
     }

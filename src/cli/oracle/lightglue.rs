@@ -11,7 +11,7 @@ use anyhow::Context;
 use descsynth::features::lightglue::LightGlueConfig;
 use descsynth::io::npz::Npz;
 use descsynth::io::weights::Weights;
-use descsynth::oracle::{lightglue::run_oracle, Precision};
+use descsynth::oracle::lightglue::run_oracle;
 
 /// Arguments of `descsynth oracle lightglue`.
 #[derive(clap::Args, Debug)]
@@ -45,9 +45,6 @@ pub struct Args {
     /// Add keypoint scales and orientations (arrays scales0/1, oris0/1) to the positional encoding.
     #[arg(long)]
     pub add_scale_ori: bool,
-    /// Arithmetic precision of the forward pass.
-    #[arg(long, default_value = "f64", value_parser = ["f64", "f32"])]
-    pub precision: String,
 }
 
 /// Runs `descsynth oracle lightglue`.
@@ -62,11 +59,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         width_confidence: args.width_confidence,
         filter_threshold: args.filter_threshold,
     };
-    let precision: Precision = args.precision.parse()?;
     let input = Npz::read(&args.net.files.input)?;
     let weights = Weights::load(&args.net.weights)
         .with_context(|| format!("loading LightGlue weights {}", args.net.weights.display()))?;
-    let out = run_oracle(&weights, config, &input, precision)?;
+    let out = run_oracle(&weights, config, &input, args.net.precision)?;
     out.write(&args.net.files.output)?;
     Ok(())
 }

@@ -32,14 +32,17 @@ pub struct Files {
     pub output: PathBuf,
 }
 
-/// The weight file and the input and output files of a network's entry point (SuperPoint, XFeat,
-/// LightGlue, D2S); each command gives them its own help texts.
+/// The weight file, the input and output files and the precision of a network's entry point
+/// (SuperPoint, XFeat, LightGlue, D2S); each command gives the files its own help texts.
 #[derive(clap::Args, Debug)]
 pub struct NetworkFiles {
     #[arg(long)]
     pub weights: PathBuf,
     #[command(flatten)]
     pub files: Files,
+    /// Arithmetic precision.
+    #[arg(long, value_enum, default_value = "f64")]
+    pub precision: Precision,
 }
 
 /// The files and the `--precision` (a name the library parses: a bad one is a runtime error)
@@ -66,15 +69,15 @@ impl NpzContract {
     }
 }
 
-/// Reads the input npz and the network's `weights`, runs `contract` and writes its output (the
-/// detectors' entry points).
+/// Reads the input npz and the network's `weights`, runs `contract` in the precision and writes
+/// its output (the detectors' entry points).
 pub fn run_network(
     net: &NetworkFiles,
-    contract: impl FnOnce(&Weights, &Npz) -> Result<Npz, OracleError>,
+    contract: impl FnOnce(&Weights, &Npz, Precision) -> Result<Npz, OracleError>,
 ) -> anyhow::Result<()> {
     let z = Npz::read(&net.files.input).with_context(|| "reading the input npz")?;
     let weights = Weights::load(&net.weights)?;
-    contract(&weights, &z)?.write(&net.files.output)?;
+    contract(&weights, &z, net.precision)?.write(&net.files.output)?;
     Ok(())
 }
 

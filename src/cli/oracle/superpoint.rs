@@ -4,7 +4,6 @@
 
 use descsynth::features::superpoint::SuperPointConfig;
 use descsynth::oracle::superpoint::run_oracle;
-use descsynth::oracle::Precision;
 
 /// Arguments of `descsynth oracle superpoint`.
 #[derive(clap::Args, Debug)]
@@ -14,9 +13,6 @@ use descsynth::oracle::Precision;
 pub struct Args {
     #[command(flatten)]
     pub net: super::NetworkFiles,
-    /// Arithmetic precision.
-    #[arg(long, value_enum, default_value = "f64")]
-    pub precision: Precision,
     /// NMS radius.
     #[arg(long, default_value_t = 4)]
     pub nms_radius: usize,
@@ -39,8 +35,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         detection_threshold: args.detection_threshold,
         max_num_keypoints: args.max_keypoints,
     };
-    let precision = args.precision;
-    super::run_network(&args.net, |weights, input| {
+    super::run_network(&args.net, |weights, input, precision| {
         run_oracle(weights, config, input, precision)
     })
 }

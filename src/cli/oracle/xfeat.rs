@@ -4,7 +4,6 @@
 
 use descsynth::features::xfeat::XFeatConfig;
 use descsynth::oracle::xfeat::run_oracle;
-use descsynth::oracle::Precision;
 
 /// Arguments of `descsynth oracle xfeat`.
 #[derive(clap::Args, Debug)]
@@ -20,9 +19,6 @@ pub struct Args {
     /// Heatmap threshold of the NMS.
     #[arg(long, default_value_t = 0.05)]
     pub detection_threshold: f64,
-    /// Arithmetic precision.
-    #[arg(long, value_enum, default_value = "f64")]
-    pub precision: Precision,
 }
 
 /// Runs `descsynth oracle xfeat`.
@@ -31,8 +27,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         top_k: args.top_k,
         detection_threshold: args.detection_threshold,
     };
-    let precision = args.precision;
-    super::run_network(&args.net, |weights, input| {
+    super::run_network(&args.net, |weights, input, precision| {
         run_oracle(weights, config, input, precision)
     })
 }
