@@ -139,12 +139,19 @@ fn ints(v: impl Iterator<Item = usize>) -> NdArray {
     NdArray::i64(&[v.len()], v)
 }
 
+/// The int64 `neighbours` array: a row of `k` pose indices per training pose.
+fn neighbours(nearest: &[Vec<usize>], k: usize) -> NdArray {
+    NdArray::i64(
+        &[nearest.len(), k],
+        nearest.iter().flatten().map(|&j| j as i64).collect(),
+    )
+}
+
 fn run_upstream<T: Real + RealField + Copy>(
     z: &Npz,
     opts: &UpstreamOptions,
 ) -> Result<Npz, OracleError> {
     let (qvecs, tvecs) = read_input::<T>(z)?;
-    let p = qvecs.len();
     let s = synthesize_poses_upstream(&qvecs, &tvecs, opts)?;
     let mut cols = PoseColumns::with_capacity(s.poses.len());
     for (i, u) in s.poses.iter().enumerate() {
@@ -156,13 +163,7 @@ fn run_upstream<T: Real + RealField + Copy>(
         cols.push(&u.qvec, &r, &u.tvec, u.t);
     }
     let mut out = Npz::new();
-    out.insert(
-        "neighbours",
-        NdArray::i64(
-            &[p, opts.top_k],
-            s.nearest.iter().flatten().map(|&j| j as i64).collect(),
-        ),
-    );
+    out.insert("neighbours", neighbours(&s.nearest, opts.top_k));
     out.insert("ref_i", ints(s.poses.iter().map(|u| u.ref_i)));
     out.insert("ref_j", ints(s.poses.iter().map(|u| u.ref_j)));
     out.insert("sample", ints(s.poses.iter().map(|u| u.sample)));
@@ -182,8 +183,7 @@ fn run_paper<T: Real + RealField + Copy>(
     opts: &SynthesisOptions,
 ) -> Result<Npz, OracleError> {
     let (quats, trs) = read_input::<T>(z)?;
-    let p = quats.len();
-    let mut poses = Vec::with_capacity(p);
+    let mut poses = Vec::with_capacity(quats.len());
     for (i, (q, t)) in quats.iter().zip(trs).enumerate() {
         let quat = q
             .normalized()
@@ -203,10 +203,7 @@ fn run_paper<T: Real + RealField + Copy>(
         );
     }
     let mut out = Npz::new();
-    out.insert(
-        "neighbours",
-        NdArray::i64(&[p, kk], nn.iter().flatten().map(|&j| j as i64).collect()),
-    );
+    out.insert("neighbours", neighbours(&nn, kk));
     out.insert("ref_i", ints(synth.iter().map(|s| s.ref_i)));
     out.insert("ref_j", ints(synth.iter().map(|s| s.ref_j)));
     cols.insert_into::<T>(&mut out);
