@@ -52,6 +52,16 @@ pub struct Room {
     light: Vector3<f64>,
 }
 
+/// The ray parameters where the ray (`inv`: the reciprocal of its direction) meets the planes
+/// `min[k]` and `max[k]` of `a`: one axis of [`slab`] and of the shell's exit face.
+#[inline(always)]
+fn slab_axis(a: &Aabb, origin: &Vector3<f64>, inv: &Vector3<f64>, k: usize) -> (f64, f64) {
+    (
+        (a.min[k] - origin[k]) * inv[k],
+        (a.max[k] - origin[k]) * inv[k],
+    )
+}
+
 /// The ray parameters (t_enter, t_exit, entry face) of a slab test against `a`.
 #[inline]
 fn slab(a: &Aabb, origin: &Vector3<f64>, inv: &Vector3<f64>) -> (f64, f64, usize) {
@@ -59,10 +69,7 @@ fn slab(a: &Aabb, origin: &Vector3<f64>, inv: &Vector3<f64>) -> (f64, f64, usize
     let mut t1 = f64::INFINITY;
     let mut face = 0;
     for k in 0..3 {
-        let (ta, tb) = (
-            (a.min[k] - origin[k]) * inv[k],
-            (a.max[k] - origin[k]) * inv[k],
-        );
+        let (ta, tb) = slab_axis(a, origin, inv, k);
         let (lo, hi, f) = if ta <= tb {
             (ta, tb, 2 * k)
         } else {
@@ -315,10 +322,7 @@ impl Room {
             let mut t1 = f64::INFINITY;
             let mut face = 0;
             for k in 0..3 {
-                let (ta, tb) = (
-                    (a.min[k] - origin[k]) * inv[k],
-                    (a.max[k] - origin[k]) * inv[k],
-                );
+                let (ta, tb) = slab_axis(a, origin, &inv, k);
                 let (hi, f) = if ta >= tb {
                     (ta, 2 * k)
                 } else {
