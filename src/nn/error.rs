@@ -58,6 +58,22 @@ pub fn expect_shape(op: &'static str, shape: &[usize], expected: &[usize]) -> Nn
     Ok(())
 }
 
+/// Checks that the scale and shift of a normalisation of `x` (of shape `shape`, `c` channels) have
+/// one entry per channel, else a [`NnError::ShapeMismatch`] of `op` between `shape` and their
+/// lengths, saying `detail`.
+pub fn expect_per_channel(
+    op: &'static str,
+    shape: &[usize],
+    c: usize,
+    (scale, shift): (usize, usize),
+    detail: &'static str,
+) -> NnResult<()> {
+    if scale != c || shift != c {
+        return Err(NnError::shape_mismatch(op, shape, [scale, shift], detail));
+    }
+    Ok(())
+}
+
 /// Checks the rank of `shape`.
 pub fn expect_rank(op: &'static str, shape: &[usize], rank: usize) -> NnResult<()> {
     if shape.len() != rank {

@@ -1,6 +1,7 @@
 //! Layer normalisation (`torch.nn.LayerNorm` over the last dimension, affine).
 
 use crate::io::weights::{WeightReader, WeightsError};
+use crate::nn::error::expect_per_channel;
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{Array1, Array2, ArrayView1, ArrayView2};
@@ -15,14 +16,13 @@ pub fn layer_norm<T: Real>(
     eps: T,
 ) -> NnResult<Array2<T>> {
     let c = x.ncols();
-    if gamma.len() != c || beta.len() != c {
-        return Err(NnError::shape_mismatch(
-            "layer_norm",
-            x.shape(),
-            [gamma.len(), beta.len()],
-            "gamma and beta must have one entry per column",
-        ));
-    }
+    expect_per_channel(
+        "layer_norm",
+        x.shape(),
+        c,
+        (gamma.len(), beta.len()),
+        "gamma and beta must have one entry per column",
+    )?;
     if c == 0 {
         return Err(NnError::BadShape {
             op: "layer_norm",

@@ -2,6 +2,7 @@
 //! (training-style statistics of each sample and channel) and `F.normalize` (L2).
 
 use crate::io::weights::WeightReader;
+use crate::nn::error::expect_per_channel;
 use crate::nn::{NnError, NnResult};
 use crate::Real;
 use ndarray::{Array1, Array2, Array4, Axis};
@@ -182,14 +183,13 @@ pub fn instance_norm2d<T: Real>(
         });
     }
     if let Some((g, b)) = affine {
-        if g.len() != c || b.len() != c {
-            return Err(NnError::shape_mismatch(
-                "instance_norm2d",
-                x.shape(),
-                [g.len(), b.len()],
-                "affine parameters must have C entries",
-            ));
-        }
+        expect_per_channel(
+            "instance_norm2d",
+            x.shape(),
+            c,
+            (g.len(), b.len()),
+            "affine parameters must have C entries",
+        )?;
     }
     let mut y = x.as_standard_layout().into_owned();
     let plane = h * w;
