@@ -280,19 +280,7 @@ impl<T: Real> D2s<T> {
     pub fn forward(&self, tape: &mut Tape<T>, descriptors: Var) -> NnResult<ForwardVars> {
         let c = self.config;
         let d = c.descriptor_dim;
-        let shape = tape.shape(descriptors).to_vec();
-        if shape.len() != 2 || shape[0] != d {
-            return Err(NnError::shape_mismatch(
-                "D2s::forward",
-                shape,
-                [d, 0],
-                "descriptors must be D x N",
-            ));
-        }
-        let n = shape[1];
-        if n == 0 {
-            return Err(NnError::Input("D2s::forward: empty keypoint set".into()));
-        }
+        let n = descriptor_count("D2s::forward", tape.shape(descriptors), d)?;
         let h = c.num_heads;
         let dim = d / h;
         // rows grouped by head: position h*dim + j holds channel j*H + h (view(B, dim, H, N))
@@ -375,20 +363,27 @@ pub fn prediction_from_output<T: Real>(out: &ArrayD<T>) -> Prediction<T> {
     }
 }
 
-/// Checks descriptors `D x N`: the dimension, at least one keypoint, finite values.
-pub fn check_descriptors<T: Real>(descriptors: &Array2<T>, d: usize) -> NnResult<()> {
-    let (rows, n) = descriptors.dim();
-    if rows != d {
+/// The number `N` of descriptors of shape `shape`, checked to be `D x N` with `D = d` and `N >= 1`
+/// (`op` names the pass in the error).
+fn descriptor_count(op: &'static str, shape: &[usize], d: usize) -> NnResult<usize> {
+    let n = if shape.len() == 2 { shape[1] } else { 0 };
+    if shape.len() != 2 || shape[0] != d {
         return Err(NnError::shape_mismatch(
-            "D2s",
-            [rows, n],
+            op,
+            shape,
             [d, n],
             "descriptors must be D x N",
         ));
     }
     if n == 0 {
-        return Err(NnError::Input("D2s: empty keypoint set".into()));
+        return Err(NnError::Input(format!("{op}: empty keypoint set")));
     }
+    Ok(n)
+}
+
+/// Checks descriptors `D x N`: the dimension, at least one keypoint, finite values.
+pub fn check_descriptors<T: Real>(descriptors: &Array2<T>, d: usize) -> NnResult<()> {
+    descriptor_count("D2s", descriptors.shape(), d)?;
     if descriptors.iter().any(|v| !v.is_finite()) {
         return Err(NnError::Input(
             "D2s: descriptors hold NaN or infinite values".into(),
