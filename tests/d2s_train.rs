@@ -764,3 +764,73 @@ fn localize_rejects_bad_thresholds_before_any_query() {
     }
     assert_eq!(localize(&model, &set, &ok, 0.0).unwrap().len(), 2);
 }
+
+/// The weight average is the recurrence `avg_t = b_t avg_{t-1} + (1 - b_t) theta_t`,
+/// `b_t = min(beta, (1 + t) / (10 + t))`, from the initial weights, computed here by hand beside
+/// the run's own raw steps; the raw weights train exactly as without it; resume is bit-identical;
+/// decays outside (0, 1) are refused.
+#[test]
+fn weight_average_is_the_decayed_mean_of_the_steps_and_resumes_bit_identically() {
+    let set = synthetic_set(17, 30, 3, 12);
+    let cfg = TrainConfig {
+        weight_average: 0.8,
+        ..small_config(12)
+    };
+    let plain = TrainConfig {
+        weight_average: 0.0,
+        ..cfg
+    };
+    let mut st = fresh_state(&plain, &set);
+    let mut avg: Vec<Vec<f64>> = st
+        .model
+        .params()
+        .values()
+        .map(|v| v.iter().copied().collect())
+        .collect();
+    for it in 0..cfg.iterations {
+        let img = &set.images[image_at(cfg.seed, set.images.len(), it)];
+        train_step(&mut st, img, &plain, lr_at(&plain, it)).unwrap();
+        let t = (it + 1) as f64;
+        let b = 0.8f64.min((1.0 + t) / (10.0 + t));
+        for (a, v) in avg.iter_mut().zip(st.model.params().values()) {
+            for (m, &x) in a.iter_mut().zip(v.iter()) {
+                *m = b * *m + (1.0 - b) * x;
+            }
+        }
+    }
+    let raw_dir = tmpdir("wa-raw");
+    let (raw, _) = train::<f64>(&set, &raw_dir, &plain, false).unwrap();
+    assert!(bits_equal(raw.params(), st.model.params()));
+
+    let full_dir = tmpdir("wa-full");
+    let (averaged, _) = train::<f64>(&set, &full_dir, &cfg, false).unwrap();
+    for (id, a) in avg.iter().enumerate() {
+        let got: Vec<f64> = averaged.params().value(id).iter().copied().collect();
+        assert!(
+            got.iter().zip(a).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "parameter {id} is not the recurrence's average"
+        );
+    }
+    // the average is not the last step's weights, and model.npz holds the average
+    assert!(!bits_equal(averaged.params(), raw.params()));
+    let written = D2s::<f64>::load(&full_dir.join("model.npz"), 4).unwrap();
+    assert!(bits_equal(written.params(), averaged.params()));
+
+    // interrupted after 5 steps (a checkpoint with the average in it) and resumed
+    let part_dir = tmpdir("wa-part");
+    train_until::<f64>(&set, &part_dir, &cfg, false, 5).unwrap();
+    let (resumed, _) = train::<f64>(&set, &part_dir, &cfg, true).unwrap();
+    assert!(bits_equal(resumed.params(), averaged.params()));
+
+    for bad in [1.0, 1.5, -0.5, f64::NAN] {
+        let c = TrainConfig {
+            weight_average: bad,
+            ..cfg
+        };
+        let err = train::<f64>(&set, &tmpdir("wa-bad"), &c, false).unwrap_err();
+        assert!(err.to_string().contains("weight-average"), "{err}");
+    }
+    for d in [raw_dir, full_dir, part_dir] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

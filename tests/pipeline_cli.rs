@@ -252,6 +252,8 @@ fn laptop_preset_real_data_defaults() {
     assert_eq!(o["d2s_descriptor_noise"], 0.06);
     // the preset's learning-rate halvings unless named (and then no key in options.json)
     assert!(o.get("d2s_lr_halvings").is_none(), "{o}");
+    // the last step's weights unless an average is named (and then no key in options.json)
+    assert!(o.get("d2s_weight_average").is_none(), "{o}");
     // the scene's own poses unless a pose file is named (and then no key in options.json)
     assert!(o.get("scene_poses").is_none(), "{o}");
     let o = dry_run(
@@ -273,11 +275,14 @@ fn laptop_preset_real_data_defaults() {
             "0",
             "--d2s-lr-halvings",
             "6",
+            "--d2s-weight-average",
+            "0.999",
             "--scene-poses",
             "pgt.txt",
         ],
     );
     assert_eq!(o["d2s_lr_halvings"], 6);
+    assert_eq!(o["d2s_weight_average"], 0.999);
     assert_eq!(o["scene_poses"], "pgt.txt");
     assert_eq!(
         (o["eta"].clone(), o["augment"]["copies"].clone()),

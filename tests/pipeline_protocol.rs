@@ -287,4 +287,16 @@ fn the_paper_preset_is_the_papers_configuration() {
         },
         cfg
     );
+    // the same for the weight average
+    let mut oa = o.clone();
+    oa.d2s_weight_average = 0.999;
+    let cfga = descsynth::pipeline::d2s::d2s_config(&oa);
+    assert_eq!(cfga.weight_average, 0.999);
+    assert_eq!(
+        descsynth::d2s::train::TrainConfig {
+            weight_average: 0.0,
+            ..cfga
+        },
+        cfg
+    );
 }

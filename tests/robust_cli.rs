@@ -340,6 +340,30 @@ fn run_rejects_zero_keypoints_per_image_up_front() {
 }
 
 #[test]
+fn run_rejects_a_weight_average_decay_outside_the_unit_interval() {
+    let tmp = common::tmp_dir("robust-weight-average");
+    for bad in ["1", "1.5", "-0.2", "NaN"] {
+        let e = fails(&[
+            "run",
+            "--dataset",
+            "synthetic",
+            "--root",
+            s(&tmp),
+            "--out",
+            s(&tmp.join("run")),
+            "--preset",
+            "ci",
+            &format!("--d2s-weight-average={bad}"),
+            "--dry-run",
+        ]);
+        assert_eq!(
+            e,
+            format!("error: --d2s-weight-average {bad} is not 0 or a decay in (0, 1)")
+        );
+    }
+}
+
+#[test]
 fn a_featureless_training_frame_is_named_with_what_to_do() {
     // once "seq-01/frame-000001.color.png: empty keypoint set", from reading back the D2S set
     let tmp = common::tmp_dir("robust-flat-frame");

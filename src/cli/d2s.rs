@@ -54,6 +54,10 @@ pub struct TrainArgs {
     /// before renormalising to unit length (0: none, upstream).
     #[arg(long)]
     pub descriptor_noise: Option<f64>,
+    /// Write (and return) the exponential moving average of the weights, of this decay in
+    /// (0, 1), e.g. 0.999, instead of the last step's weights (0: off, upstream).
+    #[arg(long)]
+    pub weight_average: Option<f64>,
     /// Initial xyz bias of the last layer: torch (upstream) or label-mean.
     #[arg(long, value_enum)]
     pub output_init: Option<OutputInit>,
@@ -124,6 +128,7 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     set!(lr_hold => lr_hold);
     set!(batch => batch_images);
     set!(descriptor_noise => descriptor_noise);
+    set!(weight_average => weight_average);
     set!(output_init => output_init);
     set!(mapping_init => mapping_init);
     if a.no_reprojection {

@@ -95,6 +95,10 @@ pub struct Common {
     /// paper).
     #[arg(long)]
     pub d2s_lr_halvings: Option<u64>,
+    /// Evaluate both D2S models with the exponential moving average of their weights, of this
+    /// decay in (0, 1), e.g. 0.999 (0: the last step's weights, upstream).
+    #[arg(long)]
+    pub d2s_weight_average: Option<f64>,
     /// DSAC*-style augmented copies of each real training image for both D2S models (scale
     /// 2/3-3/2, roll +-30 deg, brightness and contrast 0.02; 0: none, upstream's 7-Scenes default).
     #[arg(long)]
@@ -178,6 +182,7 @@ impl Common {
         set!(d2s_lr);
         set!(d2s_batch);
         set!(d2s_descriptor_noise);
+        set!(d2s_weight_average);
         if let Some(h) = self.d2s_lr_halvings {
             o.d2s_lr_halvings = Some(h);
         }
@@ -200,6 +205,10 @@ impl Common {
                 "--d2s-descriptor-noise {} is not a number >= 0",
                 o.d2s_descriptor_noise
             );
+        }
+        let wa = o.d2s_weight_average;
+        if !(wa == 0.0 || (wa > 0.0 && wa < 1.0)) {
+            bail!("--d2s-weight-average {wa} is not 0 or a decay in (0, 1)");
         }
         if !(o.d2s_lr.is_finite() && o.d2s_lr > 0.0) {
             bail!("--d2s-lr {} is not a positive number", o.d2s_lr);

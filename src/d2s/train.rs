@@ -72,6 +72,13 @@ pub struct TrainConfig {
     /// deviation from upstream for few map frames (docs/components/d2s.md, "Descriptor noise").
     #[serde(default, skip_serializing_if = "is_zero")]
     pub descriptor_noise: f64,
+    /// Decay `beta` of the exponential moving average of the weights that the run returns and
+    /// writes as `model.npz` ([`WeightAverage`]); the optimiser keeps training the raw weights.
+    /// 0 (upstream, and absent in configs written before this field): the raw weights. A
+    /// deviation from upstream against the swing of the held-out error between nearby iterations
+    /// (docs/components/d2s.md, "Weight averaging").
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub weight_average: f64,
 }
 
 /// Whether an optional setting is off (serde's `skip_serializing_if` for fields whose 0 means
@@ -169,6 +176,7 @@ impl Preset {
             lr_hold: if short { 0.5 } else { 0.0 },
             batch_images: 1,
             descriptor_noise: 0.0,
+            weight_average: 0.0,
         }
     }
 }
@@ -203,6 +211,63 @@ pub struct TrainState<T: Real> {
     pub adam: Adam<T>,
     /// Iterations completed.
     pub iteration: u64,
+}
+
+/// Exponential moving average of the model's weights (Polyak averaging in the form of
+/// TensorFlow's `tf.train.ExponentialMovingAverage` with `num_updates`): it starts at the initial
+/// weights, `avg_0 = theta_0`, and after step `t` (1-based) takes
+/// `avg_t = b_t avg_{t-1} + (1 - b_t) theta_t` with `b_t = min(beta, (1 + t) / (10 + t))`, so the
+/// first steps are not held back by the initial weights. Computed element by element in `T`, in
+/// parameter order: the same bits for any thread count.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WeightAverage<T: Real> {
+    decay: f64,
+    values: Vec<ArrayD<T>>,
+}
+
+impl<T: Real> WeightAverage<T> {
+    /// The average of a run that starts at `model`'s weights, with decay `beta` in `(0, 1)`.
+    pub fn new(model: &D2s<T>, decay: f64) -> Result<Self, D2sError> {
+        if !(decay > 0.0 && decay < 1.0) {
+            return Err(D2sError::Invalid(format!(
+                "the weight-average decay must lie in (0, 1), got {decay}"
+            )));
+        }
+        Ok(WeightAverage {
+            decay,
+            values: model.params().values().cloned().collect(),
+        })
+    }
+
+    /// The decay `b_t` of update `t` (1-based).
+    pub fn decay_at(&self, t: u64) -> f64 {
+        self.decay.min((1.0 + t as f64) / (10.0 + t as f64))
+    }
+
+    /// Folds in the weights after step `t` (1-based).
+    pub fn update(&mut self, model: &D2s<T>, t: u64) {
+        let b = T::of(self.decay_at(t));
+        let a = T::of(1.0 - self.decay_at(t));
+        for (avg, theta) in self.values.iter_mut().zip(model.params().values()) {
+            ndarray::Zip::from(avg)
+                .and(theta)
+                .for_each(|m, &x| *m = b * *m + a * x);
+        }
+    }
+
+    /// The averaged tensors, in [`crate::nn::autograd::ParamStore`] order.
+    pub fn values(&self) -> &[ArrayD<T>] {
+        &self.values
+    }
+
+    /// `model` with the averaged weights in place of its own.
+    pub fn apply(&self, model: &D2s<T>) -> NnResult<D2s<T>> {
+        let mut out = model.clone();
+        for (id, v) in self.values.iter().enumerate() {
+            out.params_mut().set(id, v.clone())?;
+        }
+        Ok(out)
+    }
 }
 
 /// Mean of the labelled training points (summed in image and keypoint order in f64, so it does
@@ -512,15 +577,22 @@ pub fn training_set_key(set: &TrainingSet) -> String {
     crate::util::fingerprint(&s)
 }
 
-/// Writes model, Adam moments, iteration, Adam step, seed, the config and the training set's key
-/// ([`training_set_key`]) atomically.
+/// Writes model, Adam moments, the weight average (`average.<name>`, when the run keeps one),
+/// iteration, Adam step, seed, the config and the training set's key ([`training_set_key`])
+/// atomically.
 pub fn save_checkpoint<T: Real>(
     state: &TrainState<T>,
+    average: Option<&WeightAverage<T>>,
     cfg: &TrainConfig,
     set_key: &str,
     path: &Path,
 ) -> Result<(), D2sError> {
     let mut z = Npz::new();
+    if let Some(avg) = average {
+        for (name, v) in state.model.params().names().iter().zip(avg.values()) {
+            z.insert(&format!("average.{name}"), super::model::to_ndarray(v));
+        }
+    }
     for (id, name) in state.model.params().names().iter().enumerate() {
         z.insert(
             &format!("model.{name}"),
@@ -555,13 +627,14 @@ pub fn save_checkpoint<T: Real>(
 }
 
 /// Restores a checkpoint written by [`save_checkpoint`] for the same configuration and the same
-/// training set (checkpoints written before the set's key was recorded are taken as they are).
+/// training set (checkpoints written before the set's key was recorded are taken as they are),
+/// with its weight average when the configuration keeps one.
 pub fn load_checkpoint<T: Real>(
     path: &Path,
     cfg: &TrainConfig,
     set_key: &str,
     model_config: D2sConfig,
-) -> Result<TrainState<T>, D2sError> {
+) -> Result<(TrainState<T>, Option<WeightAverage<T>>), D2sError> {
     let z = Npz::read(path)?;
     let bad = |msg: String| D2sError::Data {
         path: path.to_path_buf(),
@@ -593,6 +666,11 @@ pub fn load_checkpoint<T: Real>(
         .ok_or_else(|| bad("state must hold 3 integers".into()))?;
     let mut model = D2s::<T>::new_random(model_config, cfg.seed)?;
     let mut adam = Adam::new(model.params(), cfg.adam);
+    let mut average = if cfg.weight_average > 0.0 {
+        Some(WeightAverage::new(&model, cfg.weight_average)?)
+    } else {
+        None
+    };
     let names: Vec<String> = model.params().names().to_vec();
     for (id, name) in names.iter().enumerate() {
         let shape = model.params().value(id).shape().to_vec();
@@ -610,13 +688,17 @@ pub fn load_checkpoint<T: Real>(
         model.params_mut().set(id, get(format!("model.{name}"))?)?;
         adam.m[id] = get(format!("adam_m.{name}"))?;
         adam.v[id] = get(format!("adam_v.{name}"))?;
+        if let Some(avg) = average.as_mut() {
+            avg.values[id] = get(format!("average.{name}"))?;
+        }
     }
     adam.step = st[1] as u64;
-    Ok(TrainState {
+    let state = TrainState {
         model,
         adam,
         iteration: st[0] as u64,
-    })
+    };
+    Ok((state, average))
 }
 
 /// The iteration a checkpoint directory's `checkpoint.npz` holds (`None` without a checkpoint).
@@ -675,6 +757,12 @@ pub fn train_until<T: Real>(
             cfg.descriptor_noise
         )));
     }
+    if !(cfg.weight_average == 0.0 || (cfg.weight_average > 0.0 && cfg.weight_average < 1.0)) {
+        return Err(D2sError::Invalid(format!(
+            "the weight-average decay must be 0 (off) or lie in (0, 1), got {}",
+            cfg.weight_average
+        )));
+    }
     if !(cfg.lr.is_finite() && cfg.lr > 0.0) {
         return Err(D2sError::Invalid(format!(
             "the learning rate must be a positive number, got {}",
@@ -694,16 +782,22 @@ pub fn train_until<T: Real>(
     };
     let ckpt = out.join(CHECKPOINT);
     let set_key = training_set_key(set);
-    let mut state = if resume && ckpt.exists() {
+    let (mut state, mut average) = if resume && ckpt.exists() {
         load_checkpoint::<T>(&ckpt, cfg, &set_key, model_config)?
     } else {
         let model = initial_model::<T>(cfg, model_config, set)?;
         let adam = Adam::new(model.params(), cfg.adam);
-        TrainState {
+        let average = if cfg.weight_average > 0.0 {
+            Some(WeightAverage::new(&model, cfg.weight_average)?)
+        } else {
+            None
+        };
+        let state = TrainState {
             model,
             adam,
             iteration: 0,
-        }
+        };
+        (state, average)
     };
     let start = state.iteration;
     let window = (cfg.iterations / 100).max(1);
@@ -739,6 +833,9 @@ pub fn train_until<T: Real>(
                 names()
             )));
         }
+        if let Some(avg) = average.as_mut() {
+            avg.update(&state.model, state.iteration);
+        }
         acc.coord += l.coord;
         acc.reliability += l.reliability;
         acc.reprojection += l.reprojection;
@@ -764,12 +861,16 @@ pub fn train_until<T: Real>(
             lr_at(cfg, it)
         ));
         if state.iteration % cfg.checkpoint_every.max(1) == 0 || state.iteration == stop_at {
-            save_checkpoint(&state, cfg, &set_key, &ckpt)?;
+            save_checkpoint(&state, average.as_ref(), cfg, &set_key, &ckpt)?;
         }
     }
     pb.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
-    state.model.to_npz().write(&out.join("model.npz"))?;
+    let model = match &average {
+        Some(avg) => avg.apply(&state.model)?,
+        None => state.model,
+    };
+    model.to_npz().write(&out.join("model.npz"))?;
     let done = state.iteration.saturating_sub(start);
     let report = TrainReport {
         config: *cfg,
@@ -790,7 +891,7 @@ pub fn train_until<T: Real>(
     let rp = out.join("report.json");
     crate::util::atomic::write_atomic(&rp, &json)
         .map_err(|source| D2sError::Io { path: rp, source })?;
-    Ok((state.model, report))
+    Ok((model, report))
 }
 
 /// Median Euclidean error (world units) of the predicted coordinates over the labelled keypoints

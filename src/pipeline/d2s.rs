@@ -55,6 +55,7 @@ pub fn d2s_config(o: &PipelineOptions) -> TrainConfig {
     cfg.adam.lr = o.d2s_lr;
     cfg.batch_images = o.d2s_batch;
     cfg.descriptor_noise = o.d2s_descriptor_noise;
+    cfg.weight_average = o.d2s_weight_average;
     if let Some(h) = o.d2s_lr_halvings {
         cfg.lr_halvings = h;
     }

@@ -224,6 +224,11 @@ pub struct PipelineOptions {
     /// before it): the preset's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub d2s_lr_halvings: Option<u64>,
+    /// Decay of the exponential moving average of the D2S weights that both models are evaluated
+    /// with ([`crate::d2s::train::TrainConfig::weight_average`]; absent in options written before
+    /// it, and left out when 0: the raw weights).
+    #[serde(default, skip_serializing_if = "crate::d2s::train::is_zero")]
+    pub d2s_weight_average: f64,
     pub d2s_layers: usize,
     pub d2s_heads: usize,
     /// PnP: reprojection threshold (px) and reliability filter.
@@ -340,6 +345,7 @@ impl PipelineOptions {
             d2s_batch: 1,
             d2s_descriptor_noise: 0.0,
             d2s_lr_halvings: None,
+            d2s_weight_average: 0.0,
             d2s_layers: 2,
             d2s_heads: 4,
             pnp_threshold: 12.0,

@@ -260,7 +260,7 @@ impl RunReport {
             .collect();
         let d2s_budget = format!(
             "both models: the same D2S recipe ({:?} preset initialisation and schedule{}, lr {}, {} \
-             layers, {} heads, {} image(s) per step{}, seed {}) and the same number of iterations ({})",
+             layers, {} heads, {} image(s) per step{}{}, seed {}) and the same number of iterations ({})",
             o.d2s_preset,
             o.d2s_lr_halvings
                 .map(|h| format!(" with {h} learning-rate halvings"))
@@ -271,6 +271,11 @@ impl RunReport {
             o.d2s_batch,
             if o.d2s_descriptor_noise > 0.0 {
                 format!(", descriptor noise {}", o.d2s_descriptor_noise)
+            } else {
+                String::new()
+            },
+            if o.d2s_weight_average > 0.0 {
+                format!(", weight average {}", o.d2s_weight_average)
             } else {
                 String::new()
             },
