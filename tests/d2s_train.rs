@@ -323,6 +323,28 @@ fn training_lowers_the_coordinate_error() {
     eprintln!("centre errors (cm): {centre:?}");
     // ~3 cm scene-coordinate error seen from 4 m: the pose is good to a few cm
     assert!(centre[centre.len() / 2] < 15.0, "{centre:?}");
+    // the head count is not in the state dict: one that differs from the report.json beside the
+    // model is refused (it gave wrong poses without an error), the recorded one is accepted
+    let heads = |h: &str| {
+        common::descsynth()
+            .args(["--quiet", "d2s", "localize", "--model"])
+            .arg(dir.join("model.npz"))
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.join("loc_heads"))
+            .args(["--min-reliability", "0", "--heads", h])
+            .output()
+            .unwrap()
+    };
+    let wrong = heads("2");
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(!wrong.status.success());
+    assert!(
+        err.contains("--heads 2") && err.contains("trained with 4 attention heads"),
+        "{err}"
+    );
+    assert!(heads("4").status.success());
     // the CLI trainer runs, writes its outputs, and refuses missing data with one error line
     common::run_ok(
         common::descsynth()

@@ -93,9 +93,11 @@ pub struct LocalizeArgs {
     /// PnP-RANSAC reprojection threshold in pixels (positive).
     #[arg(long, default_value_t = 12.0)]
     pub threshold: f64,
-    /// Attention heads of the model (not stored in a state dict: the value it was trained with).
-    #[arg(long, default_value_t = 4)]
-    pub heads: usize,
+    /// Attention heads of the model (not stored in a state dict). Default: the count in the
+    /// `report.json` that `d2s train` writes beside the model, else 4 (upstream); a count that
+    /// differs from that report's is an error.
+    #[arg(long)]
+    pub heads: Option<usize>,
 }
 
 /// Runs `descsynth d2s`.
@@ -164,7 +166,17 @@ fn run_localize(a: LocalizeArgs) -> anyhow::Result<()> {
         "--min-reliability {} is not in [0, 1]",
         a.min_reliability
     );
-    let model = D2s::<f32>::load(&a.model, a.heads)
+    let recorded = descsynth::d2s::train::recorded_heads(&a.model)?;
+    let heads = match (a.heads, recorded) {
+        (Some(given), Some(r)) if given != r => anyhow::bail!(
+            "--heads {given}, but {} was trained with {r} attention heads (the report.json beside \
+             it); pass --heads {r} or leave it out",
+            a.model.display()
+        ),
+        (Some(given), _) => given,
+        (None, r) => r.unwrap_or(4),
+    };
+    let model = D2s::<f32>::load(&a.model, heads)
         .with_context(|| format!("loading {}", a.model.display()))?;
     let queries = TrainingSet::read(&a.data)
         .with_context(|| format!("reading queries {}", a.data.display()))?;

@@ -894,6 +894,33 @@ pub fn train_until<T: Real>(
     Ok((model, report))
 }
 
+/// The attention-head count that a `model.npz` written by [`train`] was trained with, read from
+/// the `report.json` that [`train`] writes beside it; `None` without one (a state dict converted
+/// from upstream, say: the state dict itself does not record the head count, and a wrong one
+/// gives wrong predictions without any error). A `report.json` that is not a training report is
+/// an error naming it.
+pub fn recorded_heads(model: &Path) -> Result<Option<usize>, D2sError> {
+    let report = model
+        .parent()
+        .unwrap_or_else(|| Path::new("."))
+        .join("report.json");
+    let text = match std::fs::read_to_string(&report) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(source) => {
+            return Err(D2sError::Io {
+                path: report,
+                source,
+            })
+        }
+    };
+    let parsed: TrainReport = serde_json::from_str(&text).map_err(|e| D2sError::Data {
+        path: report.clone(),
+        msg: format!("not a D2S training report ({e}); move it away or pass --heads"),
+    })?;
+    Ok(Some(parsed.config.num_heads))
+}
+
 /// Median Euclidean error (world units) of the predicted coordinates over the labelled keypoints
 /// of `set` (NaN when nothing is labelled).
 pub fn median_coordinate_error<T: Real>(model: &D2s<T>, set: &TrainingSet) -> NnResult<f64> {
