@@ -102,6 +102,30 @@ fn collinear_and_coincident_points() {
         matches!(e, PnpError::Degenerate(ref s) if s.contains("coincide")),
         "{e}"
     );
+    // far from the origin the centroid does not round-trip (0.1 + 1e8 summed 20 times and divided
+    // by 20): the offsets are rounding, not a line; and near 1e200 the covariance overflowed
+    for same in [
+        vec![Vector3::new(1e8 + 0.1, 2.3, 3.7); 20],
+        vec![Vector3::new(1e200, -3e200, 2e200); 20],
+    ] {
+        let e = estimate_absolute_pose(&p2, &same, &camera(), &opts()).unwrap_err();
+        assert!(
+            matches!(e, PnpError::Degenerate(ref s) if s.contains("coincide")),
+            "{e}"
+        );
+    }
+    let far_line: Vec<_> = p3.iter().map(|p| p * 1e200).collect();
+    let e = estimate_absolute_pose(&p2, &far_line, &camera(), &opts()).unwrap_err();
+    assert!(
+        matches!(e, PnpError::Degenerate(ref s) if s.contains("line")),
+        "{e}"
+    );
+    // a plane scaled by 1e200 is neither
+    let far_plane: Vec<_> = (0..20)
+        .map(|i| Vector3::new((i % 5) as f64, (i / 5) as f64, 3.0) * 1e200)
+        .collect();
+    let r = estimate_absolute_pose(&p2, &far_plane, &camera(), &opts());
+    assert!(!matches!(r, Err(PnpError::Degenerate(_))), "{r:?}");
 }
 
 #[test]

@@ -211,20 +211,30 @@ pub fn check_options(options: &RansacOptions) -> Result<(), PnpError> {
 
 /// Errors when the 3D points are (numerically) all on one line or all coincide: then the pose is
 /// not determined (it can spin about the line).
+///
+/// Scale-free: the points coincide when their largest offset from the centroid is not above
+/// `1e-12` of the centroid's size (rounding of the centroid itself, for points far from the
+/// origin), and they lie on one line when the second eigenvalue of the covariance of the offsets,
+/// divided by that largest offset (so that points near `1e200` do not overflow), is at most
+/// `1e-12` of the first.
 fn check_not_collinear(points3d: &[Vector3<f64>]) -> Result<(), PnpError> {
     let n = points3d.len() as f64;
-    let mean = points3d.iter().fold(Vector3::zeros(), |a, p| a + p) / n;
+    let mean = points3d.iter().fold(Vector3::zeros(), |a, p| a + p / n);
+    let spread = points3d
+        .iter()
+        .map(|p| (p - mean).amax())
+        .fold(0.0, f64::max);
+    if !(spread > 1e-12 * mean.amax()) {
+        return Err(PnpError::Degenerate("all 3D points coincide".into()));
+    }
     let mut cov = nalgebra::Matrix3::zeros();
     for p in points3d {
-        let d = p - mean;
+        let d = (p - mean) / spread;
         cov += d * d.transpose();
     }
     let eig = SymmetricEigen::new(cov / n);
     let mut ev = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]];
     ev.sort_by(|a, b| b.total_cmp(a));
-    if !(ev[0] > 0.0) {
-        return Err(PnpError::Degenerate("all 3D points coincide".into()));
-    }
     if ev[1] <= 1e-12 * ev[0] {
         return Err(PnpError::Degenerate("all 3D points lie on one line".into()));
     }
