@@ -146,7 +146,7 @@ fn edited_nerf_model_files_are_errors_not_panics_or_nan_renders() {
         serde_json::from_slice(&std::fs::read(model.join("model.json")).unwrap()).unwrap();
     let npz = std::fs::read(model.join("model.npz")).unwrap();
     type Edit = fn(&mut serde_json::Value);
-    let cases: [(&str, Edit, &str); 8] = [
+    let cases: [(&str, Edit, &str); 9] = [
         // once a remainder by zero in the hash (panic)
         (
             "max_res",
@@ -188,6 +188,12 @@ fn edited_nerf_model_files_are_errors_not_panics_or_nan_renders() {
             "train pose",
             |m| m["train_poses"] = serde_json::json!([[0, 0, 0, 0, 0, 0, 0]]),
             "train_poses[0] must be finite with a unit quaternion",
+        ),
+        // once reported as a problem of the pose list
+        (
+            "camera width",
+            |m| m["camera"]["width"] = 0.into(),
+            "camera of the training views: ",
         ),
     ];
     for (i, (what, edit, want)) in cases.iter().enumerate() {

@@ -56,8 +56,9 @@ impl ModelMeta {
     /// ([`crate::nerf::hashgrid::HashGridConfig::validate`]), a scene cube of
     /// positive finite size, at least one marching step, a finite non-negative near distance and
     /// depth band, an occupancy grid of 1..=[`MAX_OCCUPANCY_RES`] cells per side with a finite
-    /// threshold, a background colour in [0, 1], and training poses (when stored) of finite values
-    /// with unit quaternions. A model `nerf train` wrote always passes; an edited or foreign
+    /// threshold, a background colour in [0, 1], a valid training camera (when stored:
+    /// [`Camera::validate`]) and training poses (when stored) of finite values with unit
+    /// quaternions. A model `nerf train` wrote always passes; an edited or foreign
     /// `model.json` that does not would render NaN or garbage without an error.
     pub fn check(&self) -> Result<(), String> {
         self.field.grid.validate().map_err(|e| e.to_string())?;
@@ -101,6 +102,10 @@ impl ModelMeta {
                 "background must be an RGB colour in [0, 1], got {:?}",
                 self.background
             ));
+        }
+        if let Some(cam) = &self.camera {
+            cam.validate()
+                .map_err(|e| format!("camera of the training views: {e}"))?;
         }
         for (i, tp) in self.train_poses.iter().enumerate() {
             let q = crate::geometry::quaternion::Quat::new(tp[0], tp[1], tp[2], tp[3]);
