@@ -1,6 +1,7 @@
 //! Pose lists in the visloc / hloc text format: one frame a line, `name qw qx qy qz tx ty tz [f]`, the
 //! pose being camera-from-world (x_cam = R(q) x_world + t) and `f` an optional focal length in pixels.
-//! Empty lines and lines starting with `#` are skipped.
+//! Empty lines and lines starting with `#` are skipped. A name may stand on one line only (two
+//! poses for one frame are ambiguous, and two renders of it would overwrite each other).
 //!
 //! Quaternions must be finite and of unit norm within [`UNIT_TOLERANCE`] (files print 6 to 17
 //! digits); within that tolerance they are normalised, beyond it the line is an error.
@@ -56,6 +57,7 @@ pub fn synth_entries(
 /// Parses the text of a pose list; `path` only names the source in errors.
 pub fn parse_pose_list(text: &str, path: &Path) -> Result<Vec<PoseEntry>, PoseListError> {
     let mut out = Vec::new();
+    let mut first_line = std::collections::HashMap::new();
     for (i, raw) in text.lines().enumerate() {
         let line = raw.trim();
         if line.is_empty() || line.starts_with('#') {
@@ -74,6 +76,12 @@ pub fn parse_pose_list(text: &str, path: &Path) -> Result<Vec<PoseEntry>, PoseLi
             return Err(err(format!(
                 "expected 'name qw qx qy qz tx ty tz [f]' (8 or 9 fields), found {} fields",
                 fields.len()
+            )));
+        }
+        if let Some(first) = first_line.insert(fields[0], i + 1) {
+            return Err(err(format!(
+                "'{}' already has a pose on line {first}",
+                fields[0]
             )));
         }
         let mut v = [0.0f64; 8];
@@ -184,6 +192,10 @@ mod tests {
             ("a NaN 0 0 0 1 2 3\n", "not finite"),
             ("a 0 0 0 0 1 2 3\n", "unit norm"),
             ("a 1 0 0 0 1 2 3 -5\n", "not positive"),
+            (
+                "a 1 0 0 0 1 2 3\n# c\na 1 0 0 0 4 5 6\n",
+                "poses.txt:3: 'a' already has a pose on line 1",
+            ),
         ] {
             let e = parse_pose_list(text, p).unwrap_err().to_string();
             assert!(e.contains(needle), "{e} lacks {needle}");
