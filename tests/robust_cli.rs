@@ -146,7 +146,7 @@ fn edited_nerf_model_files_are_errors_not_panics_or_nan_renders() {
         serde_json::from_slice(&std::fs::read(model.join("model.json")).unwrap()).unwrap();
     let npz = std::fs::read(model.join("model.npz")).unwrap();
     type Edit = fn(&mut serde_json::Value);
-    let cases: [(&str, Edit, &str); 8] = [
+    let cases: [(&str, Edit, &str); 9] = [
         // once a remainder by zero in the hash (panic)
         (
             "max_res",
@@ -188,6 +188,12 @@ fn edited_nerf_model_files_are_errors_not_panics_or_nan_renders() {
             "train pose",
             |m| m["train_poses"] = serde_json::json!([[0, 0, 0, 0, 0, 0, 0]]),
             "train_poses[0] must be finite with a unit quaternion",
+        ),
+        // once reported as a problem of the pose list
+        (
+            "camera width",
+            |m| m["camera"]["width"] = 0.into(),
+            "camera of the training views: ",
         ),
     ];
     for (i, (what, edit, want)) in cases.iter().enumerate() {
@@ -337,6 +343,30 @@ fn run_rejects_zero_keypoints_per_image_up_front() {
         "--dry-run",
     ]);
     assert_eq!(e, "error: --max-keypoints must be at least 1");
+}
+
+#[test]
+fn run_rejects_a_weight_average_decay_outside_the_unit_interval() {
+    let tmp = common::tmp_dir("robust-weight-average");
+    for bad in ["1", "1.5", "-0.2", "NaN"] {
+        let e = fails(&[
+            "run",
+            "--dataset",
+            "synthetic",
+            "--root",
+            s(&tmp),
+            "--out",
+            s(&tmp.join("run")),
+            "--preset",
+            "ci",
+            &format!("--d2s-weight-average={bad}"),
+            "--dry-run",
+        ]);
+        assert_eq!(
+            e,
+            format!("error: --d2s-weight-average {bad} is not 0 or a decay in (0, 1)")
+        );
+    }
 }
 
 #[test]

@@ -54,6 +54,10 @@ pub struct TrainArgs {
     /// before renormalising to unit length (0: none, upstream).
     #[arg(long)]
     pub descriptor_noise: Option<f64>,
+    /// Write (and return) the exponential moving average of the weights, of this decay in
+    /// (0, 1), e.g. 0.999, instead of the last step's weights (0: off, upstream).
+    #[arg(long)]
+    pub weight_average: Option<f64>,
     /// Initial xyz bias of the last layer: torch (upstream) or label-mean.
     #[arg(long, value_enum)]
     pub output_init: Option<OutputInit>,
@@ -89,9 +93,11 @@ pub struct LocalizeArgs {
     /// PnP-RANSAC reprojection threshold in pixels (positive).
     #[arg(long, default_value_t = 12.0)]
     pub threshold: f64,
-    /// Attention heads of the model (not stored in a state dict: the value it was trained with).
-    #[arg(long, default_value_t = 4)]
-    pub heads: usize,
+    /// Attention heads of the model (not stored in a state dict). Default: the count in the
+    /// `report.json` that `d2s train` writes beside the model, else 4 (upstream); a count that
+    /// differs from that report's is an error.
+    #[arg(long)]
+    pub heads: Option<usize>,
 }
 
 /// Runs `descsynth d2s`.
@@ -124,6 +130,7 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     set!(lr_hold => lr_hold);
     set!(batch => batch_images);
     set!(descriptor_noise => descriptor_noise);
+    set!(weight_average => weight_average);
     set!(output_init => output_init);
     set!(mapping_init => mapping_init);
     if a.no_reprojection {
@@ -159,7 +166,17 @@ fn run_localize(a: LocalizeArgs) -> anyhow::Result<()> {
         "--min-reliability {} is not in [0, 1]",
         a.min_reliability
     );
-    let model = D2s::<f32>::load(&a.model, a.heads)
+    let recorded = descsynth::d2s::train::recorded_heads(&a.model)?;
+    let heads = match (a.heads, recorded) {
+        (Some(given), Some(r)) if given != r => anyhow::bail!(
+            "--heads {given}, but {} was trained with {r} attention heads (the report.json beside \
+             it); pass --heads {r} or leave it out",
+            a.model.display()
+        ),
+        (Some(given), _) => given,
+        (None, r) => r.unwrap_or(4),
+    };
+    let model = D2s::<f32>::load(&a.model, heads)
         .with_context(|| format!("loading {}", a.model.display()))?;
     let queries = TrainingSet::read(&a.data)
         .with_context(|| format!("reading queries {}", a.data.display()))?;
