@@ -293,16 +293,19 @@ fn training_lowers_the_coordinate_error() {
     // r >= 0.6 filter is lowered to 0 here
     let data = dir.join("data");
     set.write(&data).unwrap();
-    common::run_ok(
-        common::descsynth()
-            .args(["--quiet", "d2s", "localize", "--model"])
+    let localize = |out: &str, extra: &[&str]| {
+        let mut cmd = common::descsynth();
+        cmd.args(["--quiet", "d2s", "localize", "--model"])
             .arg(dir.join("model.npz"))
             .arg("--data")
             .arg(&data)
             .arg("--out")
-            .arg(dir.join("loc"))
-            .args(["--min-reliability", "0"]),
-    );
+            .arg(dir.join(out))
+            .args(["--min-reliability", "0"])
+            .args(extra);
+        cmd
+    };
+    common::run_ok(&mut localize("loc", &[]));
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("loc/summary.json")).unwrap()).unwrap();
     eprintln!("localisation summary: {summary}");
@@ -325,18 +328,7 @@ fn training_lowers_the_coordinate_error() {
     assert!(centre[centre.len() / 2] < 15.0, "{centre:?}");
     // the head count is not in the state dict: one that differs from the report.json beside the
     // model is refused (it gave wrong poses without an error), the recorded one is accepted
-    let heads = |h: &str| {
-        common::descsynth()
-            .args(["--quiet", "d2s", "localize", "--model"])
-            .arg(dir.join("model.npz"))
-            .arg("--data")
-            .arg(&data)
-            .arg("--out")
-            .arg(dir.join("loc_heads"))
-            .args(["--min-reliability", "0", "--heads", h])
-            .output()
-            .unwrap()
-    };
+    let heads = |h: &str| localize("loc_heads", &["--heads", h]).output().unwrap();
     let wrong = heads("2");
     let err = String::from_utf8_lossy(&wrong.stderr);
     assert!(!wrong.status.success());

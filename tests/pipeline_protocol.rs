@@ -275,28 +275,16 @@ fn the_paper_preset_is_the_papers_configuration() {
     assert_eq!(cfg.lr_halvings, 7);
     assert_eq!(cfg.num_layers, 5);
     assert_eq!(cfg.lr_hold, 0.0);
-    // a run's own number of halvings replaces the preset's and nothing else
+    // a run's own number of halvings, and its weight average, replace the preset's and nothing
+    // else (each read back and set to the preset's value, the rest must equal the preset's)
     let mut o6 = o.clone();
     o6.d2s_lr_halvings = Some(6);
-    let cfg6 = descsynth::pipeline::d2s::d2s_config(&o6);
-    assert_eq!(cfg6.lr_halvings, 6);
-    assert_eq!(
-        descsynth::d2s::train::TrainConfig {
-            lr_halvings: 7,
-            ..cfg6
-        },
-        cfg
-    );
-    // the same for the weight average
+    let mut cfg6 = descsynth::pipeline::d2s::d2s_config(&o6);
+    assert_eq!(std::mem::replace(&mut cfg6.lr_halvings, 7), 6);
+    assert_eq!(cfg6, cfg);
     let mut oa = o.clone();
     oa.d2s_weight_average = 0.999;
-    let cfga = descsynth::pipeline::d2s::d2s_config(&oa);
-    assert_eq!(cfga.weight_average, 0.999);
-    assert_eq!(
-        descsynth::d2s::train::TrainConfig {
-            weight_average: 0.0,
-            ..cfga
-        },
-        cfg
-    );
+    let mut cfga = descsynth::pipeline::d2s::d2s_config(&oa);
+    assert_eq!(std::mem::take(&mut cfga.weight_average), 0.999);
+    assert_eq!(cfga, cfg);
 }

@@ -325,43 +325,27 @@ fn d2s_localize_rejects_thresholds_that_fail_every_query() {
     );
 }
 
+/// The error line of a `run --preset ci --dry-run` on the room with `flag` added.
+fn fails_dry_run(tag: &str, flag: &[&str]) -> String {
+    let tmp = common::tmp_dir(tag);
+    let (root, out) = (tmp.clone(), tmp.join("run"));
+    let mut args = vec!["run", "--dataset", "synthetic", "--root", s(&root)];
+    args.extend(["--out", s(&out), "--preset", "ci", "--dry-run"]);
+    args.extend(flag);
+    fails(&args)
+}
+
 #[test]
 fn run_rejects_zero_keypoints_per_image_up_front() {
-    let tmp = common::tmp_dir("robust-max-keypoints");
-    let e = fails(&[
-        "run",
-        "--dataset",
-        "synthetic",
-        "--root",
-        s(&tmp),
-        "--out",
-        s(&tmp.join("run")),
-        "--preset",
-        "ci",
-        "--max-keypoints",
-        "0",
-        "--dry-run",
-    ]);
+    let e = fails_dry_run("robust-max-keypoints", &["--max-keypoints", "0"]);
     assert_eq!(e, "error: --max-keypoints must be at least 1");
 }
 
 #[test]
 fn run_rejects_a_weight_average_decay_outside_the_unit_interval() {
-    let tmp = common::tmp_dir("robust-weight-average");
     for bad in ["1", "1.5", "-0.2", "NaN"] {
-        let e = fails(&[
-            "run",
-            "--dataset",
-            "synthetic",
-            "--root",
-            s(&tmp),
-            "--out",
-            s(&tmp.join("run")),
-            "--preset",
-            "ci",
-            &format!("--d2s-weight-average={bad}"),
-            "--dry-run",
-        ]);
+        let flag = format!("--d2s-weight-average={bad}");
+        let e = fails_dry_run("robust-weight-average", &[&flag]);
         assert_eq!(
             e,
             format!("error: --d2s-weight-average {bad} is not 0 or a decay in (0, 1)")
