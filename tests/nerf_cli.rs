@@ -8,18 +8,7 @@ use std::path::PathBuf;
 /// A generated room under `root` with `train` / `test` frames of `size`.
 fn room(root: &std::path::Path, train: usize, test: usize, size: (usize, usize)) -> PathBuf {
     let scene = root.join("room");
-    descsynth::scene::generate(
-        &scene,
-        &descsynth::scene::GenerateOptions {
-            seed: 0,
-            train_frames: train,
-            test_frames: test,
-            synthesis_frames: 0,
-            width: size.0,
-            height: size.1,
-        },
-    )
-    .unwrap();
+    common::generate_room(&scene, train, test, size);
     scene
 }
 

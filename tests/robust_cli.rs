@@ -90,19 +90,7 @@ fn fails_ci_run(scene: &Path, out: &Path) -> String {
 
 /// Generates a 64x48 room with `train` training and `test` test frames in `dir`.
 fn generate_room(dir: &Path, train: usize, test: usize) {
-    let (train, test) = (train.to_string(), test.to_string());
-    ok(&[
-        "scene",
-        "generate",
-        "--out",
-        s(dir),
-        "--size",
-        "64x48",
-        "--train-frames",
-        &train,
-        "--test-frames",
-        &test,
-    ]);
+    common::generate_room(dir, train, test, (64, 48));
 }
 
 /// A generated room of four 64x48 training frames and a NeRF trained on them for two steps at

@@ -187,6 +187,23 @@ pub fn tmp_dir(tag: &str) -> PathBuf {
     d
 }
 
+/// Writes the generated room (seed 0, no synthesis path: `descsynth scene generate`'s defaults)
+/// with `train` training and `test` test frames of `size` to `dir`.
+pub fn generate_room(dir: &Path, train: usize, test: usize, size: (usize, usize)) {
+    descsynth::scene::generate(
+        dir,
+        &descsynth::scene::GenerateOptions {
+            seed: 0,
+            train_frames: train,
+            test_frames: test,
+            synthesis_frames: 0,
+            width: size.0,
+            height: size.1,
+        },
+    )
+    .unwrap();
+}
+
 /// The `descsynth` binary under test.
 pub fn descsynth() -> Command {
     Command::new(env!("CARGO_BIN_EXE_descsynth"))
