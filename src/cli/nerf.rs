@@ -475,7 +475,6 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
         opts.distortion_weight = w;
     }
     if let Some(c) = a.coarse_to_fine {
-        c.validate()?;
         opts.coarse_to_fine = Some(c);
     }
     progress::status(&format!(

@@ -239,6 +239,15 @@ impl<T: Real> WeightAverage<T> {
         })
     }
 
+    /// The average that `cfg` asks for, starting at `model`'s weights: `None` when
+    /// [`TrainConfig::weight_average`] is 0.
+    pub fn for_config(model: &D2s<T>, cfg: &TrainConfig) -> Result<Option<Self>, D2sError> {
+        if cfg.weight_average == 0.0 {
+            return Ok(None);
+        }
+        Self::new(model, cfg.weight_average).map(Some)
+    }
+
     /// The decay `b_t` of update `t` (1-based).
     pub fn decay_at(&self, t: u64) -> f64 {
         self.decay.min((1.0 + t as f64) / (10.0 + t as f64))
@@ -666,11 +675,7 @@ pub fn load_checkpoint<T: Real>(
         .ok_or_else(|| bad("state must hold 3 integers".into()))?;
     let mut model = D2s::<T>::new_random(model_config, cfg.seed)?;
     let mut adam = Adam::new(model.params(), cfg.adam);
-    let mut average = if cfg.weight_average > 0.0 {
-        Some(WeightAverage::new(&model, cfg.weight_average)?)
-    } else {
-        None
-    };
+    let mut average = WeightAverage::for_config(&model, cfg)?;
     let names: Vec<String> = model.params().names().to_vec();
     for (id, name) in names.iter().enumerate() {
         let shape = model.params().value(id).shape().to_vec();
@@ -787,11 +792,7 @@ pub fn train_until<T: Real>(
     } else {
         let model = initial_model::<T>(cfg, model_config, set)?;
         let adam = Adam::new(model.params(), cfg.adam);
-        let average = if cfg.weight_average > 0.0 {
-            Some(WeightAverage::new(&model, cfg.weight_average)?)
-        } else {
-            None
-        };
+        let average = WeightAverage::for_config(&model, cfg)?;
         let state = TrainState {
             model,
             adam,
