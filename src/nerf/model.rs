@@ -465,20 +465,22 @@ impl<T: Real> NerfModel<T> {
                 if !alive[r] {
                     continue;
                 }
-                let (o, d) = (&origins[r], &dirs[r]);
-                let mut t = t_next[r];
                 let mut taken = 0;
-                while t < t_exit[r] && taken < window {
-                    let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-                    let q = scene.normalise(&p);
-                    if self.occupancy.is_occupied(&q) {
+                let t = self.occupancy.march(
+                    scene,
+                    &origins[r],
+                    &dirs[r],
+                    t_next[r],
+                    t_exit[r],
+                    dt,
+                    |t, q| {
                         pos.extend(q.iter().map(|v| T::of(*v)));
                         ts.push(t);
                         ray_of.push(r);
                         taken += 1;
-                    }
-                    t += dt;
-                }
+                        taken < window
+                    },
+                );
                 t_next[r] = t;
                 if t >= t_exit[r] {
                     alive[r] = false;

@@ -9,6 +9,7 @@
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
 use crate::nerf::field::{FieldCache, NerfField};
+use crate::nerf::sampler::SceneBox;
 use crate::util::rng::Rng;
 use crate::Real;
 use rayon::prelude::*;
@@ -31,9 +32,20 @@ pub struct OccupancyGrid {
     /// density about 1 everywhere, and the first refresh would otherwise mark the whole cube
     /// occupied). Saved with a model (`occupancy_mask`) so that a resumed run continues exactly.
     pub(in crate::nerf) mask: Option<Vec<bool>>,
+    /// The coarse level of `occupied` that marching steps over ([`OccupancyGrid::march`]): one
+    /// value per block of [`BLOCK`]`^3` cells (`ceil(res / BLOCK)^3`, x fastest), true when any
+    /// of its cells is occupied. Derived from `occupied` by [`OccupancyGrid::refresh_bits`].
+    pub(in crate::nerf) blocks: Vec<bool>,
 }
 
 const CELLS_PER_CHUNK: usize = 1024;
+/// Cells per side of a block of the grid's coarse level (instant-ngp keeps a cascade of such
+/// levels for the same purpose: whole empty blocks are stepped over at once).
+pub const BLOCK: usize = 4;
+/// How far (in cells) a marching step that is passed over without a test must lie inside the faces
+/// of its empty cell or block: far above the rounding error of a sample's cell coordinate (about
+/// `1e-13` cells at 1024 cells per side), far below a marching step (at least `0.1` cells).
+const SKIP_MARGIN: f64 = 1e-6;
 
 impl OccupancyGrid {
     /// An all-occupied grid (nothing is known yet).
@@ -45,6 +57,7 @@ impl OccupancyGrid {
             occupied: vec![true; n],
             threshold: 0.01,
             mask: None,
+            blocks: vec![true; res.div_ceil(BLOCK).pow(3)],
         }
     }
 
@@ -67,6 +80,7 @@ impl OccupancyGrid {
             occupied: vec![false; n],
             threshold,
             mask: None,
+            blocks: vec![false; res.div_ceil(BLOCK).pow(3)],
         };
         let r = res as f64;
         let d = dilate as i64;
@@ -214,6 +228,14 @@ impl OccupancyGrid {
     /// Cell index of a normalised point, `None` outside the cube.
     #[inline]
     pub fn cell(&self, p: &[f64; 3]) -> Option<usize> {
+        self.cell_coords(p)
+            .map(|idx| idx[0] + self.res * (idx[1] + self.res * idx[2]))
+    }
+
+    /// Cell coordinates `floor(res p)` (each clamped to `res - 1`) of a normalised point, `None`
+    /// outside the cube.
+    #[inline]
+    fn cell_coords(&self, p: &[f64; 3]) -> Option<[usize; 3]> {
         let r = self.res as f64;
         let mut idx = [0usize; 3];
         for d in 0..3 {
@@ -222,7 +244,7 @@ impl OccupancyGrid {
             }
             idx[d] = ((p[d] * r) as usize).min(self.res - 1);
         }
-        Some(idx[0] + self.res * (idx[1] + self.res * idx[2]))
+        Some(idx)
     }
 
     /// Whether the cell holding `p` is occupied (false outside the cube).
@@ -280,12 +302,253 @@ impl OccupancyGrid {
     pub fn refresh_bits(&mut self) {
         if self.density.contains(&f32::MAX) {
             self.occupied.iter_mut().for_each(|o| *o = true);
-            return;
+        } else {
+            let mean =
+                self.density.iter().map(|v| *v as f64).sum::<f64>() / self.density.len() as f64;
+            let thr = self.threshold.min(mean as f32);
+            for (o, d) in self.occupied.iter_mut().zip(&self.density) {
+                *o = *d > thr;
+            }
         }
-        let mean = self.density.iter().map(|v| *v as f64).sum::<f64>() / self.density.len() as f64;
-        let thr = self.threshold.min(mean as f32);
-        for (o, d) in self.occupied.iter_mut().zip(&self.density) {
-            *o = *d > thr;
+        self.refresh_blocks();
+    }
+
+    /// Recomputes the coarse level from the occupancy bits (a block is occupied when any of its
+    /// cells is).
+    fn refresh_blocks(&mut self) {
+        let (res, nb) = (self.res, self.res.div_ceil(BLOCK));
+        self.blocks.clear();
+        self.blocks.resize(nb * nb * nb, false);
+        for z in 0..res {
+            for y in 0..res {
+                let row = res * (y + res * z);
+                let brow = nb * (y / BLOCK + nb * (z / BLOCK));
+                for x in 0..res {
+                    if self.occupied[row + x] {
+                        self.blocks[brow + x / BLOCK] = true;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The coarse level: whether each block of [`BLOCK`]`^3` cells holds an occupied cell
+    /// (`ceil(res / BLOCK)^3`, x fastest).
+    pub fn blocks(&self) -> &[bool] {
+        &self.blocks
+    }
+
+    /// Marches the ray `o + t d` (world frame; `scene` maps it into the grid's unit cube) at the
+    /// steps `t, t + dt, t + 2 dt, ...` (each the previous plus `dt`, a running sum) while
+    /// `t < t_end`, and calls `visit(t, q)` at every step whose normalised position
+    /// `q = scene.normalise(o + t d)` lies in an occupied cell ([`OccupancyGrid::is_occupied`]);
+    /// it stops after a call that returns `false`. Returns the step after the last one examined
+    /// (the first `t >= t_end`, or the step after the one at which `visit` stopped).
+    ///
+    /// This is the fixed-step marching of instant-ngp (section 4) and nerfacc's
+    /// `OccGridEstimator.sampling` with its empty-space skipping: at a step in an empty cell the
+    /// ray's exit from that cell, or from its whole block when the block is empty, is computed
+    /// from the cell coordinate `u(t) = res q(t)`, linear in `t`, and the steps before it are
+    /// passed over without computing their positions. A step is passed over only when it lies
+    /// at least [`SKIP_MARGIN`] cells inside the faces of the empty cell or block, so the steps
+    /// visited, their `t` and their `q` are exactly those of testing every step.
+    #[allow(clippy::too_many_arguments)]
+    pub fn march(
+        &self,
+        scene: &SceneBox,
+        o: &[f64; 3],
+        d: &[f64; 3],
+        mut t: f64,
+        t_end: f64,
+        dt: f64,
+        mut visit: impl FnMut(f64, &[f64; 3]) -> bool,
+    ) -> f64 {
+        let res = self.res;
+        let nb = res.div_ceil(BLOCK);
+        let r = res as f64;
+        // cells per unit of t along each axis
+        let rate = [
+            d[0] * r / scene.size,
+            d[1] * r / scene.size,
+            d[2] * r / scene.size,
+        ];
+        while t < t_end {
+            let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+            let q = scene.normalise(&p);
+            if let Some(idx) = self.cell_coords(&q) {
+                let c = idx[0] + res * (idx[1] + res * idx[2]);
+                if self.occupied[c] {
+                    if !visit(t, &q) {
+                        return t + dt;
+                    }
+                } else {
+                    let b = idx[0] / BLOCK + nb * (idx[1] / BLOCK + nb * (idx[2] / BLOCK));
+                    let (lo, hi) = if self.blocks[b] {
+                        (idx, idx.map(|i| i + 1))
+                    } else {
+                        (
+                            idx.map(|i| i / BLOCK * BLOCK),
+                            idx.map(|i| (i / BLOCK * BLOCK + BLOCK).min(res)),
+                        )
+                    };
+                    if let Some(until) = Self::inside_until(&q, r, &rate, &lo, &hi) {
+                        let until = (t + until).min(t_end);
+                        let mut next = t + dt;
+                        while next < until {
+                            t = next;
+                            next = t + dt;
+                        }
+                    }
+                }
+            }
+            t += dt;
+        }
+        t
+    }
+
+    /// How much farther along `t` (from the point `q`, moving at `rate` cells per unit `t`) the
+    /// ray stays at least [`SKIP_MARGIN`] cells inside the box of cells `[lo, hi)`; `None` when
+    /// `q`'s own cell coordinate is within the margin of a face it moves away from (rounding
+    /// could then place the next step on the other side) or of the face it moves towards.
+    fn inside_until(
+        q: &[f64; 3],
+        r: f64,
+        rate: &[f64; 3],
+        lo: &[usize; 3],
+        hi: &[usize; 3],
+    ) -> Option<f64> {
+        let mut until = f64::INFINITY;
+        for k in 0..3 {
+            if rate[k] == 0.0 {
+                // d_k = 0: the coordinate is the same at every step
+                continue;
+            }
+            let u = q[k] * r;
+            let (behind, ahead) = if rate[k] > 0.0 {
+                (u - lo[k] as f64, hi[k] as f64 - u)
+            } else {
+                (hi[k] as f64 - u, u - lo[k] as f64)
+            };
+            if behind < SKIP_MARGIN || ahead <= SKIP_MARGIN {
+                return None;
+            }
+            until = until.min((ahead - SKIP_MARGIN) / rate[k].abs());
+        }
+        Some(until)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every step tested with `is_occupied`: what `march` must reproduce exactly.
+    fn march_every_step(
+        g: &OccupancyGrid,
+        scene: &SceneBox,
+        o: &[f64; 3],
+        d: &[f64; 3],
+        mut t: f64,
+        t_end: f64,
+        dt: f64,
+        window: usize,
+    ) -> (Vec<(f64, [f64; 3])>, f64) {
+        let mut taken = Vec::new();
+        while t < t_end && taken.len() < window {
+            let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+            let q = scene.normalise(&p);
+            if g.is_occupied(&q) {
+                taken.push((t, q));
+            }
+            t += dt;
+        }
+        (taken, t)
+    }
+
+    /// A grid with occupied cells in a few clusters (so that whole blocks are empty) and some
+    /// scattered single cells.
+    fn clustered_grid(res: usize, rng: &mut Rng) -> OccupancyGrid {
+        let mut g = OccupancyGrid::new(res);
+        g.density.iter_mut().for_each(|v| *v = 0.0);
+        for _ in 0..3 {
+            let c: Vec<usize> = (0..3).map(|_| rng.below(res)).collect();
+            let r = 1 + rng.below(res / 4 + 1);
+            for z in c[2].saturating_sub(r)..(c[2] + r).min(res) {
+                for y in c[1].saturating_sub(r)..(c[1] + r).min(res) {
+                    for x in c[0].saturating_sub(r)..(c[0] + r).min(res) {
+                        if rng.uniform() < 0.7 {
+                            g.density[x + res * (y + res * z)] = 1.0;
+                        }
+                    }
+                }
+            }
+        }
+        for _ in 0..res {
+            g.density[rng.below(res * res * res)] = 1.0;
+        }
+        g.refresh_bits();
+        g
+    }
+
+    #[test]
+    fn blocks_hold_exactly_the_blocks_with_an_occupied_cell() {
+        let mut rng = Rng::new(3);
+        for res in [1, 5, 8, 13] {
+            let g = clustered_grid(res, &mut rng);
+            let nb = res.div_ceil(BLOCK);
+            let mut want = vec![false; nb * nb * nb];
+            for c in 0..res * res * res {
+                let (x, y, z) = (c % res, (c / res) % res, c / (res * res));
+                want[x / BLOCK + nb * (y / BLOCK + nb * (z / BLOCK))] |= g.occupied()[c];
+            }
+            assert_eq!(g.blocks(), &want[..], "res {res}");
+        }
+        assert!(OccupancyGrid::new(6).blocks().iter().all(|b| *b));
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(200))]
+        /// Skipping empty cells and blocks visits the same steps, at the same `t` and `q` to the
+        /// bit, and stops at the same `t`, as testing every step; also for rays along an axis and
+        /// in a face plane (a zero direction component), grids whose side is not a multiple of
+        /// the block, and marching that stops after a window of occupied steps.
+        #[test]
+        fn march_visits_the_steps_of_testing_every_step(
+            seed in 0u64..1_000_000,
+            res in proptest::sample::select(vec![3usize, 8, 17, 32, 64]),
+            steps in proptest::sample::select(vec![7usize, 64, 256, 512, 1500]),
+            zero_axes in 0usize..3,
+            window in proptest::sample::select(vec![4usize, 8, usize::MAX]),
+        ) {
+            let mut rng = Rng::new(seed);
+            let g = clustered_grid(res, &mut rng);
+            let scene = SceneBox { lo: [-1.3, 0.4, -2.0], size: 3.1 };
+            let o = [
+                scene.lo[0] + rng.uniform_range(-0.5, 1.5) * scene.size,
+                scene.lo[1] + rng.uniform_range(-0.5, 1.5) * scene.size,
+                scene.lo[2] + rng.uniform_range(-0.5, 1.5) * scene.size,
+            ];
+            let mut d = [rng.normal(), rng.normal(), rng.normal()];
+            // 1: one component zero; 2: two (a ray along an axis)
+            for k in 0..zero_axes {
+                d[(seed as usize + k) % 3] = 0.0;
+            }
+            let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            proptest::prop_assume!(n > 1e-6);
+            let d = d.map(|v| v / n);
+            let dt = 3f64.sqrt() * scene.size / steps as f64;
+            let Some((t0, t1)) = scene.intersect(&o, &d) else {
+                return Ok(());
+            };
+            let start = t0 + rng.uniform() * dt;
+            let (want, want_end) = march_every_step(&g, &scene, &o, &d, start, t1, dt, window);
+            let mut got = Vec::new();
+            let end = g.march(&scene, &o, &d, start, t1, dt, |t, q| {
+                got.push((t, *q));
+                got.len() < window
+            });
+            proptest::prop_assert_eq!(&got, &want);
+            proptest::prop_assert_eq!(end.to_bits(), want_end.to_bits());
         }
     }
 }

@@ -137,14 +137,11 @@ pub fn sample_ray(
             Some(r) => r.uniform(),
             None => 0.5,
         };
-        let mut t = t0 + u * dt;
-        while t < t1 {
-            let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-            if occ.is_occupied(&scene.normalise(&p)) {
-                out.scratch.push((t, 0.5 * dt));
-            }
-            t += dt;
-        }
+        let scratch = &mut out.scratch;
+        occ.march(scene, o, d, t0 + u * dt, t1, dt, |t, _| {
+            scratch.push((t, 0.5 * dt));
+            true
+        });
     }
     if let Some(td) = depth_t {
         let nd = cfg.depth_samples;
