@@ -336,3 +336,61 @@ fn oracle_camera_opt_matches_the_library_and_refuses_bad_input() {
     assert!(e.contains("camera_indices[2]"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `nerf train --lr / --lr-final` set the field's learning-rate schedule: the defaults spelled
+/// out train the same model bit for bit, another final rate a different one, and a rate that is
+/// not finite and positive is refused naming its flag.
+#[test]
+fn train_takes_the_learning_rate_schedule() {
+    let root = common::tmp_dir("nerf-cli-lr");
+    let scene = room(&root, 2, 1, (32, 24));
+    let frames = root.join("frames.txt");
+    std::fs::write(&frames, "seq-01/frame-000000\nseq-01/frame-000001\n").unwrap();
+    let train = |out: &str, extra: &[&str]| {
+        bin()
+            .args([
+                "--quiet",
+                "nerf",
+                "train",
+                "--preset",
+                "ci",
+                "--iterations",
+                "4",
+            ])
+            .arg("--scene")
+            .arg(&scene)
+            .arg("--frames")
+            .arg(&frames)
+            .arg("--out")
+            .arg(root.join(out))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    for (out, extra) in [
+        ("default", &[][..]),
+        ("spelled", &["--lr", "0.01", "--lr-final", "0.001"][..]),
+        ("slower", &["--lr-final", "0.005"][..]),
+    ] {
+        let o = train(out, extra);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let model = |out: &str| std::fs::read(root.join(out).join("model.npz")).unwrap();
+    assert_eq!(model("default"), model("spelled"));
+    assert_ne!(model("default"), model("slower"));
+    for (flag, bad) in [
+        ("--lr", "0"),
+        ("--lr", "-1e-2"),
+        ("--lr-final", "nan"),
+        ("--lr-final", "inf"),
+    ] {
+        let o = train("bad", &[&format!("{flag}={bad}")]);
+        assert!(!o.status.success(), "{flag} {bad} was accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(&format!("{flag} must be finite and positive")),
+            "{flag} {bad}: {err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

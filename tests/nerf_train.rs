@@ -348,6 +348,21 @@ fn training_is_bit_identical_for_one_and_two_threads_and_resumes_exactly() {
     let mut bad = opts.clone();
     bad.train_supersample = 0;
     assert!(init_model::<f32>(&vs, &bad).is_err());
+    for (lr, lr_final) in [
+        (0.0, 1e-3),
+        (1e-2, f64::NAN),
+        (-1e-2, 1e-3),
+        (1e-2, f64::INFINITY),
+    ] {
+        let mut bad = opts.clone();
+        (bad.lr, bad.lr_final) = (lr, lr_final);
+        let e = init_model::<f32>(&vs, &bad).err().map(|e| e.to_string());
+        assert!(
+            e.as_deref()
+                .is_some_and(|e| e.contains("learning rates must be finite and positive")),
+            "lr {lr}, lr_final {lr_final}: {e:?}"
+        );
+    }
 
     let dir = std::env::temp_dir().join(format!("descsynth-nerf-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

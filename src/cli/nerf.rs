@@ -185,6 +185,14 @@ pub struct TrainArgs {
     /// Rays per training step (overrides the preset's; laptop 2048, quality 4096, nerfacto 4096).
     #[arg(long)]
     pub rays_per_batch: Option<usize>,
+    /// Learning rate of the field at the first step (default 1e-2, nerfacto's); it decays
+    /// exponentially to `--lr-final` at the last.
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Learning rate of the field at the last step (default 1e-3; nerfacto's schedule, 1e-2 to
+    /// 1e-4 over 200k steps stopped at 30k, ends near 5e-3).
+    #[arg(long)]
+    pub lr_final: Option<f64>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -436,6 +444,17 @@ fn train(a: TrainArgs) -> anyhow::Result<()> {
             bail!("--rays-per-batch must be in 1..=1048576, got {r}");
         }
         opts.rays_per_batch = r;
+    }
+    for (flag, value, field) in [
+        ("--lr", a.lr, &mut opts.lr),
+        ("--lr-final", a.lr_final, &mut opts.lr_final),
+    ] {
+        if let Some(v) = value {
+            if !(v.is_finite() && v > 0.0) {
+                bail!("{flag} must be finite and positive, got {v}");
+            }
+            *field = v;
+        }
     }
     if let Some(m) = &a.camera_opt {
         opts.camera_opt.mode = match m.as_str() {

@@ -65,6 +65,12 @@ pub fn init_model<T: Real>(
             "iterations and rays per batch must be positive".into(),
         ));
     }
+    if !(opts.lr.is_finite() && opts.lr > 0.0 && opts.lr_final.is_finite() && opts.lr_final > 0.0) {
+        return Err(NerfError::Config(format!(
+            "the learning rates must be finite and positive, got lr {} and lr_final {}",
+            opts.lr, opts.lr_final
+        )));
+    }
     crate::nerf::model::check_supersample(opts.eval_supersample)?;
     crate::nerf::model::check_supersample(opts.train_supersample)?;
     let mut fcfg = opts.field;
