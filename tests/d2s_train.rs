@@ -353,6 +353,31 @@ fn training_lowers_the_coordinate_error() {
             .arg(dir.join("bad")),
     );
     assert!(err.contains("/nonexistent"), "{err}");
+    // a refused option is named by its flag before any data is read
+    for (flag, message) in [
+        ("--lr=0", "--lr 0 is not a positive number"),
+        ("--batch=0", "--batch 0 is not at least 1"),
+        (
+            "--descriptor-noise=-1",
+            "--descriptor-noise -1 is not a number >= 0",
+        ),
+        (
+            "--weight-average=1",
+            "--weight-average 1 is not 0 or a decay in (0, 1)",
+        ),
+        ("--lr-hold=1", "--lr-hold 1 is not a fraction in [0, 1)"),
+        ("--iterations=0", "--iterations 0 is not at least 1"),
+    ] {
+        let err = common::run_fails(
+            common::descsynth()
+                .args(["d2s", "train", "--data", "/nonexistent", flag, "--out"])
+                .arg(dir.join("bad")),
+        );
+        assert!(
+            err.contains(message) && !err.contains("/nonexistent"),
+            "{flag}: {err}"
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -735,7 +760,101 @@ fn non_positive_learning_rates_are_errors() {
         let e = train::<f32>(&set, &dir, &cfg, false).unwrap_err();
         assert_eq!(
             e.to_string(),
-            format!("the learning rate must be a positive number, got {lr}")
+            format!("training config: lr {lr} is not a positive number")
+        );
+    }
+}
+
+/// `TrainConfig::check` names the first field training refuses, its value and what it must be
+/// (the command lines turn the field into their flag), and accepts the presets.
+#[test]
+fn config_check_names_the_refused_field() {
+    use descsynth::d2s::train::{ConfigProblem, Preset};
+    for p in [Preset::Ci, Preset::Laptop, Preset::Paper] {
+        assert_eq!(p.config().check(), Ok(()));
+    }
+    let base = small_config(2);
+    let cases: [(TrainConfig, &str, &str, &str); 8] = [
+        (
+            TrainConfig {
+                iterations: 0,
+                ..base
+            },
+            "iterations",
+            "0",
+            "at least 1",
+        ),
+        (
+            TrainConfig {
+                batch_images: 0,
+                ..base
+            },
+            "batch_images",
+            "0",
+            "at least 1",
+        ),
+        (
+            TrainConfig {
+                descriptor_noise: -0.1,
+                ..base
+            },
+            "descriptor_noise",
+            "-0.1",
+            "a number >= 0",
+        ),
+        (
+            TrainConfig {
+                descriptor_noise: f64::NAN,
+                ..base
+            },
+            "descriptor_noise",
+            "NaN",
+            "a number >= 0",
+        ),
+        (
+            TrainConfig {
+                weight_average: 1.0,
+                ..base
+            },
+            "weight_average",
+            "1",
+            "0 or a decay in (0, 1)",
+        ),
+        (
+            TrainConfig { lr: 0.0, ..base },
+            "lr",
+            "0",
+            "a positive number",
+        ),
+        (
+            TrainConfig {
+                lr_hold: 1.0,
+                ..base
+            },
+            "lr_hold",
+            "1",
+            "a fraction in [0, 1)",
+        ),
+        // the first refused field in field order is the one named
+        (
+            TrainConfig {
+                lr: -1.0,
+                weight_average: 2.0,
+                ..base
+            },
+            "weight_average",
+            "2",
+            "0 or a decay in (0, 1)",
+        ),
+    ];
+    for (cfg, field, value, expected) in cases {
+        assert_eq!(
+            cfg.check(),
+            Err(ConfigProblem {
+                field,
+                value: value.into(),
+                expected,
+            })
         );
     }
 }
@@ -842,7 +961,7 @@ fn weight_average_is_the_decayed_mean_of_the_steps_and_resumes_bit_identically()
             ..cfg
         };
         let err = train::<f64>(&set, &tmpdir("wa-bad"), &c, false).unwrap_err();
-        assert!(err.to_string().contains("weight-average"), "{err}");
+        assert!(err.to_string().contains("weight_average"), "{err}");
     }
     for d in [raw_dir, full_dir, part_dir] {
         std::fs::remove_dir_all(d).unwrap();

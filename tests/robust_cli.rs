@@ -341,6 +341,25 @@ fn run_rejects_a_weight_average_decay_outside_the_unit_interval() {
     }
 }
 
+/// Every D2S option that training would refuse is refused up front by its flag, before the
+/// stages before D2S run.
+#[test]
+fn run_rejects_bad_d2s_options_up_front() {
+    for (flag, message) in [
+        ("--d2s-lr=0", "--d2s-lr 0 is not a positive number"),
+        ("--d2s-lr=-1e-3", "--d2s-lr -0.001 is not a positive number"),
+        ("--d2s-batch=0", "--d2s-batch 0 is not at least 1"),
+        (
+            "--d2s-descriptor-noise=-0.5",
+            "--d2s-descriptor-noise -0.5 is not a number >= 0",
+        ),
+        ("--d2s-iterations=0", "--d2s-iterations 0 is not at least 1"),
+    ] {
+        let e = fails_dry_run("robust-d2s-options", &[flag]);
+        assert_eq!(e, format!("error: {message}"), "{flag}");
+    }
+}
+
 #[test]
 fn a_featureless_training_frame_is_named_with_what_to_do() {
     // once "seq-01/frame-000001.color.png: empty keypoint set", from reading back the D2S set

@@ -109,8 +109,6 @@ pub fn run(cmd: Cmd) -> anyhow::Result<()> {
 }
 
 fn run_train(a: TrainArgs) -> anyhow::Result<()> {
-    let set = TrainingSet::read(&a.data)
-        .with_context(|| format!("reading training data {}", a.data.display()))?;
     let mut cfg = a.preset.config();
     cfg.seed = a.seed;
     // Each given flag overrides the preset's value of its field.
@@ -136,6 +134,20 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     if a.no_reprojection {
         cfg.reprojection.apply = false;
     }
+    if let Err(p) = cfg.check() {
+        let flag = match p.field {
+            "batch_images" => "batch",
+            f => f,
+        };
+        anyhow::bail!(
+            "--{} {} is not {}",
+            flag.replace('_', "-"),
+            p.value,
+            p.expected
+        );
+    }
+    let set = TrainingSet::read(&a.data)
+        .with_context(|| format!("reading training data {}", a.data.display()))?;
     let report = if a.f64 {
         train::<f64>(&set, &a.out, &cfg, a.resume)?.1
     } else {

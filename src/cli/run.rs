@@ -194,24 +194,19 @@ impl Common {
         if let Some(p) = &self.scene_poses {
             o.scene_poses = Some(p.clone());
         }
-        if o.d2s_batch == 0 {
-            bail!("--d2s-batch must be at least 1");
-        }
         if o.max_keypoints == 0 {
             bail!("--max-keypoints must be at least 1");
         }
-        if !(o.d2s_descriptor_noise.is_finite() && o.d2s_descriptor_noise >= 0.0) {
-            bail!(
-                "--d2s-descriptor-noise {} is not a number >= 0",
-                o.d2s_descriptor_noise
-            );
-        }
-        let wa = o.d2s_weight_average;
-        if !(wa == 0.0 || (wa > 0.0 && wa < 1.0)) {
-            bail!("--d2s-weight-average {wa} is not 0 or a decay in (0, 1)");
-        }
-        if !(o.d2s_lr.is_finite() && o.d2s_lr > 0.0) {
-            bail!("--d2s-lr {} is not a positive number", o.d2s_lr);
+        // the D2S stages would refuse these only after the NeRF, rendering and matching stages
+        if let Err(p) = descsynth::pipeline::d2s::d2s_config(o).check() {
+            match p.field {
+                "lr_hold" => bail!("the D2S preset's {p}"),
+                f => {
+                    let flag = if f == "batch_images" { "batch" } else { f };
+                    let flag = flag.replace('_', "-");
+                    bail!("--d2s-{flag} {} is not {}", p.value, p.expected)
+                }
+            }
         }
         if let Some((w, h)) = self.size {
             o.width = w;

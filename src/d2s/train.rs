@@ -81,6 +81,58 @@ pub struct TrainConfig {
     pub weight_average: f64,
 }
 
+/// A value of a [`TrainConfig`] that training refuses: the field, its value and what it must be.
+/// The library reports it by field name ([`D2sError::Invalid`]); the command lines report it by
+/// the flag that set the field.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigProblem {
+    /// The field of [`TrainConfig`], e.g. `"descriptor_noise"`.
+    pub field: &'static str,
+    /// Its value, as given.
+    pub value: String,
+    /// What it must be, e.g. `"a number >= 0"`.
+    pub expected: &'static str,
+}
+
+impl std::fmt::Display for ConfigProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {} is not {}", self.field, self.value, self.expected)
+    }
+}
+
+impl TrainConfig {
+    /// Checks the values training needs, in field order: at least one iteration and one image
+    /// per step, a finite descriptor noise `>= 0`, a weight-average decay of 0 (off) or in
+    /// `(0, 1)`, a finite positive learning rate and a hold fraction in `[0, 1)`. Returns the
+    /// first value that fails.
+    pub fn check(&self) -> Result<(), ConfigProblem> {
+        let problem = |field, value: String, expected| ConfigProblem {
+            field,
+            value,
+            expected,
+        };
+        let wa = self.weight_average;
+        if self.iterations == 0 {
+            Err(problem("iterations", "0".into(), "at least 1"))
+        } else if self.batch_images == 0 {
+            Err(problem("batch_images", "0".into(), "at least 1"))
+        } else if !(self.descriptor_noise.is_finite() && self.descriptor_noise >= 0.0) {
+            let v = self.descriptor_noise.to_string();
+            Err(problem("descriptor_noise", v, "a number >= 0"))
+        } else if !(wa == 0.0 || (wa > 0.0 && wa < 1.0)) {
+            let v = wa.to_string();
+            Err(problem("weight_average", v, "0 or a decay in (0, 1)"))
+        } else if !(self.lr.is_finite() && self.lr > 0.0) {
+            Err(problem("lr", self.lr.to_string(), "a positive number"))
+        } else if !(0.0..1.0).contains(&self.lr_hold) {
+            let v = self.lr_hold.to_string();
+            Err(problem("lr_hold", v, "a fraction in [0, 1)"))
+        } else {
+            Ok(())
+        }
+    }
+}
+
 /// Whether an optional setting is off (serde's `skip_serializing_if` for fields whose 0 means
 /// "as before the field existed").
 pub(crate) fn is_zero(v: &f64) -> bool {
@@ -748,37 +800,12 @@ pub fn train_until<T: Real>(
     stop_at: u64,
 ) -> Result<(D2s<T>, TrainReport), D2sError> {
     let stop_at = stop_at.min(cfg.iterations);
-    if cfg.iterations == 0 || set.images.is_empty() {
+    cfg.check()
+        .map_err(|p| D2sError::Invalid(format!("training config: {p}")))?;
+    if set.images.is_empty() {
         return Err(D2sError::Invalid(
-            "training needs at least one iteration and one image".into(),
+            "training needs at least one image".into(),
         ));
-    }
-    if cfg.batch_images == 0 {
-        return Err(D2sError::Invalid("batch_images must be at least 1".into()));
-    }
-    if !(cfg.descriptor_noise.is_finite() && cfg.descriptor_noise >= 0.0) {
-        return Err(D2sError::Invalid(format!(
-            "descriptor_noise must be a finite number >= 0, got {}",
-            cfg.descriptor_noise
-        )));
-    }
-    if !(cfg.weight_average == 0.0 || (cfg.weight_average > 0.0 && cfg.weight_average < 1.0)) {
-        return Err(D2sError::Invalid(format!(
-            "the weight-average decay must be 0 (off) or lie in (0, 1), got {}",
-            cfg.weight_average
-        )));
-    }
-    if !(cfg.lr.is_finite() && cfg.lr > 0.0) {
-        return Err(D2sError::Invalid(format!(
-            "the learning rate must be a positive number, got {}",
-            cfg.lr
-        )));
-    }
-    if !(0.0..1.0).contains(&cfg.lr_hold) {
-        return Err(D2sError::Invalid(format!(
-            "lr_hold must lie in [0, 1), got {}",
-            cfg.lr_hold
-        )));
     }
     let model_config = D2sConfig {
         descriptor_dim: set.descriptor_dim,
