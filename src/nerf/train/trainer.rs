@@ -51,6 +51,42 @@ pub(super) fn dense_grads_list<T: Real>(g: &DenseGrads<T>) -> Vec<&Vec<T>> {
     v
 }
 
+/// A level whose touched rows number at least `1 / SCAN_ROWS_AT` of its size is updated by
+/// walking its row marks in order instead of sorting its list of rows (the same rows in the same
+/// order; a sort of `n` rows costs about `n log n`, the walk the level's size).
+const SCAN_ROWS_AT: usize = 16;
+
+/// The sparse Adam step of one hash-grid level's touched rows (`list`: their table rows, each
+/// once; `mark`: one flag per row of the level, set for the listed rows, level row `r` is table
+/// row `first + r`), in ascending row order so that the parameter, gradient and moment arrays
+/// (`[params, grads, m, v]` of the level, `features` values per row) are walked forward; the
+/// order does not change the result, since each row is updated once. Leaves `list` empty and
+/// `mark` clear.
+fn update_touched_rows<T: Real>(
+    c: &SparseAdam<T>,
+    [p, g, m, v]: [&mut [T]; 4],
+    list: &mut Vec<u32>,
+    mark: &mut [bool],
+    first: usize,
+    features: usize,
+) {
+    if list.len() * SCAN_ROWS_AT >= mark.len() {
+        // most of the level's rows: its marks in row order are the sorted list, and walking
+        // them costs less than sorting it
+        let rows = mark.iter().enumerate().filter(|(_, t)| **t).map(|(r, _)| r);
+        c.update_rows(p, g, m, v, rows, features);
+        mark.iter_mut().for_each(|t| *t = false);
+    } else {
+        list.sort_unstable();
+        let local = |row: &u32| *row as usize - first;
+        c.update_rows(p, g, m, v, list.iter().map(local), features);
+        for row in list.iter() {
+            mark[local(row)] = false;
+        }
+    }
+    list.clear();
+}
+
 /// A freshly initialised model for `views` (scene cube from the views, all-occupied grid).
 pub fn init_model<T: Real>(
     views: &[TrainingView],
@@ -318,15 +354,7 @@ pub fn train_with_eval<T: Real>(
             .zip(marks.par_chunks_mut(block))
             .enumerate()
             .for_each(|(l, (((((p, g), m), v), list), mark))| {
-                let local = |row: &u32| *row as usize - l * block;
-                // each row is listed once, so the order does not change the result; in
-                // ascending order the four arrays are walked forward instead of at random
-                list.sort_unstable();
-                c.update_rows(p, g, m, v, list.iter().map(local), nf);
-                for row in list.iter() {
-                    mark[local(row)] = false;
-                }
-                list.clear();
+                update_touched_rows(&c, [p, g, m, v], list, mark, l * block, nf);
             });
         // dense update
         {
@@ -428,4 +456,53 @@ pub fn train_with_eval<T: Real>(
         history,
     };
     Ok((model, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Walking the marks (many rows) and sorting the list (few rows) update the same rows to the
+    /// same bits as one ascending pass, and leave the list empty and the marks clear.
+    #[test]
+    fn touched_rows_update_alike_by_walk_and_by_sort() {
+        let (rows, nf, first) = (512usize, 2usize, 3 * 512usize);
+        let c = SparseAdam::<f64>::new(0.9, 0.99, 1e-15, 1e-2, 7);
+        for count in [3usize, 20, 31, 32, 33, 200, 512] {
+            let mut rng = Rng::new(count as u64);
+            let start: Vec<f64> = (0..rows * nf).map(|_| rng.normal()).collect();
+            let grads: Vec<f64> = (0..rows * nf).map(|_| rng.normal()).collect();
+            let mut order: Vec<u32> = (0..rows as u32).collect();
+            rng.shuffle(&mut order);
+            let touched: Vec<u32> = order[..count].iter().map(|r| r + first as u32).collect();
+            let (mut p, mut g) = (start.clone(), grads.clone());
+            let (mut m, mut v) = (vec![0.1; rows * nf], vec![0.2; rows * nf]);
+            let mut list = touched.clone();
+            let mut mark = vec![false; rows];
+            for r in &touched {
+                mark[*r as usize - first] = true;
+            }
+            update_touched_rows(
+                &c,
+                [&mut p, &mut g, &mut m, &mut v],
+                &mut list,
+                &mut mark,
+                first,
+                nf,
+            );
+            // the reference: one update per touched row, ascending
+            let (mut p2, mut g2) = (start.clone(), grads.clone());
+            let (mut m2, mut v2) = (vec![0.1; rows * nf], vec![0.2; rows * nf]);
+            let mut asc: Vec<usize> = touched.iter().map(|r| *r as usize - first).collect();
+            asc.sort_unstable();
+            c.update_rows(&mut p2, &mut g2, &mut m2, &mut v2, asc.iter().copied(), nf);
+            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&p), bits(&p2), "{count} rows");
+            assert_eq!(bits(&m), bits(&m2));
+            assert_eq!(bits(&v), bits(&v2));
+            assert_eq!(bits(&g), bits(&g2));
+            assert!(list.is_empty() && mark.iter().all(|t| !*t));
+            assert_ne!(bits(&p), bits(&start));
+        }
+    }
 }
