@@ -118,6 +118,24 @@ pub struct ColmapModel {
     pub points3d: BTreeMap<u64, ColmapPoint3D>,
 }
 
+/// A 2D point of an image as the files store it, `X Y POINT3D_ID` (COLMAP's pixel convention,
+/// -1 for no 3D point), in this crate's: the pixel centre at (0, 0), COLMAP's minus 0.5.
+fn point2d_from_file(x: f64, y: f64, point3d_id: i64) -> (Vector2<f64>, Option<u64>) {
+    (
+        Vector2::new(x - 0.5, y - 0.5),
+        (point3d_id >= 0).then_some(point3d_id as u64),
+    )
+}
+
+/// [`point2d_from_file`] inverted: `(X, Y, POINT3D_ID)` as the files store them.
+fn point2d_to_file(&(xy, point3d_id): &(Vector2<f64>, Option<u64>)) -> (f64, f64, i64) {
+    (
+        xy.x + 0.5,
+        xy.y + 0.5,
+        point3d_id.map(|p| p as i64).unwrap_or(-1),
+    )
+}
+
 fn pose_from(qvec: [f64; 4], t: [f64; 3]) -> Result<CamFromWorld<f64>, String> {
     let q = Quat::new(qvec[0], qvec[1], qvec[2], qvec[3]);
     q.check_unit(1e-4).map_err(|e| e.to_string())?;
@@ -134,25 +152,25 @@ fn data_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
 }
 
+/// Line `line` of the text file `path` does not parse: `why`.
+fn parse_error(path: &Path, line: usize, why: String) -> ColmapError {
+    TextFileError::Parse {
+        path: path.to_path_buf(),
+        line,
+        why,
+    }
+    .into()
+}
+
 fn parse_field<T: std::str::FromStr>(
     s: Option<&str>,
     what: &str,
     path: &Path,
     line: usize,
 ) -> Result<T, ColmapError> {
-    let s = s.ok_or_else(|| TextFileError::Parse {
-        path: path.to_path_buf(),
-        line,
-        why: format!("missing {what}"),
-    })?;
-    s.parse().map_err(|_| {
-        TextFileError::Parse {
-            path: path.to_path_buf(),
-            line,
-            why: format!("{what} '{s}' is not valid"),
-        }
-        .into()
-    })
+    let s = s.ok_or_else(|| parse_error(path, line, format!("missing {what}")))?;
+    s.parse()
+        .map_err(|_| parse_error(path, line, format!("{what} '{s}' is not valid")))
 }
 
 fn read_text_file(path: &Path) -> Result<String, ColmapError> {
@@ -173,23 +191,16 @@ pub fn parse_cameras_txt(
         let mut f = l.split_whitespace();
         let id: u32 = parse_field(f.next(), "CAMERA_ID", path, line)?;
         let model: String = parse_field(f.next(), "MODEL", path, line)?;
-        let (_, _, np) = model_by_name(&model).ok_or_else(|| TextFileError::Parse {
-            path: path.to_path_buf(),
-            line,
-            why: format!("unknown camera model '{model}'"),
-        })?;
+        let (_, _, np) = model_by_name(&model)
+            .ok_or_else(|| parse_error(path, line, format!("unknown camera model '{model}'")))?;
         let width = parse_field(f.next(), "WIDTH", path, line)?;
         let height = parse_field(f.next(), "HEIGHT", path, line)?;
         let params: Vec<f64> = f
             .map(|s| parse_field(Some(s), "PARAM", path, line))
             .collect::<Result<_, _>>()?;
         if params.len() != np {
-            return Err(TextFileError::Parse {
-                path: path.to_path_buf(),
-                line,
-                why: format!("{model} takes {np} parameters, found {}", params.len()),
-            }
-            .into());
+            let why = format!("{model} takes {np} parameters, found {}", params.len());
+            return Err(parse_error(path, line, why));
         }
         out.insert(
             id,
@@ -233,34 +244,24 @@ pub fn parse_images_txt(
         let camera_id: u32 = parse_field(f.next(), "CAMERA_ID", path, line)?;
         let name: String = parse_field(f.next(), "NAME", path, line)?;
         let qvec = [v[0], v[1], v[2], v[3]];
-        let pose = pose_from(qvec, [v[4], v[5], v[6]]).map_err(|why| TextFileError::Parse {
-            path: path.to_path_buf(),
-            line,
-            why,
-        })?;
+        let pose =
+            pose_from(qvec, [v[4], v[5], v[6]]).map_err(|why| parse_error(path, line, why))?;
         let pts_line = lines.get(i).copied().unwrap_or("");
         i += 1;
         let toks: Vec<&str> = pts_line.split_whitespace().collect();
         if !toks.len().is_multiple_of(3) {
-            return Err(TextFileError::Parse {
-                path: path.to_path_buf(),
-                line: line + 1,
-                why: format!(
-                    "expected X Y POINT3D_ID triples, found {} values",
-                    toks.len()
-                ),
-            }
-            .into());
+            let why = format!(
+                "expected X Y POINT3D_ID triples, found {} values",
+                toks.len()
+            );
+            return Err(parse_error(path, line + 1, why));
         }
         let mut points2d = Vec::with_capacity(toks.len() / 3);
         for c in toks.chunks(3) {
             let x: f64 = parse_field(Some(c[0]), "X", path, line + 1)?;
             let y: f64 = parse_field(Some(c[1]), "Y", path, line + 1)?;
             let pid: i64 = parse_field(Some(c[2]), "POINT3D_ID", path, line + 1)?;
-            points2d.push((
-                Vector2::new(x - 0.5, y - 0.5),
-                (pid >= 0).then_some(pid as u64),
-            ));
+            points2d.push(point2d_from_file(x, y, pid));
         }
         out.insert(
             id,
@@ -297,12 +298,8 @@ pub fn parse_points3d_txt(
         let error = parse_field(f.next(), "ERROR", path, line)?;
         let rest: Vec<&str> = f.collect();
         if !rest.len().is_multiple_of(2) {
-            return Err(TextFileError::Parse {
-                path: path.to_path_buf(),
-                line,
-                why: "track must be IMAGE_ID POINT2D_IDX pairs".into(),
-            }
-            .into());
+            let why = "track must be IMAGE_ID POINT2D_IDX pairs";
+            return Err(parse_error(path, line, why.into()));
         }
         let track = rest
             .chunks(2)
@@ -385,9 +382,9 @@ pub fn write_text_model(dir: &Path, m: &ColmapModel) -> Result<(), ColmapError> 
             let pts: Vec<String> = im
                 .points2d
                 .iter()
-                .map(|(xy, pid)| {
-                    let pid = pid.map(|p| p as i64).unwrap_or(-1);
-                    format!("{} {} {pid}", xy.x + 0.5, xy.y + 0.5)
+                .map(|p| {
+                    let (x, y, pid) = point2d_to_file(p);
+                    format!("{x} {y} {pid}")
                 })
                 .collect();
             writeln!(w, "{}", pts.join(" "))?;
@@ -583,10 +580,7 @@ pub fn parse_images_bin(
             let x = r.f64("x")?;
             let y = r.f64("y")?;
             let pid = r.i64("point3D_id")?;
-            points2d.push((
-                Vector2::new(x - 0.5, y - 0.5),
-                (pid >= 0).then_some(pid as u64),
-            ));
+            points2d.push(point2d_from_file(x, y, pid));
         }
         let qvec = [v[0], v[1], v[2], v[3]];
         let pose = pose_from(qvec, [v[4], v[5], v[6]])
@@ -707,10 +701,11 @@ pub fn write_binary_model(dir: &Path, m: &ColmapModel) -> Result<(), ColmapError
         b.extend(im.name.as_bytes());
         b.push(0);
         b.extend((im.points2d.len() as u64).to_le_bytes());
-        for (xy, pid) in &im.points2d {
-            b.extend((xy.x + 0.5).to_le_bytes());
-            b.extend((xy.y + 0.5).to_le_bytes());
-            b.extend(pid.map(|p| p as i64).unwrap_or(-1).to_le_bytes());
+        for p in &im.points2d {
+            let (x, y, pid) = point2d_to_file(p);
+            b.extend(x.to_le_bytes());
+            b.extend(y.to_le_bytes());
+            b.extend(pid.to_le_bytes());
         }
     }
     let p = dir.join("images.bin");
