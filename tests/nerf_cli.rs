@@ -3,13 +3,35 @@
 mod common;
 
 use common::descsynth as bin;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// A generated room under `root` with `train` / `test` frames of `size`.
 fn room(root: &std::path::Path, train: usize, test: usize, size: (usize, usize)) -> PathBuf {
     let scene = root.join("room");
     common::generate_room(&scene, train, test, size);
     scene
+}
+
+/// A 32x24 room of two training frames and one test frame in a fresh folder, with a frame list
+/// naming the two: `(folder, scene, list)`.
+fn two_frame_room(tag: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let root = common::tmp_dir(tag);
+    let scene = room(&root, 2, 1, (32, 24));
+    let frames = root.join("frames.txt");
+    std::fs::write(&frames, "seq-01/frame-000000\nseq-01/frame-000001\n").unwrap();
+    (root, scene, frames)
+}
+
+/// `nerf train --preset ci` of the listed frames of `scene` into `out`.
+fn ci_train(scene: &Path, frames: &Path, out: &Path) -> std::process::Command {
+    let mut c = bin();
+    c.args(["nerf", "train", "--preset", "ci", "--scene"])
+        .arg(scene)
+        .arg("--frames")
+        .arg(frames)
+        .arg("--out")
+        .arg(out);
+    c
 }
 
 #[test]
@@ -236,19 +258,10 @@ fn train_render_eval_on_a_generated_room() {
 /// once they are gone (it used to train without depth and say nothing).
 #[test]
 fn train_says_whether_the_frames_have_depth() {
-    let root = common::tmp_dir("nerf-cli-depth");
-    let scene = room(&root, 2, 1, (32, 24));
-    let frames = root.join("frames.txt");
-    std::fs::write(&frames, "seq-01/frame-000000\nseq-01/frame-000001\n").unwrap();
+    let (root, scene, frames) = two_frame_room("nerf-cli-depth");
     let train = |out: &str| {
-        let o = bin()
-            .args(["nerf", "train", "--preset", "ci", "--iterations", "1"])
-            .arg("--scene")
-            .arg(&scene)
-            .arg("--frames")
-            .arg(&frames)
-            .arg("--out")
-            .arg(root.join(out))
+        let o = ci_train(&scene, &frames, &root.join(out))
+            .args(["--iterations", "1"])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -342,27 +355,10 @@ fn oracle_camera_opt_matches_the_library_and_refuses_bad_input() {
 /// not finite and positive is refused naming its flag.
 #[test]
 fn train_takes_the_learning_rate_schedule() {
-    let root = common::tmp_dir("nerf-cli-lr");
-    let scene = room(&root, 2, 1, (32, 24));
-    let frames = root.join("frames.txt");
-    std::fs::write(&frames, "seq-01/frame-000000\nseq-01/frame-000001\n").unwrap();
+    let (root, scene, frames) = two_frame_room("nerf-cli-lr");
     let train = |out: &str, extra: &[&str]| {
-        bin()
-            .args([
-                "--quiet",
-                "nerf",
-                "train",
-                "--preset",
-                "ci",
-                "--iterations",
-                "4",
-            ])
-            .arg("--scene")
-            .arg(&scene)
-            .arg("--frames")
-            .arg(&frames)
-            .arg("--out")
-            .arg(root.join(out))
+        ci_train(&scene, &frames, &root.join(out))
+            .args(["--quiet", "--iterations", "4"])
             .args(extra)
             .output()
             .unwrap()

@@ -442,29 +442,6 @@ impl OccupancyGrid {
 mod tests {
     use super::*;
 
-    /// Every step tested with `is_occupied`: what `march` must reproduce exactly.
-    fn march_every_step(
-        g: &OccupancyGrid,
-        scene: &SceneBox,
-        o: &[f64; 3],
-        d: &[f64; 3],
-        mut t: f64,
-        t_end: f64,
-        dt: f64,
-        window: usize,
-    ) -> (Vec<(f64, [f64; 3])>, f64) {
-        let mut taken = Vec::new();
-        while t < t_end && taken.len() < window {
-            let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
-            let q = scene.normalise(&p);
-            if g.is_occupied(&q) {
-                taken.push((t, q));
-            }
-            t += dt;
-        }
-        (taken, t)
-    }
-
     /// A grid with occupied cells in a few clusters (so that whole blocks are empty) and some
     /// scattered single cells.
     fn clustered_grid(res: usize, rng: &mut Rng) -> OccupancyGrid {
@@ -541,7 +518,17 @@ mod tests {
                 return Ok(());
             };
             let start = t0 + rng.uniform() * dt;
-            let (want, want_end) = march_every_step(&g, &scene, &o, &d, start, t1, dt, window);
+            // every step tested with `is_occupied`: what `march` must reproduce exactly
+            let (mut want, mut t) = (Vec::new(), start);
+            while t < t1 && want.len() < window {
+                let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+                let q = scene.normalise(&p);
+                if g.is_occupied(&q) {
+                    want.push((t, q));
+                }
+                t += dt;
+            }
+            let want_end = t;
             let mut got = Vec::new();
             let end = g.march(&scene, &o, &d, start, t1, dt, |t, q| {
                 got.push((t, *q));
