@@ -45,7 +45,7 @@ pub const BLOCK: usize = 4;
 /// How far (in cells) a marching step that is passed over without a test must lie inside the faces
 /// of its empty cell or block: far above the rounding error of a sample's cell coordinate (about
 /// `1e-13` cells at 1024 cells per side), far below a marching step (at least `0.1` cells).
-const SKIP_MARGIN: f64 = 1e-6;
+pub const SKIP_MARGIN: f64 = 1e-6;
 
 impl OccupancyGrid {
     /// An all-occupied grid (nothing is known yet).
