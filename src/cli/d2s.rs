@@ -108,6 +108,17 @@ pub fn run(cmd: Cmd) -> anyhow::Result<()> {
     }
 }
 
+/// The `d2s train` flag (without its `--`) that sets the [`TrainConfig`] field `field`; `run`
+/// spells the same options with a `d2s-` prefix.
+///
+/// [`TrainConfig`]: descsynth::d2s::train::TrainConfig
+pub fn flag_of(field: &str) -> String {
+    match field {
+        "batch_images" => "batch".into(),
+        f => f.replace('_', "-"),
+    }
+}
+
 fn run_train(a: TrainArgs) -> anyhow::Result<()> {
     let mut cfg = a.preset.config();
     cfg.seed = a.seed;
@@ -135,16 +146,7 @@ fn run_train(a: TrainArgs) -> anyhow::Result<()> {
         cfg.reprojection.apply = false;
     }
     if let Err(p) = cfg.check() {
-        let flag = match p.field {
-            "batch_images" => "batch",
-            f => f,
-        };
-        anyhow::bail!(
-            "--{} {} is not {}",
-            flag.replace('_', "-"),
-            p.value,
-            p.expected
-        );
+        anyhow::bail!("--{} {} is not {}", flag_of(p.field), p.value, p.expected);
     }
     let set = TrainingSet::read(&a.data)
         .with_context(|| format!("reading training data {}", a.data.display()))?;

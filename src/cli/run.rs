@@ -201,11 +201,12 @@ impl Common {
         if let Err(p) = descsynth::pipeline::d2s::d2s_config(o).check() {
             match p.field {
                 "lr_hold" => bail!("the D2S preset's {p}"),
-                f => {
-                    let flag = if f == "batch_images" { "batch" } else { f };
-                    let flag = flag.replace('_', "-");
-                    bail!("--d2s-{flag} {} is not {}", p.value, p.expected)
-                }
+                f => bail!(
+                    "--d2s-{} {} is not {}",
+                    super::d2s::flag_of(f),
+                    p.value,
+                    p.expected
+                ),
             }
         }
         if let Some((w, h)) = self.size {

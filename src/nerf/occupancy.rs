@@ -352,7 +352,6 @@ impl OccupancyGrid {
     /// passed over without computing their positions. A step is passed over only when it lies
     /// at least [`SKIP_MARGIN`] cells inside the faces of the empty cell or block, so the steps
     /// visited, their `t` and their `q` are exactly those of testing every step.
-    #[allow(clippy::too_many_arguments)]
     pub fn march(
         &self,
         scene: &SceneBox,
