@@ -224,6 +224,30 @@ fn clear_refusals() {
         "2",
     ]);
     assert!(e.contains("--min-reliability"), "{e}");
+    for bad in ["0", "-3", "nan", "inf"] {
+        let flag = format!("--label-agreement-cm={bad}");
+        let e = stderr_of_failed(&[
+            "run",
+            "--dataset",
+            "7scenes",
+            "--root",
+            root,
+            "--out",
+            out,
+            &flag,
+        ]);
+        assert!(e.contains("--label-agreement-cm"), "{bad}: {e}");
+    }
+}
+
+/// The label-agreement filter is off unless asked for, and then in the options in centimetres.
+#[test]
+fn label_agreement_flag() {
+    let root = room("chess");
+    let o = dry_run(&root, &[]);
+    assert_eq!(o.pointer("/label_agreement_cm"), None, "{o}");
+    let o = dry_run(&root, &["--label-agreement-cm", "10"]);
+    expect(&o, &[("/label_agreement_cm", json!(10.0))]);
 }
 
 /// The laptop preset on real Kinect frames (a 7-Scenes folder without the generator's

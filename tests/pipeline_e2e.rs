@@ -191,6 +191,30 @@ fn every_stage_runs_and_its_outputs_are_sane() {
     let base = &rep_a.stage("d2s_baseline").unwrap().summary;
     assert_eq!(base["images"], 15, "{base}");
     assert_ne!(model_bytes("baseline"), before[0]);
+    // the label-agreement filter: the same views, some of their labels dropped (both labellings
+    // of a keypoint more than 1 cm apart), the baseline untouched
+    let baseline_bytes = model_bytes("baseline");
+    let mut of = oa.clone();
+    of.label_agreement_cm = Some(1.0);
+    let rep_f = run_pipeline(&of, &out, false).expect("run with the label-agreement filter");
+    let syn_f = &rep_f.stage("synthetic").unwrap().summary;
+    let dropped = syn_f["labels_dropped_by_agreement"].as_u64().unwrap();
+    assert!(dropped > 0, "{syn_f}");
+    assert_eq!(rep_f.counts.kept_views, rep_a.counts.kept_views);
+    assert_eq!(
+        rep_f.counts.synthetic_labelled_keypoints + dropped,
+        rep_a.counts.synthetic_labelled_keypoints
+    );
+    assert_eq!(
+        syn_f["label_difference"],
+        rep_a.stage("synthetic").unwrap().summary["label_difference"]
+    );
+    assert_eq!(model_bytes("baseline"), baseline_bytes);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains(&format!("filter left {dropped} matched")),
+        "{md}"
+    );
     std::fs::remove_dir_all(&out).ok();
 }
 

@@ -25,6 +25,11 @@ pub struct Common {
     /// Source of the synthetic keypoints' 3D labels.
     #[arg(long, value_enum)]
     pub label_from: Option<LabelFrom>,
+    /// Leave a synthetic keypoint unlabelled when its two labellings (the reference keypoint's 3D
+    /// point and the rendered depth's) lie farther apart than this many centimetres: a wrong
+    /// match or a badly rendered part of the view (off by default: the paper keeps every label).
+    #[arg(long)]
+    pub label_agreement_cm: Option<f64>,
     /// Extractor / matcher (default: the preset's; `paper` uses SuperPoint + LightGlue).
     #[arg(long, value_enum)]
     pub features: Option<FeatureChoice>,
@@ -132,6 +137,12 @@ impl Common {
         }
         if let Some(l) = self.label_from {
             o.label_from = l;
+        }
+        if let Some(cm) = self.label_agreement_cm {
+            if !(cm.is_finite() && cm > 0.0) {
+                bail!("--label-agreement-cm {cm} is not a positive distance");
+            }
+            o.label_agreement_cm = Some(cm);
         }
         let choice = self.features.unwrap_or(match o.features {
             FeatureKind::XFeat => FeatureChoice::Xfeat,

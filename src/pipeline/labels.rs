@@ -79,6 +79,33 @@ pub fn transfer_labels(num_keypoints: usize, candidates: &[MatchCandidate]) -> V
     labels
 }
 
+/// The label-agreement filter (a deviation from the paper, off by default): where a keypoint has
+/// both labellings, `labels[i]` (the one trained on) and `other[i]` (the other rule of
+/// [`transfer_labels`]: the reference keypoint's 3D point or the rendered depth's), and they lie
+/// farther apart than `max_distance` (metres), `labels[i]` becomes unlabelled (NaN). Such a pair
+/// is a wrong match or a part of the view the renderer got wrong; either way the label is not
+/// trusted, and the keypoint stays in the image as a negative of the reliability loss, as
+/// unmatched keypoints do. A keypoint with only one labelling keeps it. Returns how many labels
+/// were dropped.
+pub fn drop_disagreeing_labels(
+    labels: &mut [[f64; 3]],
+    other: &[[f64; 3]],
+    max_distance: f64,
+) -> usize {
+    let mut dropped = 0;
+    for (a, b) in labels.iter_mut().zip(other) {
+        if !(a.iter().all(|v| v.is_finite()) && b.iter().all(|v| v.is_finite())) {
+            continue;
+        }
+        let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+        if d > max_distance {
+            *a = [f64::NAN; 3];
+            dropped += 1;
+        }
+    }
+    dropped
+}
+
 /// The keypoint positions of a set as `[x, y]` pixel pairs.
 pub fn keypoint_list(k: &KeypointSet<f32>) -> Vec<[f64; 2]> {
     k.keypoints
@@ -158,6 +185,35 @@ pub fn label_errors_cm(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn disagreeing_labels_are_dropped_and_single_ones_kept() {
+        let nan = [f64::NAN; 3];
+        let mut labels = vec![
+            [0.0, 0.0, 1.0], // 5 cm from the other: kept at 10 cm
+            [1.0, 2.0, 3.0], // 30 cm: dropped
+            [0.5, 0.5, 0.5], // no other labelling: kept
+            nan,             // unlabelled stays unlabelled
+            [0.0, 0.1, 0.0], // exactly 10 cm (not farther): kept
+        ];
+        let other = vec![
+            [0.0, 0.05, 1.0],
+            [1.0, 2.0, 3.3],
+            nan,
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+        ];
+        let dropped = drop_disagreeing_labels(&mut labels, &other, 0.1);
+        assert_eq!(dropped, 1);
+        assert_eq!(labels[0], [0.0, 0.0, 1.0]);
+        assert!(labels[1].iter().all(|v| v.is_nan()));
+        assert_eq!(labels[2], [0.5, 0.5, 0.5]);
+        assert!(labels[3][0].is_nan());
+        assert_eq!(labels[4], [0.0, 0.1, 0.0]);
+        // a threshold no pair exceeds drops nothing
+        let mut again = labels.clone();
+        assert_eq!(drop_disagreeing_labels(&mut again, &other, 1.0), 0);
+    }
 
     #[test]
     fn depth_labels_back_project() {

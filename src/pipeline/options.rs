@@ -206,6 +206,12 @@ pub struct PipelineOptions {
     /// Minimum number of matches with a reference frame for a synthetic view to be kept.
     pub eta: usize,
     pub label_from: LabelFrom,
+    /// The label-agreement filter ([`crate::pipeline::labels::drop_disagreeing_labels`]): a
+    /// synthetic keypoint whose two labellings (the reference keypoint's 3D point and the
+    /// rendered depth's) lie farther apart than this many centimetres is left unlabelled. `None`
+    /// (and absent in options written before it): every label is kept, the paper's rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_agreement_cm: Option<f64>,
     /// D2S: the preset whose initialisation and schedule both models use, iterations, learning
     /// rate, layers, heads.
     pub d2s_preset: crate::d2s::train::Preset,
@@ -339,6 +345,7 @@ impl PipelineOptions {
             dedup: true,
             eta: 100,
             label_from: LabelFrom::Reference,
+            label_agreement_cm: None,
             d2s_preset: crate::d2s::train::Preset::Ci,
             d2s_iterations: 300,
             d2s_lr: 5e-4,

@@ -554,6 +554,14 @@ fn labels_section(rep: &RunReport) -> String {
         md.push('\n');
     }
     md.push('\n');
+    if let Some(s) = rep.stage("synthetic") {
+        if let Some(cm) = s.summary["label_agreement_cm"].as_f64() {
+            md += &format!(
+                "The label-agreement filter left {} matched synthetic keypoints unlabelled, whose two labellings lie more than {cm} cm apart (the row comparing the two labellings counts them before the filter).\n\n",
+                s.summary["labels_dropped_by_agreement"].as_u64().unwrap_or(0)
+            );
+        }
+    }
     md
 }
 

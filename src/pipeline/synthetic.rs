@@ -3,14 +3,15 @@
 //! reference has at least eta matches ([`crate::features::matching::filter_view`]) and labels each
 //! matched keypoint with the 3D point of the reference keypoint it matched
 //! ([`super::labels::transfer_labels`]; `--label-from nerf-depth` trains on the rendered depth
-//! instead, and both rules are scored in every run).
+//! instead, and both rules are scored in every run; `--label-agreement-cm` leaves a keypoint
+//! unlabelled where the two disagree, [`super::labels::drop_disagreeing_labels`]).
 
 use super::error::{Context, Result};
 use super::features::Features;
 use super::frames::Frames;
 use super::labels::{
-    camera_array, keypoint_list, keypoint_set_of, label_accuracy, label_errors_cm,
-    label_from_depth, transfer_labels, MatchCandidate,
+    camera_array, drop_disagreeing_labels, keypoint_list, keypoint_set_of, label_accuracy,
+    label_errors_cm, label_from_depth, transfer_labels, MatchCandidate,
 };
 use super::options::{LabelFrom, PipelineOptions};
 use super::poses::Poses;
@@ -53,15 +54,17 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
         poses,
         features,
     } = input;
+    // the filter joins the key only when it is on, so that runs without it keep their keys
+    let mut settings = serde_json::json!({"eta": o.eta, "label_from": o.label_from});
+    if let Some(cm) = o.label_agreement_cm {
+        settings["label_agreement_cm"] = serde_json::json!(cm);
+    }
     let stage = Stage::new(
         out,
         "synthetic",
         &format!(
             "{} {} {} {}",
-            renderer.key,
-            poses.report.fingerprint,
-            real.report.fingerprint,
-            serde_json::json!({"eta": o.eta, "label_from": o.label_from})
+            renderer.key, poses.report.fingerprint, real.report.fingerprint, settings
         ),
     );
     let images: Vec<TrainingImage> = if stage.finished().is_some() {
@@ -88,6 +91,7 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
             "labelled",
         ]);
         let mut label_difference_cm = Vec::new();
+        let mut disagreeing_dropped = 0usize;
         let mut other_errors_cm = Vec::new();
         let mut dropped = serde_json::Map::new();
         let mut written = 0usize;
@@ -161,7 +165,7 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
                 }
                 let by_reference = transfer_labels(kps.len(), &from_reference);
                 let by_depth = transfer_labels(kps.len(), &from_depth);
-                let (labels, other) = match o.label_from {
+                let (mut labels, other) = match o.label_from {
                     LabelFrom::Reference => (by_reference, by_depth),
                     LabelFrom::NerfDepth => (by_depth, by_reference),
                 };
@@ -173,6 +177,9 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
                 }
                 if let Some(r) = room {
                     other_errors_cm.extend(label_errors_cm(r, &camera, &s.pose, &kps, &other));
+                }
+                if let Some(cm) = o.label_agreement_cm {
+                    disagreeing_dropped += drop_disagreeing_labels(&mut labels, &other, cm / 100.0);
                 }
                 let img = TrainingImage::from_labels(
                     &name,
@@ -227,6 +234,8 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
                 },
                 "other_label_accuracy": room.as_ref().map(|_| LabelAccuracy::of(&other_errors_cm)),
                 "label_difference": LabelAccuracy::of(&label_difference_cm),
+                "label_agreement_cm": o.label_agreement_cm,
+                "labels_dropped_by_agreement": disagreeing_dropped,
             }),
         )?;
         set.images
