@@ -440,6 +440,66 @@ fn query_block(
     }
 }
 
+/// The maximum of one key row of a score tile (`BR` lanes) and, lane by lane, `bmax[i] =
+/// max(bmax[i], row[i])`, both as `if x > m { x } else { m }`: per lane of 16 first, then over the
+/// 16 lanes in order. Scores are never NaN here; which of two equal zeros is kept does not change
+/// any output (the maxima only shift exponentials and are compared), and both kernels keep the
+/// same one.
+#[inline(always)]
+fn row_maxima(kernel: Kernel, row: &[f32], bmax: &mut [f32; BR]) -> f32 {
+    assert_eq!(row.len(), BR, "a score-tile row has BR lanes");
+    let mut lanes = [f32::NEG_INFINITY; STRIP];
+    match kernel {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2Token` exists only on a CPU with AVX2 and FMA (`Kernel::avx2`).
+        Kernel::Avx2(_) => unsafe { row_maxima_avx2(row, bmax, &mut lanes) },
+        _ => {
+            for (x16, b16) in row.chunks_exact(STRIP).zip(bmax.chunks_exact_mut(STRIP)) {
+                for l in 0..STRIP {
+                    let x = x16[l];
+                    lanes[l] = if x > lanes[l] { x } else { lanes[l] };
+                    b16[l] = if x > b16[l] { x } else { b16[l] };
+                }
+            }
+        }
+    }
+    lanes
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &x| if x > m { x } else { m })
+}
+
+/// [`row_maxima`]'s lane loop with AVX2: `_mm256_max_ps(x, m)` is `x > m ? x : m` lane by lane
+/// (Intel's definition), the portable loop's select. (`f32::max` compiled to a scalar compare,
+/// NaN test and blend per score here, and the select form to scalar `vmaxss`.)
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn row_maxima_avx2(row: &[f32], bmax: &mut [f32; BR], lanes: &mut [f32; STRIP]) {
+    use std::arch::x86_64::*;
+    assert_eq!(row.len(), BR, "a score-tile row has BR lanes");
+    // SAFETY: `row` has BR floats (asserted) and `bmax` BR, `lanes` STRIP = 16; every access
+    // below is an unaligned 8-lane load or store at offset `c * 16 + h * 8` with `c < BR / 16`,
+    // `h < 2`, so it ends at most at BR, inside each slice; `bmax` and `lanes` are exclusive
+    // borrows and `row` a shared one, so nothing aliases a write. AVX is enabled here.
+    unsafe {
+        let (rp, bp) = (row.as_ptr(), bmax.as_mut_ptr());
+        let mut m0 = _mm256_loadu_ps(lanes.as_ptr());
+        let mut m1 = _mm256_loadu_ps(lanes.as_ptr().add(8));
+        for c in 0..BR / STRIP {
+            let x0 = _mm256_loadu_ps(rp.add(c * STRIP));
+            let x1 = _mm256_loadu_ps(rp.add(c * STRIP + 8));
+            m0 = _mm256_max_ps(x0, m0);
+            m1 = _mm256_max_ps(x1, m1);
+            let b0 = bp.add(c * STRIP);
+            let b1 = bp.add(c * STRIP + 8);
+            _mm256_storeu_ps(b0, _mm256_max_ps(x0, _mm256_loadu_ps(b0)));
+            _mm256_storeu_ps(b1, _mm256_max_ps(x1, _mm256_loadu_ps(b1)));
+        }
+        _mm256_storeu_ps(lanes.as_mut_ptr(), m0);
+        _mm256_storeu_ps(lanes.as_mut_ptr().add(8), m1);
+    }
+}
+
 /// The column direction of one score tile `st` (`bc x BR`, queries `r0 .. r0 + rows` of the
 /// task in the lanes, keys `j0 ..` in the rows), and the lane maxima `bmax` of the row
 /// direction on the way: per key row `j` the row maximum `b_j`; where `b_j > c_j` the running
@@ -459,14 +519,7 @@ fn column_pass(
     let bc = st.len() / BR;
     for (jj, row) in st.chunks_exact_mut(BR).enumerate() {
         row[rows..].fill(f32::NEG_INFINITY);
-        let mut lanes = [f32::NEG_INFINITY; STRIP];
-        for (x16, b16) in row.chunks_exact(STRIP).zip(bmax.chunks_exact_mut(STRIP)) {
-            for l in 0..STRIP {
-                lanes[l] = lanes[l].max(x16[l]);
-                b16[l] = b16[l].max(x16[l]);
-            }
-        }
-        let bm = lanes.iter().fold(f32::NEG_INFINITY, |a, &x| a.max(x));
+        let bm = row_maxima(kernel, row, bmax);
         let j = j0 + jj;
         if bm > c.cmax[j] {
             let f = if c.cmax[j] == f32::NEG_INFINITY {
@@ -712,6 +765,42 @@ mod tests {
         let mut k = vec![Kernel::Portable];
         k.extend(Kernel::avx2());
         k
+    }
+
+    #[test]
+    fn row_maxima_of_both_kernels_agree_bit_for_bit() {
+        let mut rng = Rng::new(4);
+        for case in 0..20 {
+            let mut row = rand(&mut rng, BR, 3.0);
+            // equal zeros of both signs, masked scores and a row that is all -inf
+            row[3] = 0.0;
+            row[19] = -0.0;
+            row[40 + case % 7] = f32::NEG_INFINITY;
+            if case == 0 {
+                row.fill(f32::NEG_INFINITY);
+            }
+            if case == 1 {
+                row.iter_mut().for_each(|x| *x = -x.abs() - 1.0);
+                row[10] = -0.0;
+                row[50] = 0.0;
+            }
+            let start: [f32; BR] = std::array::from_fn(|i| if i % 5 == 0 { 0.5 } else { -0.0 });
+            let mut want = start;
+            let m = row_maxima(Kernel::Portable, &row, &mut want);
+            let top = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            assert_eq!(m, top, "case {case}");
+            for i in 0..BR {
+                assert_eq!(want[i], if row[i] > start[i] { row[i] } else { start[i] });
+            }
+            if let Some(k) = Kernel::avx2() {
+                let mut got = start;
+                let m2 = row_maxima(k, &row, &mut got);
+                assert_eq!(m2.to_bits(), m.to_bits(), "case {case}");
+                for i in 0..BR {
+                    assert_eq!(got[i].to_bits(), want[i].to_bits(), "case {case} lane {i}");
+                }
+            }
+        }
     }
 
     #[test]
