@@ -375,17 +375,11 @@ fn query_block(
             }
         }
         // online softmax: the block maxima, the rescale factors, the exponentials and sums
-        // (`f32::max` rather than a compare-and-select, which compiles to masked stores; the
-        // two agree here: scores are never NaN, and which zero is kept does not change e^(s - m))
         w.bmax.fill(f32::NEG_INFINITY);
         if let Some(c) = cols.as_deref_mut() {
             column_pass(kernel, c, st, rows, j0, dv, &mut w.bmax);
         } else {
-            for row in st.chunks_exact(BR) {
-                for (b, &x) in w.bmax.iter_mut().zip(row) {
-                    *b = b.max(x);
-                }
-            }
+            block_maxima(kernel, st, &mut w.bmax);
         }
         for i in 0..BR {
             let old = w.mx[i];
@@ -436,6 +430,60 @@ fn query_block(
             for (c, o) in orow.iter_mut().enumerate() {
                 *o = w.ot[c * BR + i] / z;
             }
+        }
+    }
+}
+
+/// The lane maxima of a score tile (`bc` key rows of `BR` query lanes): `bmax[i] = max(bmax[i],
+/// st[j BR + i])` over the rows, as `if x > m { x } else { m }` ([`row_maxima`] says why that
+/// form and why it gives the outputs of `f32::max`). On AVX2 the 64 lanes stay in eight vector
+/// registers over the rows (`f32::max` compiled to `vmaxps` with a NaN test and a blend).
+#[inline(always)]
+fn block_maxima(kernel: Kernel, st: &[f32], bmax: &mut [f32; BR]) {
+    assert!(
+        st.len().is_multiple_of(BR),
+        "a score tile has rows of BR lanes"
+    );
+    match kernel {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: an `Avx2Token` exists only on a CPU with AVX2 and FMA (`Kernel::avx2`).
+        Kernel::Avx2(_) => unsafe { block_maxima_avx2(st, bmax) },
+        _ => {
+            for row in st.chunks_exact(BR) {
+                for (b, &x) in bmax.iter_mut().zip(row) {
+                    *b = if x > *b { x } else { *b };
+                }
+            }
+        }
+    }
+}
+
+/// [`block_maxima`] with AVX2 (`_mm256_max_ps(x, m)` is `x > m ? x : m`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn block_maxima_avx2(st: &[f32], bmax: &mut [f32; BR]) {
+    use std::arch::x86_64::*;
+    const V: usize = BR / 8;
+    assert!(
+        st.len().is_multiple_of(BR),
+        "a score tile has rows of BR lanes"
+    );
+    // SAFETY: `bmax` has BR = 8 V floats and each row of `st` BR (its length is a multiple of
+    // BR, asserted); every access is an unaligned 8-lane load or store at `8 v < BR` from the
+    // start of `bmax` or of a row, so inside the slices. `bmax` is borrowed exclusively and `st`
+    // shared, so nothing aliases a write. AVX is enabled here.
+    unsafe {
+        let bp = bmax.as_mut_ptr();
+        let mut m: [__m256; V] = std::array::from_fn(|v| _mm256_loadu_ps(bp.add(8 * v)));
+        for row in st.chunks_exact(BR) {
+            let rp = row.as_ptr();
+            for (v, mv) in m.iter_mut().enumerate() {
+                *mv = _mm256_max_ps(_mm256_loadu_ps(rp.add(8 * v)), *mv);
+            }
+        }
+        for (v, mv) in m.iter().enumerate() {
+            _mm256_storeu_ps(bp.add(8 * v), *mv);
         }
     }
 }
@@ -798,6 +846,38 @@ mod tests {
                 assert_eq!(m2.to_bits(), m.to_bits(), "case {case}");
                 for i in 0..BR {
                     assert_eq!(got[i].to_bits(), want[i].to_bits(), "case {case} lane {i}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn block_maxima_of_both_kernels_agree_bit_for_bit() {
+        let mut rng = Rng::new(9);
+        for rows in [1usize, 5, 64] {
+            let mut st = rand(&mut rng, rows * BR, 2.0);
+            st[7] = -0.0;
+            st[(rows - 1) * BR + 7] = 0.0;
+            st[(rows - 1) * BR + 20] = f32::NEG_INFINITY;
+            let start: [f32; BR] = std::array::from_fn(|i| if i % 3 == 0 { -0.0 } else { -9.0 });
+            let mut want = start;
+            block_maxima(Kernel::Portable, &st, &mut want);
+            for i in 0..BR {
+                let m = (0..rows).fold(start[i], |m, j| {
+                    let x = st[j * BR + i];
+                    if x > m {
+                        x
+                    } else {
+                        m
+                    }
+                });
+                assert_eq!(want[i].to_bits(), m.to_bits(), "rows {rows} lane {i}");
+            }
+            if let Some(k) = Kernel::avx2() {
+                let mut got = start;
+                block_maxima(k, &st, &mut got);
+                for i in 0..BR {
+                    assert_eq!(got[i].to_bits(), want[i].to_bits(), "rows {rows} lane {i}");
                 }
             }
         }
