@@ -67,6 +67,13 @@ fn stderr_of_failed(args: &[&str]) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
+/// The error of `run` on the 7-Scenes folder `root` with the flags `extra`, which must fail.
+fn run_refused(root: &str, out: &str, extra: &[&str]) -> String {
+    let mut args = vec!["run", "--dataset", "7scenes", "--root", root, "--out", out];
+    args.extend_from_slice(extra);
+    stderr_of_failed(&args)
+}
+
 #[test]
 fn paper_preset_flags_and_protocol() {
     let chess = room("chess");
@@ -171,28 +178,10 @@ fn clear_refusals() {
     let chess = room("fire");
     let out = chess.join("out");
     let (root, out) = (chess.to_str().unwrap(), out.to_str().unwrap());
-    let e = stderr_of_failed(&[
-        "run",
-        "--dataset",
-        "7scenes",
-        "--root",
-        root,
-        "--out",
-        out,
-        "--preset",
-        "paper",
-    ]);
+    let e = run_refused(root, out, &["--preset", "paper"]);
     assert!(e.contains("--superpoint-weights"), "{e}");
     let other = room("my_room");
-    let e = stderr_of_failed(&[
-        "run",
-        "--dataset",
-        "7scenes",
-        "--root",
-        other.to_str().unwrap(),
-        "--out",
-        out,
-    ]);
+    let e = run_refused(other.to_str().unwrap(), out, &[]);
     assert!(e.contains("--fraction"), "{e}");
     // a scene without split files is refused before any work
     let bare = room("office");
@@ -212,30 +201,10 @@ fn clear_refusals() {
         e.contains("TrainSplit.txt") && e.contains("--split within-sequence"),
         "{e}"
     );
-    let e = stderr_of_failed(&[
-        "run",
-        "--dataset",
-        "7scenes",
-        "--root",
-        root,
-        "--out",
-        out,
-        "--min-reliability",
-        "2",
-    ]);
+    let e = run_refused(root, out, &["--min-reliability", "2"]);
     assert!(e.contains("--min-reliability"), "{e}");
     for bad in ["0", "-3", "nan", "inf"] {
-        let flag = format!("--label-agreement-cm={bad}");
-        let e = stderr_of_failed(&[
-            "run",
-            "--dataset",
-            "7scenes",
-            "--root",
-            root,
-            "--out",
-            out,
-            &flag,
-        ]);
+        let e = run_refused(root, out, &[&format!("--label-agreement-cm={bad}")]);
         assert!(e.contains("--label-agreement-cm"), "{bad}: {e}");
     }
 }
