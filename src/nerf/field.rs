@@ -13,7 +13,7 @@
 #![allow(clippy::needless_range_loop, clippy::too_many_arguments)]
 
 use crate::nerf::hashgrid::{HashGrid, HashGridConfig};
-use crate::nerf::mlp::{Activation, Mlp};
+use crate::nerf::mlp::{fill_prefix, grow, Activation, Mlp};
 use crate::nerf::sh::{self, ShConvention, SH_DIM};
 use crate::nerf::NerfError;
 use crate::util::rng::Rng;
@@ -103,8 +103,12 @@ pub struct FieldCache<T> {
     pub density_acts: Vec<Vec<T>>,
     pub color_in: Vec<T>,
     pub color_acts: Vec<Vec<T>>,
+    /// The backward passes' gradient buffers: only lengthened, never shortened
+    /// ([`super::mlp::grow`]), so that they are not zero-filled again for every chunk.
     scratch_a: Vec<T>,
     scratch_b: Vec<T>,
+    /// The geometry columns of the first colour layer (`hidden x geo`) in the forward pass.
+    w_geo: Vec<T>,
     grad_color_in: Vec<T>,
     /// [`NerfField::forward_rays`]: geometry features (`n x geo`), per-ray SH values
     /// (`rays x 16`) and per-ray first-layer terms (`rays x hidden`).
@@ -466,7 +470,7 @@ impl<T: Real> NerfField<T> {
     ) {
         let k = ray_of.len();
         let hidden = self.color_mlp.dims[1];
-        self.geometry_product(geo, k, &mut cache.scratch_a, &mut cache.color_acts);
+        self.geometry_product(geo, k, &mut cache.w_geo, &mut cache.color_acts);
         let z = &mut cache.color_acts[0];
         for (i, &r) in ray_of.iter().enumerate() {
             let zi = &mut z[i * hidden..(i + 1) * hidden];
@@ -594,7 +598,7 @@ impl<T: Real> NerfField<T> {
             &mut cache.ray_terms,
             false,
         );
-        self.geometry_product(&cache.geo, n, &mut cache.scratch_a, &mut cache.color_acts);
+        self.geometry_product(&cache.geo, n, &mut cache.w_geo, &mut cache.color_acts);
         let z = &mut cache.color_acts[0];
         for r in 0..nr {
             let t = &cache.ray_terms[r * hidden..(r + 1) * hidden];
@@ -640,8 +644,7 @@ impl<T: Real> NerfField<T> {
         let cin = self.color_mlp.in_dim();
         let sh_used = self.config.sh_degree * self.config.sh_degree;
         let mut g = std::mem::take(&mut cache.scratch_a);
-        g.clear();
-        g.extend_from_slice(&grad_rgb[..n * 3]);
+        fill_prefix(&mut g, &grad_rgb[..n * 3]);
         self.color_mlp.backward_to_first_preactivation(
             n,
             &cache.color_acts,
@@ -658,7 +661,7 @@ impl<T: Real> NerfField<T> {
             gd,
             n,
             T::one(),
-            &g,
+            &g[..n * hidden],
             true,
             &cache.geo,
             false,
@@ -711,7 +714,7 @@ impl<T: Real> NerfField<T> {
         }
         self.ray_block_weights(&mut block);
         let mut gin = std::mem::take(&mut cache.scratch_b);
-        gin.resize(nr * ri, T::zero());
+        grow(&mut gin, nr * ri);
         T::gemm(
             nr,
             ri,
@@ -722,7 +725,7 @@ impl<T: Real> NerfField<T> {
             &block,
             false,
             false,
-            &mut gin,
+            &mut gin[..nr * ri],
             false,
         );
         let mut gsh = [T::zero(); SH_DIM];
@@ -758,7 +761,7 @@ impl<T: Real> NerfField<T> {
             gd,
             hidden,
             T::one(),
-            &g,
+            &g[..n * hidden],
             false,
             &block,
             false,
@@ -811,8 +814,7 @@ impl<T: Real> NerfField<T> {
         let ad = self.config.appearance_dim;
         let cin = self.color_mlp.in_dim();
         let mut g = std::mem::take(&mut cache.scratch_a);
-        g.clear();
-        g.extend_from_slice(&grad_rgb[..n * 3]);
+        fill_prefix(&mut g, &grad_rgb[..n * 3]);
         let mut gin = std::mem::take(&mut cache.grad_color_in);
         gin.resize(n * cin, T::zero());
         self.color_mlp.backward(
@@ -866,8 +868,13 @@ impl<T: Real> NerfField<T> {
         let dout = self.density_mlp.out_dim();
         let gd = self.config.geo_features;
         let (values, stride, offset) = geo;
-        g.clear();
-        g.resize(n * dout, T::zero());
+        // every one of the first n dout values is written below
+        assert_eq!(
+            dout,
+            1 + gd,
+            "the density network outputs sigma and the geometry features"
+        );
+        grow(g, n * dout);
         let clamp = T::of(TRUNC_EXP_MAX);
         let h = &cache.density_acts[cache.density_acts.len() - 1];
         for i in 0..n {

@@ -166,8 +166,10 @@ impl<T: Real> Mlp<T> {
         );
     }
 
-    /// Backward from `grad_out` (`n x out`, consumed as scratch). Adds the weight gradients into
-    /// `grad_w` (same layout as `weights`) and writes `dL/dx` into `grad_in` when given.
+    /// Backward from `grad_out` (`dL/d out`, `n x out`, in its first `n out` values; consumed as
+    /// scratch). Adds the weight gradients into `grad_w` (same layout as `weights`) and writes
+    /// `dL/dx` into `grad_in` when given. `grad_out` and `scratch` only grow (see
+    /// [`Mlp::backward_to_first_preactivation`]).
     pub fn backward(
         &self,
         x: &[T],
@@ -179,15 +181,20 @@ impl<T: Real> Mlp<T> {
         grad_in: Option<&mut [T]>,
     ) {
         self.backward_to_first_preactivation(n, acts, grad_out, scratch, grad_w);
-        self.weight_gradient(0, n, grad_out, x, &mut grad_w[0]);
+        let dz = &grad_out[..n * self.dims[1]];
+        self.weight_gradient(0, n, dz, x, &mut grad_w[0]);
         if let Some(gi) = grad_in {
-            self.input_gradient(0, n, grad_out, gi);
+            self.input_gradient(0, n, dz, gi);
         }
     }
 
     /// The backward pass down to the first layer's pre-activation: adds the weight gradients of
-    /// layers 2.. into `grad_w` and leaves `dL/dz_1` (`n x dims[1]`) in `grad_out`, for a caller
-    /// that forms the first layer's products itself ([`Mlp::forward_from_first_preactivation`]).
+    /// layers 2.. into `grad_w` and leaves `dL/dz_1` (`n x dims[1]`) in the first `n dims[1]`
+    /// values of `grad_out`, for a caller that forms the first layer's products itself
+    /// ([`Mlp::forward_from_first_preactivation`]). On entry `dL/d out` is in the first `n out`
+    /// values of `grad_out`. The two buffers swap roles layer by layer and are never shortened,
+    /// only lengthened where a layer needs more: kept between calls, they are then neither
+    /// shortened nor zero-filled again (every value a layer reads, the layer before wrote).
     pub fn backward_to_first_preactivation(
         &self,
         n: usize,
@@ -197,18 +204,20 @@ impl<T: Real> Mlp<T> {
         grad_w: &mut [Vec<T>],
     ) {
         for l in (0..self.weights.len()).rev() {
+            let len = n * self.dims[l + 1];
             let a = self.act(l);
             if a != Activation::None {
-                for (g, o) in grad_out.iter_mut().zip(&acts[l]) {
+                for (g, o) in grad_out[..len].iter_mut().zip(&acts[l]) {
                     *g *= a.grad_from_output(*o);
                 }
             }
             if l == 0 {
                 break;
             }
-            self.weight_gradient(l, n, grad_out, &acts[l - 1], &mut grad_w[l]);
-            scratch.resize(n * self.dims[l], T::zero());
-            self.input_gradient(l, n, grad_out, scratch);
+            self.weight_gradient(l, n, &grad_out[..len], &acts[l - 1], &mut grad_w[l]);
+            let need = n * self.dims[l];
+            grow(scratch, need);
+            self.input_gradient(l, n, &grad_out[..len], &mut scratch[..need]);
             std::mem::swap(grad_out, scratch);
         }
     }
@@ -247,6 +256,21 @@ impl<T: Real> Mlp<T> {
             false,
         );
     }
+}
+
+/// Lengthens `v` to at least `len` values (zeros), never shortens it: a buffer kept between
+/// calls whose sizes vary is then zero-filled only where it grows beyond every earlier size.
+pub(crate) fn grow<T: Real>(v: &mut Vec<T>, len: usize) {
+    if v.len() < len {
+        v.resize(len, T::zero());
+    }
+}
+
+/// Writes `src` into the first `src.len()` values of `v`, lengthening it only if needed
+/// ([`grow`]).
+pub(crate) fn fill_prefix<T: Real>(v: &mut Vec<T>, src: &[T]) {
+    grow(v, src.len());
+    v[..src.len()].copy_from_slice(src);
 }
 
 #[cfg(test)]
