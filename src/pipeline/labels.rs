@@ -79,6 +79,14 @@ pub fn transfer_labels(num_keypoints: usize, candidates: &[MatchCandidate]) -> V
     labels
 }
 
+/// The distance (metres) between two labellings of the same keypoint, `None` unless both are
+/// labelled (finite): what `synthetic.label_difference` reports and what
+/// [`drop_disagreeing_labels`] compares with its threshold.
+pub fn label_distance(a: &[f64; 3], b: &[f64; 3]) -> Option<f64> {
+    let labelled = |p: &[f64; 3]| p.iter().all(|v| v.is_finite());
+    (labelled(a) && labelled(b)).then(|| Vector3::new(a[0] - b[0], a[1] - b[1], a[2] - b[2]).norm())
+}
+
 /// The label-agreement filter (a deviation from the paper, off by default): where a keypoint has
 /// both labellings, `labels[i]` (the one trained on) and `other[i]` (the other rule of
 /// [`transfer_labels`]: the reference keypoint's 3D point or the rendered depth's), and they lie
@@ -94,11 +102,7 @@ pub fn drop_disagreeing_labels(
 ) -> usize {
     let mut dropped = 0;
     for (a, b) in labels.iter_mut().zip(other) {
-        if !(a.iter().all(|v| v.is_finite()) && b.iter().all(|v| v.is_finite())) {
-            continue;
-        }
-        let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
-        if d > max_distance {
+        if label_distance(a, b).is_some_and(|d| d > max_distance) {
             *a = [f64::NAN; 3];
             dropped += 1;
         }

@@ -11,7 +11,7 @@ use super::features::Features;
 use super::frames::Frames;
 use super::labels::{
     camera_array, drop_disagreeing_labels, keypoint_list, keypoint_set_of, label_accuracy,
-    label_errors_cm, label_from_depth, transfer_labels, MatchCandidate,
+    label_distance, label_errors_cm, label_from_depth, transfer_labels, MatchCandidate,
 };
 use super::options::{LabelFrom, PipelineOptions};
 use super::poses::Poses;
@@ -25,7 +25,6 @@ use crate::features::KeypointSet;
 use crate::io::image::{write_depth_png_mm, write_rgb, DepthMap};
 use crate::report::csv::CsvWriter;
 use crate::util::progress;
-use nalgebra::Vector3;
 use std::path::Path;
 use std::time::Instant;
 
@@ -169,12 +168,13 @@ pub fn run(o: &PipelineOptions, out: &Path, input: &SyntheticInput) -> Result<Sy
                     LabelFrom::Reference => (by_reference, by_depth),
                     LabelFrom::NerfDepth => (by_depth, by_reference),
                 };
-                for (a, b) in labels.iter().zip(&other) {
-                    if a[0].is_finite() && b[0].is_finite() {
-                        let d = Vector3::new(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
-                        label_difference_cm.push(d.norm() * 100.0);
-                    }
-                }
+                label_difference_cm.extend(
+                    labels
+                        .iter()
+                        .zip(&other)
+                        .filter_map(|(a, b)| label_distance(a, b))
+                        .map(|d| d * 100.0),
+                );
                 if let Some(r) = room {
                     other_errors_cm.extend(label_errors_cm(r, &camera, &s.pose, &kps, &other));
                 }
